@@ -1,0 +1,236 @@
+"""What every controller kind is built on: a small math namespace and the parameter set.
+
+A controller *law* is written once as pure functions of an ``ops`` namespace, so the same code
+runs on floats/numpy (the simulator and the oracle for the C code) and on CasADi symbols (the
+tuner's graph, and the linearisation used for sensitivity analysis):
+
+``law.step(ops, ps, g, x, r, y, u_ff) -> (x_next, u)``
+    one controller call per sample. ``ps`` is the :class:`ParamSet` (static: options, ``ts_s``,
+    ``u_max``, ``delay_frames``); ``g`` the gains mapping returned by ``law.derive`` (numbers or
+    CasADi symbols); ``x`` the flat state vector; ``r`` the reference seen by the feedback law
+    (serial ILC adds its correction here, in the caller); ``y`` the (delayed, noisy) measurement;
+    ``u_ff`` a feed-forward added before saturation (parallel ILC). Returns the next state as a
+    list of scalars and the *saturated* command ``u`` — the one applied to the plant, and the one
+    observers are fed.
+``law.derive(ops, ps, gains) -> dict``
+    the gains plus the constants computed from them (observer gains, discretised matrices, ...).
+    With ``NUMPY`` this is what the firmware header stores, so the C does no design work.
+``law.init_state(ps) -> numpy.ndarray`` and ``law.state_size(ps) -> int``.
+
+Ops variants: :data:`NUMPY` (exact), :func:`casadi_ops` (exact, or smooth surrogates with
+``eps`` for optimisation, or ``linear_part=True`` which drops the switching and fractional
+terms so that a Jacobian at the origin is the linear part of the loop, CONTROL.md "Robustness").
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+
+__all__ = ["NumpyOps", "NUMPY", "casadi_ops", "ParamSet", "KINDS", "get_law"]
+
+
+class NumpyOps:
+    """Exact math on floats and numpy arrays. ``sgn(0) = 0`` as in CONTROL.md."""
+
+    name = "numpy"
+    eps = None
+    linear_part = False
+
+    @staticmethod
+    def sgn(x):
+        return np.sign(x)
+
+    @staticmethod
+    def fabs(x):
+        return np.abs(x)
+
+    @staticmethod
+    def sig(x, a):
+        """``|x|^a·sgn(x)`` (eq. 15)."""
+        return np.abs(x) ** a * np.sign(x)
+
+    sqrt = staticmethod(np.sqrt)
+    exp = staticmethod(np.exp)
+    tanh = staticmethod(np.tanh)
+    fmin = staticmethod(np.minimum)
+    fmax = staticmethod(np.maximum)
+
+    @staticmethod
+    def if_else(cond, a, b):
+        return np.where(cond, a, b)
+
+    @staticmethod
+    def sat(x, lim):
+        """Saturation ``|x| <= lim``; ``lim = inf`` means none."""
+        return np.clip(x, -lim, lim)
+
+    @staticmethod
+    def vec(items):
+        return np.array([float(v) for v in items], dtype=float)
+
+    @staticmethod
+    def is_symbolic(x) -> bool:
+        return False
+
+
+NUMPY = NumpyOps()
+
+
+class _CasadiOps:
+    """CasADi math. ``eps`` set: smooth surrogates of ``sgn``, ``|.|`` and ``sig`` for gradients
+    (CasADi gives ``sign`` a zero derivative). ``linear_part``: ``sig`` returns 0, so a Jacobian
+    at the origin is the linear part of the law."""
+
+    name = "casadi"
+
+    def __init__(self, eps=None, linear_part=False):
+        import casadi as ca
+
+        self.ca = ca
+        self.eps = eps
+        self.linear_part = linear_part
+
+    def sgn(self, x):
+        if self.eps is None:
+            return self.ca.sign(x)
+        return x / self.ca.sqrt(x * x + self.eps ** 2)
+
+    def fabs(self, x):
+        if self.eps is None:
+            return self.ca.fabs(x)
+        return self.ca.sqrt(x * x + self.eps ** 2)
+
+    def sig(self, x, a):
+        if self.linear_part:
+            return 0.0 * x
+        if self.eps is None:
+            return self.ca.fabs(x) ** a * self.ca.sign(x)
+        return (x * x + self.eps ** 2) ** (a / 2) * self.sgn(x)
+
+    def sqrt(self, x):
+        return self.ca.sqrt(x)
+
+    def exp(self, x):
+        return self.ca.exp(x)
+
+    def tanh(self, x):
+        return self.ca.tanh(x)
+
+    def fmin(self, a, b):
+        return self.ca.fmin(a, b)
+
+    def fmax(self, a, b):
+        return self.ca.fmax(a, b)
+
+    def if_else(self, cond, a, b):
+        return self.ca.if_else(cond, a, b)
+
+    def sat(self, x, lim):
+        if lim is None or (isinstance(lim, (int, float)) and math.isinf(lim)):
+            return x
+        return self.ca.fmin(self.ca.fmax(x, -lim), lim)
+
+    def vec(self, items):
+        return self.ca.vertcat(*items)
+
+    def is_symbolic(self, x) -> bool:
+        return isinstance(x, (self.ca.SX, self.ca.MX))
+
+
+def casadi_ops(eps=None, linear_part=False):
+    """A CasADi ops namespace (imports CasADi on first use only)."""
+    return _CasadiOps(eps=eps, linear_part=linear_part)
+
+
+def _frozen(d) -> Mapping:
+    return MappingProxyType(dict(d))
+
+
+@dataclass(frozen=True)
+class ParamSet:
+    """A controller parameter set: the part of ``params.json`` that defines the controller.
+
+    Parameters
+    ----------
+    controller : str
+        The kind (SPEC.md): ``adrc``, ``improved-adrc``, ``improved-adrc-ilc``, ``pid``,
+        ``integrator``.
+    ts_s : float
+        Controller period in seconds.
+    delay_frames : int
+        Measurement delay in controller periods that the loop was designed for.
+    u_max : float
+        Actuator limit, ``|u| <= u_max`` (``inf``: none).
+    gains : mapping of str to float
+        Named gains as in CONTROL.md (``w0``, ``c``, ``lambda1``, ...).
+    options : mapping of str to str/int/bool
+        Discrete design choices of the kind (``eso_model``, ``eso_disc``, ``ilc_arch``, ...).
+    """
+
+    controller: str
+    ts_s: float = 1e-3
+    delay_frames: int = 1
+    u_max: float = math.inf
+    gains: Mapping[str, float] = field(default_factory=dict)
+    options: Mapping[str, object] = field(default_factory=dict)
+
+    def __post_init__(self):
+        object.__setattr__(self, "gains", _frozen({k: float(v) for k, v in self.gains.items()}))
+        object.__setattr__(self, "options", _frozen(self.options))
+        if not (self.ts_s > 0 and math.isfinite(self.ts_s)):
+            raise ValueError(f"ts_s must be positive, got {self.ts_s}")
+        if int(self.delay_frames) != self.delay_frames or self.delay_frames < 0:
+            raise ValueError(f"delay_frames must be a non-negative integer, got {self.delay_frames}")
+        object.__setattr__(self, "delay_frames", int(self.delay_frames))
+        if not self.u_max > 0:
+            raise ValueError(f"u_max must be positive, got {self.u_max}")
+
+    def with_gains(self, **gains) -> "ParamSet":
+        return ParamSet(self.controller, self.ts_s, self.delay_frames, self.u_max,
+                        {**self.gains, **gains}, self.options)
+
+    def with_options(self, **options) -> "ParamSet":
+        return ParamSet(self.controller, self.ts_s, self.delay_frames, self.u_max,
+                        self.gains, {**self.options, **options})
+
+    def option(self, name, default=None):
+        return self.options.get(name, default)
+
+    @property
+    def law(self):
+        return get_law(self.controller)
+
+    def to_dict(self) -> dict:
+        return {"controller": self.controller, "ts_s": self.ts_s, "delay_frames": self.delay_frames,
+                "u_max": self.u_max if math.isfinite(self.u_max) else None,
+                "gains": dict(self.gains), "options": dict(self.options)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "ParamSet":
+        u_max = d.get("u_max")
+        return cls(controller=str(d["controller"]), ts_s=float(d.get("ts_s", 1e-3)),
+                   delay_frames=int(d.get("delay_frames", 1)),
+                   u_max=math.inf if u_max is None else float(u_max),
+                   gains=dict(d.get("gains", {})), options=dict(d.get("options", {})))
+
+
+#: kind name -> "module:object" of its law; resolved lazily by :func:`get_law`.
+KINDS = {
+    "integrator": "fsmtune.controllers.integrator:LAW",
+}
+
+
+def get_law(kind: str):
+    """The law object of a controller kind; unknown kinds list the valid ones."""
+    import importlib
+
+    try:
+        target = KINDS[kind]
+    except KeyError:
+        raise ValueError(f"unknown controller kind {kind!r}; valid: {', '.join(sorted(KINDS))}") from None
+    modname, obj = target.split(":")
+    return getattr(importlib.import_module(modname), obj)

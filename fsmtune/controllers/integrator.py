@@ -1,0 +1,44 @@
+"""The adaptive-optics tip/tilt ``integrator`` baseline (CONTROL.md, "Baselines").
+
+Single or double integrator, optionally leaky, normalised by the plant's static gain ``k``::
+
+    e     = r - y
+    i2   += g2·e/k                      (double integrator; g2 = 0 makes it single)
+    u[k]  = leak·u[k-1] + g·e/k + i2    (then saturated; the saturated value is stored,
+                                         which is the anti-windup)
+
+Gains: ``g``, ``g2``, ``leak`` (1 = pure integrator), ``k`` (plant static gain used to
+normalise). This module is also the worked example of the law protocol in ``base.py``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["LAW", "IntegratorLaw"]
+
+
+class IntegratorLaw:
+    name = "integrator"
+    gain_names = ("g", "g2", "leak", "k")
+    defaults = {"g": 0.34, "g2": 0.05, "leak": 1.0, "k": 1.0}
+
+    def state_size(self, ps) -> int:
+        return 2  # [u_prev, i2]
+
+    def init_state(self, ps) -> np.ndarray:
+        return np.zeros(self.state_size(ps))
+
+    def derive(self, ops, ps, gains) -> dict:
+        g = {**self.defaults, **gains}
+        g["inv_k"] = 1.0 / g["k"]
+        return g
+
+    def step(self, ops, ps, g, x, r, y, u_ff=0.0):
+        u_prev, i2 = x[0], x[1]
+        e = r - y
+        i2 = i2 + g["g2"] * e * g["inv_k"]
+        u = ops.sat(g["leak"] * u_prev + g["g"] * e * g["inv_k"] + i2 + u_ff, ps.u_max)
+        return [u, i2], u
+
+
+LAW = IntegratorLaw()
