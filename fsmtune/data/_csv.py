@@ -27,13 +27,15 @@ class Table:
     """Numeric table read from a CSV file.
 
     ``columns`` are the header names as written; ``data`` is ``(n_rows, n_columns)`` float;
-    ``lines`` holds the file line number of each data row (for error messages).
+    ``lines`` holds the file line number of each data row (for error messages);
+    ``comments`` the text of the ``#`` comment lines (without the ``#``), in file order.
     """
 
     path: Path
     columns: tuple
     data: np.ndarray
     lines: np.ndarray
+    comments: tuple = ()
 
     def find(self, *aliases) -> int | None:
         """Index of the first column whose normalised header is one of ``aliases``."""
@@ -79,10 +81,13 @@ def read_table(path, min_rows: int = 1) -> Table:
 
     header = None
     delim = None
-    rows, lines = [], []
+    rows, lines, comments = [], [], []
     for lineno, line in enumerate(text.splitlines(), start=1):
         s = line.strip()
-        if not s or s.startswith("#"):
+        if s.startswith("#"):
+            comments.append(s[1:].strip())
+            continue
+        if not s:
             continue
         if header is None:
             for d in (",", ";", "\t"):
@@ -118,7 +123,8 @@ def read_table(path, min_rows: int = 1) -> Table:
         raise InputError(p, "header but no data rows")
     if len(rows) < min_rows:
         raise InputError(p, f"only {len(rows)} data rows, need at least {min_rows}")
-    return Table(p, tuple(header), np.asarray(rows, dtype=float), np.asarray(lines, dtype=int))
+    return Table(p, tuple(header), np.asarray(rows, dtype=float), np.asarray(lines, dtype=int),
+                 tuple(comments))
 
 
 def _is_number(s: str) -> bool:
