@@ -1,0 +1,358 @@
+"""Simulation scenarios in the terms of CONTROL.md ("The sampled loop", "Scenario sets").
+
+A :class:`Scenario` says everything about one closed-loop run that is *not* the controller or the
+plant: topology, reference ``r(t)``, beam disturbance ``w(t)`` (``ccd``), input disturbance
+``d(t, x)`` (added to ``b·u`` in eq. 1), sampling period, camera delay, noise, horizon, metric
+window, ILC trial length and seed.
+
+Built-in sets (:data:`SETS`): ``paper-table1`` (the default; ccd, 5/10/15/20 Hz) and
+``paper-sim`` (tracking, ``r = sin t``). A scenario FILE (TOML or JSON) holds a list of
+scenarios in the same terms::
+
+    # scenarios.toml
+    [[scenario]]
+    name = "ccd-30hz"
+    topology = "ccd"
+    beam = [{amplitude = 50.0, freq_hz = 30.0}]
+    duration_s = 4.0
+    metric_start_s = 3.0
+    noise_rms = 0.1
+
+Keys: ``name`` (required), ``topology`` (``tracking``|``ccd``), ``reference`` / ``beam`` /
+``disturbance`` (lists of sines ``{amplitude, freq_hz, phase_rad}``), ``reference_offset``,
+``disturbance_x1`` / ``disturbance_x2`` (state-feedback terms of ``d``), ``disturbance_noise``
+(half-width of the uniform noise in ``d``), ``disturbance_noise_hold_s``, ``duration_s``,
+``ts_s``, ``delay_frames``, ``noise_rms``, ``metric_start_s``, ``ilc_trial_len`` (0: derive from
+the beam/reference periods when whole), ``seed``, ``substeps``. Unknown keys are errors.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field, fields, replace
+from fractions import Fraction
+from pathlib import Path
+from typing import Literal, Mapping, Sequence
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = ["Sine", "Scenario", "SETS", "get_scenarios", "load_scenarios", "paper_table1",
+           "paper_sim", "whole_period_samples"]
+
+Topology = Literal["tracking", "ccd"]
+
+
+@dataclass(frozen=True)
+class Sine:
+    """``amplitude·sin(2π·freq_hz·t + phase_rad)`` (amplitude in the signal's unit)."""
+
+    amplitude: float
+    freq_hz: float
+    phase_rad: float = 0.0
+
+    def __call__(self, t):
+        return self.amplitude * np.sin(2.0 * np.pi * self.freq_hz * np.asarray(t, dtype=float)
+                                       + self.phase_rad)
+
+    def to_dict(self) -> dict:
+        return {"amplitude": self.amplitude, "freq_hz": self.freq_hz, "phase_rad": self.phase_rad}
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "Sine":
+        extra = set(d) - {"amplitude", "freq_hz", "phase_rad"}
+        if extra:
+            raise ValueError(f"unknown sine key(s) {sorted(extra)}")
+        return cls(float(d["amplitude"]), float(d["freq_hz"]), float(d.get("phase_rad", 0.0)))
+
+
+def _sum_sines(sines, t):
+    t = np.asarray(t, dtype=float)
+    out = np.zeros_like(t)
+    for s in sines:
+        out = out + s(t)
+    return out
+
+
+def whole_period_samples(sines: Sequence[Sine], ts_s: float) -> int:
+    """The shortest number of samples holding a whole number of periods of every sine.
+
+    ``f·Ts`` is read as an exact decimal fraction ``p/q``; the answer is the lcm of the ``q``
+    (CONTROL.md: 200, 100, 200, 50 samples for 5, 10, 15, 20 Hz at 1 ms). 0 when there is no
+    sine or the result would exceed 10^6 samples (not periodic in samples for practical use).
+    """
+    n = 1
+    any_ = False
+    for s in sines:
+        if s.freq_hz == 0 or s.amplitude == 0:
+            continue
+        any_ = True
+        q = (Fraction(repr(float(s.freq_hz))) * Fraction(repr(float(ts_s)))).limit_denominator(10 ** 7)
+        n = n * q.denominator // math.gcd(n, q.denominator)
+        if n > 10 ** 6:
+            return 0
+    return n if any_ else 0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop run (CONTROL.md, "The sampled loop").
+
+    Parameters
+    ----------
+    name : str
+        Scenario name as reported (``ccd-5hz``, ``paper-sim``, ...).
+    topology : {'tracking', 'ccd'}
+        ``tracking``: the sensor measures the mirror position ``y = x`` and the loop follows
+        ``r(t)``. ``ccd``: the camera sees the residual ``y = x + w(t)``; the reference is 0.
+    reference : tuple of Sine
+        ``r(t)`` (output unit) = ``reference_offset`` + sum of sines. Ignored for ``ccd``.
+    beam : tuple of Sine
+        Beam disturbance ``w(t)`` (output unit), ``ccd`` only.
+    disturbance : tuple of Sine
+        Time-varying part of the input disturbance ``d`` (eq. 1, in units of ``b·u``).
+    disturbance_x1, disturbance_x2 : float
+        State-feedback part of ``d``: ``d += disturbance_x1·x + disturbance_x2·ẋ`` (1/s², 1/s).
+    disturbance_noise : float
+        Half-width of a uniform noise added to ``d``, held for ``disturbance_noise_hold_s``.
+    duration_s, ts_s : float
+        Horizon and controller period (s). The run has ``round(duration_s/ts_s)`` samples.
+    delay_frames : int
+        Measurement delay in controller periods (the camera delay).
+    noise_rms : float
+        Gaussian measurement noise, rms (output unit).
+    metric_start_s : float
+        RMSE and max |e| are taken over samples with ``t >= metric_start_s``.
+    ilc_trial_len : int
+        ILC trial length in samples; 0 = derived by :func:`whole_period_samples`.
+    seed : int
+        Seed of this scenario's noise (combined with the run seed).
+    substeps : int
+        Sub-steps per period for the input disturbance (0 = automatic: 1 when ``d`` has no
+        time-varying part, else ``ceil(Ts/1e-4)`` and at least 10).
+    """
+
+    name: str
+    topology: Topology = "ccd"
+    reference: tuple = ()
+    reference_offset: float = 0.0
+    beam: tuple = ()
+    disturbance: tuple = ()
+    disturbance_x1: float = 0.0
+    disturbance_x2: float = 0.0
+    disturbance_noise: float = 0.0
+    disturbance_noise_hold_s: float = 1e-3
+    duration_s: float = 4.0
+    ts_s: float = 1e-3
+    delay_frames: int = 1
+    noise_rms: float = 0.0
+    metric_start_s: float = 0.0
+    ilc_trial_len: int = 0
+    seed: int = 0
+    substeps: int = 0
+
+    def __post_init__(self):
+        for name in ("reference", "beam", "disturbance"):
+            v = tuple(s if isinstance(s, Sine) else Sine.from_dict(s) for s in getattr(self, name))
+            object.__setattr__(self, name, v)
+        if self.topology not in ("tracking", "ccd"):
+            raise ValueError(f"topology must be 'tracking' or 'ccd', got {self.topology!r}")
+        if not (self.ts_s > 0 and math.isfinite(self.ts_s)):
+            raise ValueError(f"ts_s must be positive, got {self.ts_s}")
+        if not (self.duration_s >= self.ts_s):
+            raise ValueError(f"duration_s must be at least one period, got {self.duration_s}")
+        if int(self.delay_frames) != self.delay_frames or self.delay_frames < 0:
+            raise ValueError(f"delay_frames must be a non-negative integer, got {self.delay_frames}")
+        object.__setattr__(self, "delay_frames", int(self.delay_frames))
+        if self.noise_rms < 0 or self.disturbance_noise < 0:
+            raise ValueError("noise levels must be >= 0")
+        if not (0 <= self.metric_start_s < self.duration_s):
+            raise ValueError(f"metric_start_s must lie in [0, duration_s), got {self.metric_start_s}")
+        if int(self.ilc_trial_len) != self.ilc_trial_len or self.ilc_trial_len < 0:
+            raise ValueError(f"ilc_trial_len must be a non-negative integer, got {self.ilc_trial_len}")
+        object.__setattr__(self, "ilc_trial_len", int(self.ilc_trial_len))
+        if self.disturbance_noise_hold_s <= 0:
+            raise ValueError("disturbance_noise_hold_s must be positive")
+        if int(self.substeps) != self.substeps or self.substeps < 0:
+            raise ValueError("substeps must be a non-negative integer")
+        object.__setattr__(self, "substeps", int(self.substeps))
+
+    # --- derived quantities -------------------------------------------------------------
+    @property
+    def n_samples(self) -> int:
+        return int(round(self.duration_s / self.ts_s))
+
+    @property
+    def time(self) -> np.ndarray:
+        """Sample instants ``t_k = k·Ts`` (s)."""
+        return np.arange(self.n_samples) * self.ts_s
+
+    @property
+    def metric_mask(self) -> np.ndarray:
+        """Boolean mask of the samples the metrics are taken over."""
+        return self.time >= self.metric_start_s - 1e-9 * self.ts_s
+
+    @property
+    def trial_len(self) -> int:
+        """ILC trial length in samples (0 when the scenario is not periodic in samples)."""
+        if self.ilc_trial_len:
+            return self.ilc_trial_len
+        sines = self.beam if self.topology == "ccd" else self.reference
+        return whole_period_samples(sines, self.ts_s)
+
+    @property
+    def n_substeps(self) -> int:
+        if self.substeps:
+            return self.substeps
+        if not self.disturbance and self.disturbance_noise == 0:
+            return 1
+        return max(10, int(math.ceil(self.ts_s / 1e-4 - 1e-9)))
+
+    def reference_at(self, t):
+        if self.topology == "ccd":
+            return np.zeros_like(np.asarray(t, dtype=float))
+        return self.reference_offset + _sum_sines(self.reference, t)
+
+    def beam_at(self, t):
+        if self.topology != "ccd":
+            return np.zeros_like(np.asarray(t, dtype=float))
+        return _sum_sines(self.beam, t)
+
+    def with_overrides(self, ts_s=None, delay_frames=None, noise_rms=None) -> "Scenario":
+        """The same scenario with the sampling period, delay or noise replaced (``None``: keep).
+
+        With a new ``ts_s`` the explicit ``ilc_trial_len`` is rescaled to the same time span."""
+        kw = {}
+        if ts_s is not None:
+            kw["ts_s"] = float(ts_s)
+            if self.ilc_trial_len:
+                kw["ilc_trial_len"] = max(1, int(round(self.ilc_trial_len * self.ts_s / ts_s)))
+        if delay_frames is not None:
+            kw["delay_frames"] = int(delay_frames)
+        if noise_rms is not None:
+            kw["noise_rms"] = float(noise_rms)
+        return replace(self, **kw) if kw else self
+
+    def to_dict(self) -> dict:
+        d = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            d[f.name] = [s.to_dict() for s in v] if isinstance(v, tuple) else v
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping) -> "Scenario":
+        names = {f.name for f in fields(cls)}
+        extra = set(d) - names
+        if extra:
+            raise ValueError(f"unknown scenario key(s) {sorted(extra)}; valid: {', '.join(sorted(names))}")
+        if "name" not in d:
+            raise ValueError("scenario without 'name'")
+        kw = dict(d)
+        for k in ("reference", "beam", "disturbance"):
+            if k in kw:
+                if not isinstance(kw[k], (list, tuple)):
+                    raise ValueError(f"{k!r} must be a list of sines")
+                kw[k] = tuple(Sine.from_dict(s) for s in kw[k])
+        return cls(**kw)
+
+
+def paper_table1() -> tuple[Scenario, ...]:
+    """CONTROL.md ``paper-table1``: ccd, ``w = 50·sin(2π·f·t)`` µrad, f = 5/10/15/20 Hz, 1 ms,
+    1 frame, 0.1 µrad rms noise, 4 s, metrics over the last 1 s."""
+    return tuple(
+        Scenario(name=f"ccd-{f}hz", topology="ccd", beam=(Sine(50.0, float(f)),), duration_s=4.0,
+                 ts_s=1e-3, delay_frames=1, noise_rms=0.1, metric_start_s=3.0, seed=i)
+        for i, f in enumerate((5, 10, 15, 20)))
+
+
+def paper_sim() -> tuple[Scenario, ...]:
+    """CONTROL.md ``paper-sim``: tracking ``r = sin t`` µm, ``d = −25·x2 + 33·sin(π·t) + N``
+    with ``N`` uniform in [−5, 5] held 1 ms, no delay, no measurement noise, 10 s, metrics
+    after 5 s."""
+    return (Scenario(name="paper-sim", topology="tracking", reference=(Sine(1.0, 1.0 / (2 * np.pi)),),
+                     disturbance=(Sine(33.0, 0.5),), disturbance_x2=-25.0, disturbance_noise=5.0,
+                     disturbance_noise_hold_s=1e-3, duration_s=10.0, ts_s=1e-3, delay_frames=0,
+                     noise_rms=0.0, metric_start_s=5.0, seed=0),)
+
+
+#: Built-in scenario sets by name.
+SETS = {"paper-table1": paper_table1, "paper-sim": paper_sim}
+
+
+def _parse_file(path: Path) -> list:
+    suffix = path.suffix.lower()
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(path, "file not found") from None
+    except (IsADirectoryError, PermissionError) as exc:
+        raise InputError(path, f"cannot read ({type(exc).__name__})") from None
+    if suffix == ".toml":
+        import tomllib
+
+        try:
+            data = tomllib.loads(raw.decode("utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise InputError(path, f"invalid TOML: {exc}") from None
+    elif suffix == ".json":
+        try:
+            data = json.loads(raw.decode("utf-8"))
+        except UnicodeDecodeError:
+            raise InputError(path, "invalid JSON: not UTF-8 text") from None
+        except json.JSONDecodeError as exc:
+            raise InputError(path, f"invalid JSON: {exc.msg}", row=exc.lineno, column=exc.colno) from None
+    else:
+        raise InputError(path, "scenario file must end in .toml or .json")
+    if isinstance(data, dict):
+        items = data.get("scenario", data.get("scenarios"))
+        extra = set(data) - {"scenario", "scenarios", "schema", "version"}
+        if extra:
+            raise InputError(path, f"unknown top-level key(s) {sorted(extra)}; expected 'scenario'")
+    else:
+        items = data
+    if not isinstance(items, list) or not items:
+        raise InputError(path, "expected a non-empty list of scenarios under 'scenario'")
+    return items
+
+
+def load_scenarios(path) -> tuple[Scenario, ...]:
+    """Read a TOML or JSON scenario file; any defect is an :class:`InputError` naming the file
+    and the scenario (by index and name)."""
+    path = Path(path)
+    out = []
+    for i, item in enumerate(_parse_file(path), start=1):
+        label = f"scenario {i}"
+        if not isinstance(item, dict):
+            raise InputError(path, f"{label}: expected a table/object")
+        if "name" in item:
+            label += f" ({item['name']!r})"
+        try:
+            out.append(Scenario.from_dict(item))
+        except (TypeError, ValueError, KeyError) as exc:
+            raise InputError(path, f"{label}: {exc}") from None
+    names = [s.name for s in out]
+    if len(set(names)) != len(names):
+        raise InputError(path, f"duplicate scenario names in {names}")
+    return tuple(out)
+
+
+def get_scenarios(spec="paper-table1", *, ts_s=None, delay_frames=None, noise_rms=None
+                  ) -> tuple[Scenario, ...]:
+    """Scenarios from a set name, a file path, a :class:`Scenario` or a sequence of them, with
+    optional overrides of ``ts_s`` (s), ``delay_frames`` and ``noise_rms`` applied to all."""
+    if isinstance(spec, Scenario):
+        scs = (spec,)
+    elif isinstance(spec, (list, tuple)):
+        scs = tuple(spec)
+        if not all(isinstance(s, Scenario) for s in scs):
+            raise TypeError("a sequence of scenarios must hold Scenario objects")
+    elif str(spec) in SETS:
+        scs = SETS[str(spec)]()
+    else:
+        p = Path(spec)
+        if p.suffix.lower() not in (".toml", ".json") and not p.exists():
+            raise InputError(p, f"unknown scenario set; valid names: {', '.join(SETS)}, or a .toml/.json file")
+        scs = load_scenarios(p)
+    return tuple(s.with_overrides(ts_s, delay_frames, noise_rms) for s in scs)
