@@ -1,0 +1,382 @@
+"""Frequency-response (FRF) logs: the CSV forms of SPEC.md "Input files".
+
+:func:`read_frf` reads a CSV with ``#`` comment lines and a header row holding one frequency
+column and one response pair, and returns an :class:`FRF` whose frequency axis is stored once,
+canonically, in rad/s (Hz is a display property only — the lesson of python-control #373).
+
+Accepted columns (matched case- and space-insensitively, see :data:`FREQ_HZ_ALIASES` etc.):
+
+- frequency: ``freq_hz`` (also ``frequency``, ``f``, ``Frequency (Hz)``, ``Hz``) or
+  ``omega_rad_s`` (also ``omega``, ``w``, ``Frequency (rad/s)``, ``rad/s``);
+- response: ``mag_db`` + ``phase_deg``; ``mag`` (linear) + ``phase_deg`` / ``phase_rad``;
+  ``re`` + ``im``;
+- optional ``coherence`` (0..1).
+
+Phase may be wrapped to ±180° or unwrapped (the complex response does not care); rows need not
+be sorted. An optional comment line ``# units: input=V, output=um`` records the physical units
+(they travel into ``plant.json``). Every problem is an :class:`~fsmtune.errors.InputError` naming the file and, where it
+applies, the row (1-based line in the file) and column.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .._io import source_info
+from ..errors import InputError
+from ._csv import Table, read_table
+
+__all__ = ["FRF", "read_frf", "load_frf_log", "frf_from_table", "example_frf_path",
+           "EXAMPLE_FRFS", "MIN_POINTS",
+           "FREQ_HZ_ALIASES", "FREQ_RAD_ALIASES", "MAG_DB_ALIASES", "MAG_LIN_ALIASES",
+           "PHASE_DEG_ALIASES", "PHASE_RAD_ALIASES", "RE_ALIASES", "IM_ALIASES",
+           "COHERENCE_ALIASES"]
+
+#: fewest usable frequency points (SPEC.md): 4 real parameters need a margin of data.
+MIN_POINTS = 8
+
+FREQ_HZ_ALIASES = ("freq_hz", "frequency", "f", "Frequency (Hz)", "Hz", "freq", "f_hz",
+                   "frequency_hz", "freq (Hz)", "frequency [Hz]", "freq [Hz]")
+FREQ_RAD_ALIASES = ("omega_rad_s", "omega", "w", "Frequency (rad/s)", "rad/s", "w_rad_s",
+                    "omega (rad/s)", "frequency [rad/s]", "omega [rad/s]")
+MAG_DB_ALIASES = ("mag_db", "magnitude_db", "Magnitude (dB)", "gain_db", "dB", "mag (dB)",
+                  "magnitude [dB]", "mag [dB]", "amplitude_db")
+MAG_LIN_ALIASES = ("mag", "magnitude", "gain", "abs", "mag_lin", "amplitude")
+PHASE_DEG_ALIASES = ("phase_deg", "Phase (deg)", "phase [deg]", "phase(°)", "phase_degrees",
+                     "deg")
+PHASE_RAD_ALIASES = ("phase_rad", "Phase (rad)", "phase [rad]", "rad")
+RE_ALIASES = ("re", "real", "Re(H)", "h_re", "re_h")
+IM_ALIASES = ("im", "imag", "Im(H)", "h_im", "im_h")
+COHERENCE_ALIASES = ("coherence", "coh", "gamma2", "coherence2")
+#: bundled example FRF logs (``fsmtune/data/examples/``): name -> file name.
+EXAMPLE_FRFS = {
+    # the paper's plant (CONTROL.md) + 1 ms delay + noise, made by scripts/make_example_frf.py
+    "paper": "paper_plant_frf.csv",
+    # the real CubeSpec FSM, channel G11 (CC BY 4.0, see cubespec_fsm_LICENCE.txt)
+    "cubespec": "cubespec_fsm_g11_frf.csv",
+}
+#: phase headers whose unit is not stated: refused rather than guessed.
+_PHASE_AMBIGUOUS = ("phase", "angle", "arg")
+
+
+@dataclass(frozen=True, eq=False)
+class FRF:
+    """A measured frequency response, sorted by frequency.
+
+    Attributes
+    ----------
+    w_rad_s : numpy.ndarray
+        Angular frequencies in rad/s, strictly increasing, > 0 (the canonical axis).
+    H : numpy.ndarray
+        Complex response (output unit / input unit) at ``w_rad_s``.
+    coherence : numpy.ndarray or None
+        Magnitude-squared coherence in [0, 1] per point, when the log has it or it was estimated.
+    source : dict or None
+        ``{"file", "sha256"}`` of the file read (None for responses built in memory).
+    summary : dict
+        Which columns and units were used (``frequency``, ``response``, ``coherence``,
+        ``ignored``, ``n_points``, and for estimated FRFs the method), for the human summary.
+    input_unit, output_unit : str
+        Units when known (``""`` otherwise).
+    """
+
+    w_rad_s: np.ndarray
+    H: np.ndarray
+    coherence: np.ndarray | None = None
+    source: dict | None = None
+    summary: dict = field(default_factory=dict)
+    input_unit: str = ""
+    output_unit: str = ""
+
+    def __post_init__(self):
+        w = np.array(self.w_rad_s, dtype=float)
+        H = np.array(self.H, dtype=complex)
+        if w.ndim != 1 or H.shape != w.shape:
+            raise ValueError("w_rad_s and H must be 1-D arrays of the same length")
+        if not (np.all(np.isfinite(w)) and np.all(np.isfinite(H))):
+            raise ValueError("w_rad_s and H must be finite")
+        if w.size and (w[0] <= 0 or np.any(np.diff(w) <= 0)):
+            raise ValueError("w_rad_s must be positive and strictly increasing")
+        w.setflags(write=False)
+        H.setflags(write=False)
+        object.__setattr__(self, "w_rad_s", w)
+        object.__setattr__(self, "H", H)
+        if self.coherence is not None:
+            c = np.array(self.coherence, dtype=float)
+            if c.shape != w.shape:
+                raise ValueError("coherence must have the same length as w_rad_s")
+            c.setflags(write=False)
+            object.__setattr__(self, "coherence", c)
+
+    @property
+    def f_hz(self) -> np.ndarray:
+        """Frequencies in Hz (display only; computations use :attr:`w_rad_s`)."""
+        return self.w_rad_s / (2.0 * np.pi)
+
+    @property
+    def n(self) -> int:
+        return int(self.w_rad_s.size)
+
+    def band(self, fmin_hz: float | None = None, fmax_hz: float | None = None) -> "FRF":
+        """The points with ``fmin_hz <= f <= fmax_hz`` (either bound optional)."""
+        m = np.ones(self.n, dtype=bool)
+        if fmin_hz is not None:
+            m &= self.f_hz >= fmin_hz
+        if fmax_hz is not None:
+            m &= self.f_hz <= fmax_hz
+        return FRF(self.w_rad_s[m], self.H[m],
+                   None if self.coherence is None else self.coherence[m], self.source,
+                   dict(self.summary), self.input_unit, self.output_unit)
+
+    def to_dict(self) -> dict:
+        """JSON-ready form (frequencies in Hz and rad/s, ``re``/``im`` lists)."""
+        return {"w_rad_s": self.w_rad_s.tolist(), "f_hz": self.f_hz.tolist(),
+                "re": self.H.real.tolist(), "im": self.H.imag.tolist(),
+                "coherence": None if self.coherence is None else self.coherence.tolist(),
+                "source": self.source, "summary": self.summary,
+                "units": {"input": self.input_unit, "output": self.output_unit}}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "FRF":
+        units = d.get("units") or {}
+        H = np.asarray(d["re"], dtype=float) + 1j * np.asarray(d["im"], dtype=float)
+        return cls(np.asarray(d["w_rad_s"], dtype=float), H, d.get("coherence"),
+                   d.get("source"), dict(d.get("summary") or {}), units.get("input", ""),
+                   units.get("output", ""))
+
+    def write_csv(self, path, comment: str = "") -> Path:
+        """Write the canonical CSV form ``freq_hz,mag_db,phase_deg[,coherence]`` atomically.
+
+        Phase is written unwrapped (continuous), which :func:`read_frf` accepts like wrapped phase.
+        """
+        from .._io import atomic_write_text
+
+        lines = [f"# {c}".rstrip() for c in comment.splitlines()] if comment else []
+        if self.input_unit or self.output_unit:
+            lines.append(f"# units: input={self.input_unit}, output={self.output_unit}")
+        cols = ["freq_hz", "mag_db", "phase_deg"] + (["coherence"] if self.coherence is not None else [])
+        lines.append(",".join(cols))
+        mag_db = 20.0 * np.log10(np.abs(self.H))
+        ph = np.degrees(np.unwrap(np.angle(self.H)))
+        for i in range(self.n):
+            row = [f"{self.f_hz[i]:.9g}", f"{mag_db[i]:.9g}", f"{ph[i]:.9g}"]
+            if self.coherence is not None:
+                row.append(f"{self.coherence[i]:.6g}")
+            lines.append(",".join(row))
+        return atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def example_frf_path(name: str = "paper") -> Path:
+    """Path of a bundled example FRF log: ``'paper'`` or ``'cubespec'`` (see :data:`EXAMPLE_FRFS`)."""
+    if name not in EXAMPLE_FRFS:
+        raise ValueError(f"unknown example {name!r}; choose one of {', '.join(EXAMPLE_FRFS)}")
+    return Path(__file__).resolve().parent / "examples" / EXAMPLE_FRFS[name]
+
+
+def _col(table: Table, aliases) -> int | None:
+    return table.find(*aliases)
+
+
+def frf_from_table(table: Table) -> FRF:
+    """Interpret an already-read :class:`~fsmtune.data._csv.Table` as an FRF log.
+
+    Raises
+    ------
+    InputError
+        Unknown header, missing half of a response pair, non-positive/duplicate frequencies
+        (with row and column), zero magnitude, coherence outside [0, 1], too few points.
+    """
+    p = table.path
+    cols = table.columns
+    used: dict[str, int] = {}
+
+    i_hz, i_rad = _col(table, FREQ_HZ_ALIASES), _col(table, FREQ_RAD_ALIASES)
+    if i_hz is not None and i_rad is not None:
+        raise InputError(p, f"two frequency columns ({cols[i_hz]!r} and {cols[i_rad]!r}); keep one")
+    if i_hz is None and i_rad is None:
+        raise InputError(p, "no frequency column: expected freq_hz (or frequency, f, "
+                            "'Frequency (Hz)', Hz) or omega_rad_s; header has "
+                            + ", ".join(cols))
+    fcol = i_hz if i_hz is not None else i_rad
+    used["frequency"] = fcol
+    f = table.column(fcol)
+    w = f * 2.0 * np.pi if i_hz is not None else f.copy()
+    freq_unit = "Hz" if i_hz is not None else "rad/s"
+
+    i_db, i_mag = _col(table, MAG_DB_ALIASES), _col(table, MAG_LIN_ALIASES)
+    i_pd, i_pr = _col(table, PHASE_DEG_ALIASES), _col(table, PHASE_RAD_ALIASES)
+    i_re, i_im = _col(table, RE_ALIASES), _col(table, IM_ALIASES)
+    i_pa = _col(table, _PHASE_AMBIGUOUS)
+    has_mag = i_db is not None or i_mag is not None
+    has_reim = i_re is not None or i_im is not None
+    if has_mag and has_reim:
+        raise InputError(p, "both a magnitude/phase pair and re/im columns; keep one response form")
+    if i_db is not None and i_mag is not None:
+        raise InputError(p, f"two magnitude columns ({cols[i_db]!r} and {cols[i_mag]!r}); keep one")
+    if i_pd is not None and i_pr is not None:
+        raise InputError(p, f"two phase columns ({cols[i_pd]!r} and {cols[i_pr]!r}); keep one")
+
+    if has_mag:
+        mcol = i_db if i_db is not None else i_mag
+        if i_pd is None and i_pr is None:
+            if i_pa is not None:
+                raise InputError(p, "phase unit not stated: name the column phase_deg or "
+                                    "phase_rad", column=cols[i_pa])
+            raise InputError(p, f"magnitude column {cols[mcol]!r} but no phase column "
+                                "(phase_deg or phase_rad)")
+        pcol = i_pd if i_pd is not None else i_pr
+        m = table.column(mcol)
+        if i_db is not None:
+            mag = 10.0 ** (m / 20.0)
+            mag_unit = "dB"
+        else:
+            bad = np.flatnonzero(m <= 0)
+            if bad.size:
+                r = int(bad[0])
+                raise InputError(p, f"linear magnitude must be > 0, got {m[r]:g}",
+                                 row=int(table.lines[r]), column=cols[mcol])
+            mag = m
+            mag_unit = "linear"
+        ph = table.column(pcol)
+        ph_rad = np.radians(ph) if i_pd is not None else ph
+        phase_unit = "deg" if i_pd is not None else "rad"
+        wrapped = bool(np.all(np.abs(ph_rad) <= np.pi + 1e-9))
+        H = mag * np.exp(1j * ph_rad)
+        used["magnitude"], used["phase"] = mcol, pcol
+        response = {"form": "magnitude/phase", "magnitude": cols[mcol], "magnitude_unit": mag_unit,
+                    "phase": cols[pcol], "phase_unit": phase_unit,
+                    "phase_wrapped": wrapped}
+        if not np.all(np.isfinite(mag)):
+            r = int(np.flatnonzero(~np.isfinite(mag))[0])
+            raise InputError(p, "magnitude overflows", row=int(table.lines[r]), column=cols[mcol])
+    elif has_reim:
+        if i_re is None or i_im is None:
+            have = cols[i_re if i_re is not None else i_im]
+            raise InputError(p, f"column {have!r} needs its partner ({'im' if i_im is None else 're'})")
+        H = table.column(i_re) + 1j * table.column(i_im)
+        used["re"], used["im"] = i_re, i_im
+        response = {"form": "re/im", "re": cols[i_re], "im": cols[i_im]}
+    else:
+        if i_pd is not None or i_pr is not None or i_pa is not None:
+            raise InputError(p, "phase column but no magnitude column (mag_db or mag)")
+        raise InputError(p, "no response columns: expected mag_db + phase_deg, mag + "
+                            "phase_deg/phase_rad, or re + im; header has " + ", ".join(cols))
+
+    zero = np.flatnonzero(np.abs(H) == 0)
+    if zero.size:
+        r = int(zero[0])
+        raise InputError(p, "response is exactly zero (its logarithm is undefined)",
+                         row=int(table.lines[r]))
+
+    coh = None
+    i_coh = _col(table, COHERENCE_ALIASES)
+    if i_coh is not None:
+        coh = table.column(i_coh)
+        bad = np.flatnonzero((coh < 0) | (coh > 1))
+        if bad.size:
+            r = int(bad[0])
+            raise InputError(p, f"coherence must be in [0, 1], got {coh[r]:g}",
+                             row=int(table.lines[r]), column=cols[i_coh])
+        used["coherence"] = i_coh
+
+    bad = np.flatnonzero(f <= 0)
+    if bad.size:
+        r = int(bad[0])
+        raise InputError(p, f"frequency must be > 0, got {f[r]:g}", row=int(table.lines[r]),
+                         column=cols[fcol])
+    order = np.argsort(w, kind="stable")
+    ws = w[order]
+    dup = np.flatnonzero(np.diff(ws) == 0)
+    if dup.size:
+        a, b = order[dup[0]], order[dup[0] + 1]
+        raise InputError(p, f"duplicate frequency {f[b]:g} (also on line {int(table.lines[a])})",
+                         row=int(table.lines[b]), column=cols[fcol])
+    if ws.size < MIN_POINTS:
+        raise InputError(p, f"only {ws.size} frequency points, need at least {MIN_POINTS}")
+    sorted_in_file = bool(np.all(order == np.arange(order.size)))
+
+    ignored = [c for j, c in enumerate(cols) if j not in used.values()]
+    summary = {"frequency": cols[fcol], "frequency_unit": freq_unit, "response": response,
+               "coherence": cols[i_coh] if i_coh is not None else None,
+               "ignored": ignored, "n_points": int(ws.size), "sorted_in_file": sorted_in_file,
+               "method": "measured FRF"}
+    in_u, out_u = _units_from_comments(table.comments)
+    return FRF(ws, H[order], None if coh is None else coh[order],
+               source_info(p), summary, in_u, out_u)
+
+
+def _units_from_comments(comments) -> tuple[str, str]:
+    """``# units: input=V, output=um`` -> ("V", "um"); ("", "") when absent."""
+    units = {"input": "", "output": ""}
+    for c in comments:
+        key, _, rest = c.partition(":")
+        if key.strip().lower() != "units":
+            continue
+        for part in rest.replace(";", ",").split(","):
+            name, _, val = part.partition("=")
+            if name.strip().lower() in units and val.strip():
+                units[name.strip().lower()] = val.strip()
+    return units["input"], units["output"]
+
+
+def read_frf(path) -> FRF:
+    """Read an FRF log (CSV, SPEC.md).
+
+    Parameters
+    ----------
+    path : str or Path
+        CSV file: ``#`` comment lines allowed, a header row, then one row per frequency.
+
+    Returns
+    -------
+    FRF
+        Sorted by frequency, frequency in rad/s, ``summary`` naming the columns/units used.
+
+    Raises
+    ------
+    InputError
+        Unreadable, empty or binary file; header without data; non-numeric or NaN cells (row
+        and column); unknown header; missing phase column; non-positive or duplicate
+        frequencies (row and column); fewer than :data:`MIN_POINTS` points.
+    """
+    return frf_from_table(read_table(path))
+
+
+def _is_timeseries_header(table: Table) -> bool:
+    from .timeseries import INPUT_ALIASES, OUTPUT_ALIASES, TIME_ALIASES, _find
+
+    return all(_find(table.columns, a) is not None
+               for a in (TIME_ALIASES, INPUT_ALIASES, OUTPUT_ALIASES))
+
+
+def load_frf_log(path, **estimate_kw) -> FRF:
+    """An FRF from either an FRF CSV or a time-domain ``time_s,input,output`` log.
+
+    A log whose header has a frequency column is read by :func:`read_frf`; one with time, input
+    and output columns (and no frequency column) is read by
+    :func:`fsmtune.data.timeseries.read_timeseries` and its FRF estimated with coherence by
+    :func:`fsmtune.data.frf_estimate.estimate_frf` (``estimate_kw`` passed on).
+
+    Raises
+    ------
+    InputError
+        As :func:`read_frf` / ``read_timeseries``; a header that is neither form lists both.
+    """
+    table = read_table(path)
+    if (table.find(*FREQ_HZ_ALIASES) is None and table.find(*FREQ_RAD_ALIASES) is None
+            and _is_timeseries_header(table)):
+        from .frf_estimate import estimate_frf
+        from .timeseries import read_timeseries
+
+        return estimate_frf(read_timeseries(path), **estimate_kw)
+    try:
+        return frf_from_table(table)
+    except InputError as exc:
+        if exc.message.startswith("no frequency column"):
+            raise InputError(table.path, "unrecognised header: expected an FRF log (freq_hz or "
+                                         "omega_rad_s + mag_db/phase_deg, mag/phase or re/im) "
+                                         "or a time-series log (time_s, input, output); header "
+                                         "has " + ", ".join(table.columns)) from None
+        raise
