@@ -30,7 +30,8 @@ from typing import Mapping
 
 import numpy as np
 
-__all__ = ["NumpyOps", "NUMPY", "casadi_ops", "ParamSet", "KINDS", "get_law"]
+__all__ = ["NumpyOps", "NUMPY", "casadi_ops", "ParamSet", "KINDS", "get_law", "caveats",
+           "linearize_law"]
 
 
 class NumpyOps:
@@ -71,6 +72,11 @@ class NumpyOps:
     @staticmethod
     def vec(items):
         return np.array([float(v) for v in items], dtype=float)
+
+    @staticmethod
+    def circshift(v, k):
+        """``w[i] = v[(i + k) mod N]`` for a 1-D array (ILC lead, circular Q-filter)."""
+        return np.roll(np.asarray(v, dtype=float), -int(k))
 
     @staticmethod
     def is_symbolic(x) -> bool:
@@ -136,6 +142,14 @@ class _CasadiOps:
 
     def vec(self, items):
         return self.ca.vertcat(*items)
+
+    def circshift(self, v, k):
+        """``w[i] = v[(i + k) mod N]`` for a column vector (ILC lead, circular Q-filter)."""
+        n = v.shape[0]
+        k = int(k) % n
+        if k == 0:
+            return v
+        return self.ca.vertcat(v[k:n], v[0:k])
 
     def is_symbolic(self, x) -> bool:
         return isinstance(x, (self.ca.SX, self.ca.MX))
@@ -220,6 +234,10 @@ class ParamSet:
 
 #: kind name -> "module:object" of its law; resolved lazily by :func:`get_law`.
 KINDS = {
+    "adrc": "fsmtune.controllers.adrc:ADRC",
+    "improved-adrc": "fsmtune.controllers.adrc:IMPROVED_ADRC",
+    "improved-adrc-ilc": "fsmtune.controllers.adrc:IMPROVED_ADRC_ILC",
+    "pid": "fsmtune.controllers.pid:LAW",
     "integrator": "fsmtune.controllers.integrator:LAW",
 }
 
@@ -234,3 +252,38 @@ def get_law(kind: str):
         raise ValueError(f"unknown controller kind {kind!r}; valid: {', '.join(sorted(KINDS))}") from None
     modname, obj = target.split(":")
     return getattr(importlib.import_module(modname), obj)
+
+
+def caveats(ps, gains=None) -> list:
+    """Warnings about a parameter set's design (e.g. an observer unstable on its own), as
+    one-line strings; empty when none. ``gains`` default to ``ps.gains``."""
+    law = ps.law
+    fn = getattr(law, "caveats", None)
+    return list(fn(ps, ps.gains if gains is None else gains)) if fn else []
+
+
+def linearize_law(ps, gains=None):
+    """The linear part of a law as a discrete state space ``(A, B, C, D)`` (numpy arrays).
+
+    ``x[k+1] = A·x[k] + B·[r, y]``, ``u = C·x[k] + D·[r, y]``: the Jacobians of ``law.step`` at
+    the initial state and ``r = y = u_ff = 0``, evaluated with ``casadi_ops(linear_part=True)``
+    (the switching and fractional terms of the sliding-mode law dropped, CONTROL.md
+    "Robustness") and with ``u_max`` treated as inactive. ``B`` and ``D`` have two columns,
+    ``r`` then ``y``. ``gains`` default to ``ps.gains`` (numbers).
+    """
+    import casadi as ca
+
+    law = ps.law
+    ps_lin = ParamSet(ps.controller, ps.ts_s, ps.delay_frames, math.inf, ps.gains, ps.options)
+    ops = casadi_ops(linear_part=True)
+    g = law.derive(ops, ps_lin, ps.gains if gains is None else gains)
+    n = law.state_size(ps_lin)
+    x = ca.SX.sym("x", n)
+    w = ca.SX.sym("w", 2)
+    xn, u = law.step(ops, ps_lin, g, [x[i] for i in range(n)], w[0], w[1], 0.0)
+    xn = ca.vertcat(*xn)
+    f = ca.Function("lin", [x, w], [ca.jacobian(xn, x), ca.jacobian(xn, w),
+                                    ca.jacobian(u, x), ca.jacobian(u, w)])
+    x0 = np.asarray(law.init_state(ps_lin), dtype=float)
+    A, B, C, D = (np.array(m, dtype=float) for m in f(x0, np.zeros(2)))
+    return A, B.reshape(n, 2), C.reshape(1, n), D.reshape(1, 2)

@@ -21,6 +21,7 @@ class IntegratorLaw:
     name = "integrator"
     gain_names = ("g", "g2", "leak", "k")
     defaults = {"g": 0.34, "g2": 0.05, "leak": 1.0, "k": 1.0}
+    default_options = {}
 
     def state_size(self, ps) -> int:
         return 2  # [u_prev, i2]
@@ -31,7 +32,14 @@ class IntegratorLaw:
     def derive(self, ops, ps, gains) -> dict:
         g = {**self.defaults, **gains}
         g["inv_k"] = 1.0 / g["k"]
+        from . import ilc as _ilc  # ILC may be added to any feedback kind (option ``ilc``)
+
+        if _ilc.ilc_enabled(ps):
+            g.update(_ilc.ilc_derive(ops, ps, g))
         return g
+
+    def caveats(self, ps, gains) -> list:
+        return []
 
     def step(self, ops, ps, g, x, r, y, u_ff=0.0):
         u_prev, i2 = x[0], x[1]

@@ -1,0 +1,207 @@
+"""Iterative learning control (CONTROL.md eq. 29) and its lifted convergence analysis.
+
+Trial ``j = 1, 2, …`` has ``N = ilc_trial_len`` samples, indexed ``t = 0..N−1`` within the trial
+(trials start at global sample 0, ``N``, ``2N``, …). Learned signal ``c_j`` (length ``N``)::
+
+    c_{j+1} = Q·[ (1 − φ(j))·c_j + φ(j)·c_1 + P·e_j[t+l] + Γ·(e_j[t+l] − e_j[t+l−1])/Ts ]
+
+all indices modulo ``N`` (periodic signals); ``l = ilc_lead``; ``e = r − y`` with ``r`` the
+*original* reference (before any serial correction). Forgetting (option ``ilc_forget``):
+``'paper'`` ``φ(j) = 1/j³`` (eq. 29), ``'const'`` ``φ = ilc_forget_phi``, ``'none'`` ``φ = 0``.
+``Q`` is an optional zero-phase FIR (symmetric Hann taps, half-width ``ilc_q_halfwidth``
+samples, unit DC gain) applied to the whole trial circularly; half-width 0 means no filter.
+
+Timing convention (the one of CONTROL.md "Measured" 4, which the simulator, the tuner's graph
+and the C port all follow): the controller call at trial sample ``t`` applies the learned value
+``c[(t+1) mod N]`` — as ``u_ff`` (``ilc_arch='parallel'``, added at the plant input before
+saturation, so the ESO sees it) or added to ``r`` (``'serial'``) — and records ``e[t] = r − y``
+of that same call. After the call at ``t = N−1`` the update above runs once (:func:`ilc_update`)
+and trial ``j+1`` starts. For example ``c[i] += 0.3·e[i+2]`` is ``P = 0.3, Γ = 0, l = 2,
+'none'``.
+
+Lifted form. Let ``a[t] = c[(t+1) mod N]`` be the applied signal (``a = S·c``) and ``G`` the
+``N×N`` circulant map from ``a`` to ``−e`` in periodic steady state (:func:`impulse_matrix`).
+Then ``a_{j+1} = Q·((1 − φ)·a_j + L·e_j)`` with the circulant learning matrix
+``L = S·L_raw``: ``(L·e)[t] = P·e[t+1+l] + Γ/Ts·(e[t+1+l] − e[t+l])``. Since circulant
+matrices commute, ``e_{j+1} − e_∞`` and ``a_{j+1} − a_∞`` both evolve with
+``M = Q·((1 − φ)·I − L·G)``, and the iteration converges monotonically in the 2-norm when
+``‖M‖₂ < 1`` (with ``φ = 0`` this is CONTROL.md's ``‖Q·(I − L·G)‖₂``).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["ILC_GAINS", "ILC_DEFAULTS", "ILC_ARCHS", "ILC_FORGETS", "ilc_enabled", "ilc_arch",
+           "ilc_derive", "ilc_phi", "ilc_update", "ilc_index", "q_taps", "learning_matrix",
+           "q_matrix", "impulse_matrix", "iteration_matrix", "ilc_convergence_norm"]
+
+ILC_GAINS = ("ilc_p", "ilc_gamma", "ilc_lead", "ilc_trial_len", "ilc_forget_phi", "ilc_q_halfwidth")
+#: The paper's P = 1, Γ = 0.5. ``ilc_lead`` defaults to ``delay_frames + 1`` (see ilc_derive);
+#: ``ilc_trial_len = 0`` means "the scenario's trial" (the simulator sets it per scenario).
+ILC_DEFAULTS = {"ilc_p": 1.0, "ilc_gamma": 0.5, "ilc_trial_len": 0.0, "ilc_forget_phi": 0.0,
+                "ilc_q_halfwidth": 0.0}
+ILC_ARCHS = ("parallel", "serial")
+ILC_FORGETS = ("paper", "const", "none")
+
+
+def _choice(ps, name, valid, default):
+    v = ps.option(name, default)
+    if v not in valid:
+        raise ValueError(f"option {name}={v!r} is not valid; valid: {', '.join(map(repr, valid))}")
+    return v
+
+
+def ilc_enabled(ps) -> bool:
+    """Whether the parameter set learns (option ``ilc``)."""
+    return bool(ps.option("ilc", ps.controller == "improved-adrc-ilc"))
+
+
+def ilc_arch(ps) -> str:
+    """``'parallel'`` (learned signal → ``u_ff``) or ``'serial'`` (→ added to ``r``)."""
+    return _choice(ps, "ilc_arch", ILC_ARCHS, "parallel")
+
+
+def _int_gain(x, name):
+    try:
+        v = float(x)
+    except (TypeError, RuntimeError):
+        raise ValueError(f"{name} is structural and must be a number, not a symbol") from None
+    if v != int(v) or v < 0:
+        raise ValueError(f"{name} must be a non-negative integer, got {v}")
+    return int(v)
+
+
+def q_taps(halfwidth) -> np.ndarray:
+    """Zero-phase Q-filter taps ``q_0..q_m`` (symmetric: ``q_{-k} = q_k``), unit DC gain.
+
+    Hann window ``w_k = cos²(π·k/(2(m+1)))``; ``m = 0`` gives ``[1]`` (no filter).
+    """
+    m = _int_gain(halfwidth, "ilc_q_halfwidth")
+    k = np.arange(m + 1)
+    w = np.cos(np.pi * k / (2.0 * (m + 1))) ** 2
+    return w / (w[0] + 2.0 * w[1:].sum())
+
+
+def ilc_derive(ops, ps, g) -> dict:
+    """Resolved ILC constants: ``ilc_lead`` (default ``delay_frames + 1``), integer checks,
+    forgetting option validated, and the Q taps as scalars ``ilc_q_0..ilc_q_m``."""
+    _choice(ps, "ilc_forget", ILC_FORGETS, "paper")
+    ilc_arch(ps)
+    out = {k: g.get(k, ILC_DEFAULTS.get(k)) for k in ILC_GAINS}
+    if out["ilc_lead"] is None:
+        out["ilc_lead"] = float(ps.delay_frames + 1)
+    out["ilc_lead"] = float(_int_gain(out["ilc_lead"], "ilc_lead"))
+    out["ilc_trial_len"] = float(_int_gain(out["ilc_trial_len"], "ilc_trial_len"))
+    for i, q in enumerate(q_taps(out["ilc_q_halfwidth"])):
+        out[f"ilc_q_{i}"] = float(q)
+    return out
+
+
+def ilc_phi(ps, g, j):
+    """Forgetting weight ``φ(j)`` of trial ``j >= 1``."""
+    mode = _choice(ps, "ilc_forget", ILC_FORGETS, "paper")
+    if mode == "paper":
+        return 1.0 / float(j) ** 3
+    if mode == "const":
+        return g["ilc_forget_phi"]
+    return 0.0
+
+
+def ilc_index(t: int, n: int) -> int:
+    """The index of the learned value the controller call at trial sample ``t`` applies."""
+    return (t + 1) % n
+
+
+def _taps(g):
+    taps = []
+    while f"ilc_q_{len(taps)}" in g:
+        taps.append(g[f"ilc_q_{len(taps)}"])
+    return taps or [1.0]
+
+
+def ilc_update(ops, ps, g, c_j, c_1, e_j, j):
+    """One trial update (eq. 29): ``c_{j+1}`` from ``c_j``, ``c_1``, the error ``e_j`` and ``j``.
+
+    Parameters
+    ----------
+    ops : ops namespace
+    ps : ParamSet
+    g : derived gains (``law.derive``) — ``ilc_p``, ``ilc_gamma`` may be symbols; ``ilc_lead``
+        and the Q taps are numbers.
+    c_j, c_1, e_j : numpy arrays or CasADi column vectors of length ``N``
+        Learned signal of trial ``j`` and of trial 1, error ``r − y`` recorded in trial ``j``
+        (index ``t`` = trial sample).
+    j : int
+        Trial number (1-based).
+    """
+    lead = int(float(g["ilc_lead"]))
+    el = ops.circshift(e_j, lead)
+    el1 = ops.circshift(e_j, lead - 1)
+    phi = ilc_phi(ps, g, j)
+    w = (1.0 - phi) * c_j + phi * c_1 + g["ilc_p"] * el + (g["ilc_gamma"] / ps.ts_s) * (el - el1)
+    taps = _taps(g)
+    if len(taps) == 1 and float(taps[0]) == 1.0:
+        return w
+    out = taps[0] * w
+    for k in range(1, len(taps)):
+        out = out + taps[k] * (ops.circshift(w, k) + ops.circshift(w, -k))
+    return out
+
+
+# ---- lifted matrices ---------------------------------------------------------------------
+
+def _circulant_from_row_offsets(n, entries):
+    """``M[t, (t+k) mod n] += v`` for each ``(k, v)``."""
+    M = np.zeros((n, n))
+    t = np.arange(n)
+    for k, v in entries:
+        np.add.at(M, (t, (t + k) % n), v)
+    return M
+
+
+def learning_matrix(ps, g, n) -> np.ndarray:
+    """Lifted learning matrix ``L`` (``n×n`` circulant) from ``e`` to the applied correction:
+    ``(L·e)[t] = P·e[t+1+l] + Γ/Ts·(e[t+1+l] − e[t+l])`` (the ``+1`` is the timing convention)."""
+    p, gam, lead = float(g["ilc_p"]), float(g["ilc_gamma"]) / ps.ts_s, int(float(g["ilc_lead"]))
+    return _circulant_from_row_offsets(n, [(1 + lead, p + gam), (lead, -gam)])
+
+
+def q_matrix(g, n) -> np.ndarray:
+    """Lifted zero-phase Q-filter (``n×n`` circulant, symmetric)."""
+    taps = [float(q) for q in _taps(g)]
+    entries = [(0, taps[0])] + [(s * k, taps[k]) for k in range(1, len(taps)) for s in (1, -1)]
+    return _circulant_from_row_offsets(n, entries)
+
+
+def impulse_matrix(g_impulse) -> np.ndarray:
+    """Circulant ``G[t, τ] = g[(t − τ) mod N]`` from a periodic impulse response ``g``.
+
+    ``g[n]`` is the change of ``−e`` (= of ``y``) at the controller call ``t + n`` caused by a
+    unit learned value applied at the call ``t`` (``a[t] = 1``), folded modulo ``N``:
+    ``g_N[n] = Σ_m g[n + m·N]``. Parallel: process sensitivity ``P·S``; serial: ``T``.
+    """
+    g = np.asarray(g_impulse, dtype=float).ravel()
+    n = g.size
+    idx = (np.arange(n)[:, None] - np.arange(n)[None, :]) % n
+    return g[idx]
+
+
+def iteration_matrix(ps, g, g_impulse) -> np.ndarray:
+    """``M = Q·((1 − φ∞)·I − L·G)``; ``φ∞`` is the forgetting as ``j → ∞`` (0 for 'paper')."""
+    G = impulse_matrix(g_impulse)
+    n = G.shape[0]
+    mode = _choice(ps, "ilc_forget", ILC_FORGETS, "paper")
+    phi = float(g["ilc_forget_phi"]) if mode == "const" else 0.0
+    return q_matrix(g, n) @ ((1.0 - phi) * np.eye(n) - learning_matrix(ps, g, n) @ G)
+
+
+def ilc_convergence_norm(ps, g, g_impulse) -> float:
+    """``‖Q·((1 − φ∞)·I − L·G)‖₂`` — monotone convergence of the trials when < 1.
+
+    ``g`` are derived gains (numbers); ``g_impulse`` as in :func:`impulse_matrix`, length ``N``.
+    """
+    M = iteration_matrix(ps, g, g_impulse)
+    # circulant, hence normal: the 2-norm is the largest |eigenvalue| = max |DFT of its column|
+    return float(np.max(np.abs(np.fft.fft(M[:, 0])))) if M.size else math.nan

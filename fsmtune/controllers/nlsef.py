@@ -1,0 +1,42 @@
+"""Han's nonlinear state-error feedback (NLSEF) of traditional ADRC (CONTROL.md).
+
+::
+
+    fal(x, α, δ) = x / δ^(1−α)        if |x| <= δ
+                 = |x|^α · sgn(x)      otherwise
+    u0 = β1·fal(e, α1, δ) + β2·fal(ė, α2, δ)
+    u  = (u0 + fh − f0(z1, z2) − z3) / b0
+
+with ``e = v1 − z1``, ``ė = v2 − z2`` (TD outputs minus ESO estimates). ``fal`` is linear with
+slope ``δ^(α−1)`` inside ``|x| <= δ`` and continuous at ``|x| = δ``; near the origin (the
+linearisation used for the sensitivity analysis) the NLSEF is therefore the PD law
+``β1·δ^(α1−1)·e + β2·δ^(α2−1)·ė``. Han's usual choice is ``0 < α1 < 1 < α2``.
+Gains: ``beta1`` (1/s²·units of b0·u per unit of e ... i.e. an acceleration gain), ``beta2``,
+``alpha1``, ``alpha2``, ``delta`` (units of e).
+"""
+from __future__ import annotations
+
+__all__ = ["fal", "nlsef_u0", "NLSEF_GAINS", "NLSEF_DEFAULTS"]
+
+NLSEF_GAINS = ("beta1", "beta2", "alpha1", "alpha2", "delta")
+#: Linear part equal to the paper's SMC linear part (λ1·c = 2e4, c + λ1 = 300) at δ-scale 1.
+NLSEF_DEFAULTS = {"beta1": 2.0e4, "beta2": 300.0, "alpha1": 0.75, "alpha2": 1.25, "delta": 0.01}
+
+
+def fal(ops, x, alpha, delta):
+    """Han's ``fal(x, α, δ)``; ``δ > 0``. Works on numbers and CasADi symbols.
+
+    The power branch uses ``ops.sig`` semantics written out explicitly, so that
+    ``casadi_ops(linear_part=True)`` keeps the linear region (the small-signal slope).
+    """
+    lin = x / delta ** (1.0 - alpha)
+    ax = ops.fabs(x)
+    # |x|^α for |x| > δ only; fmax keeps the power's argument away from 0 (no NaN gradients)
+    pw = ops.fmax(ax, delta) ** alpha * ops.sgn(x)
+    return ops.if_else(ax <= delta, lin, pw)
+
+
+def nlsef_u0(ops, g, e, edot):
+    """``u0 = β1·fal(e, α1, δ) + β2·fal(ė, α2, δ)`` (before ``fh − f0 − z3`` and ``/b0``)."""
+    return (g["beta1"] * fal(ops, e, g["alpha1"], g["delta"])
+            + g["beta2"] * fal(ops, edot, g["alpha2"], g["delta"]))
