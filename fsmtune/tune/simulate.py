@@ -1,0 +1,215 @@
+"""``simulate``: closed-loop metrics of a parameter set over a scenario set (SPEC.md).
+
+The result serialises to the simulation JSON of SPEC.md (``schema: fsmtune.simulation/1``);
+the time series stay on the object (for plots) and are not written.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from ..controllers.base import ParamSet
+from . import loop as _loop
+from .scenarios import get_scenarios
+
+__all__ = ["SIM_SCHEMA", "ScenarioResult", "SimResult", "simulate"]
+
+SIM_SCHEMA = "fsmtune.simulation/1"
+
+
+def _f(x):
+    """JSON number, or ``None`` for a missing or non-finite value (JSON has no inf/NaN)."""
+    return None if x is None or not math.isfinite(float(x)) else float(x)
+
+
+@dataclass(frozen=True)
+class ScenarioResult:
+    """Metrics of one scenario.
+
+    Attributes
+    ----------
+    name : str
+    rmse, max_abs : float
+        RMS and largest |e| over the metric window (output unit; ``inf`` when diverged).
+        ``e = r − x`` (tracking) or the residual ``x + w`` (ccd), at the sample instants,
+        without measurement noise.
+    diverged : bool
+        The run left the finite range or exceeded ``DIVERGENCE_FACTOR`` × the signal scale.
+    trial_rmse : tuple of float or None
+        ILC only: RMS of ``e`` over each whole trial.
+    ilc_convergence_norm : float or None
+        ILC only: ``‖Q·(I − L·G)‖₂`` of the linear part on this scenario's trial (< 1:
+        monotone convergence of the trials).
+    t, e, u, y_seen, x_ctrl : numpy arrays (not serialised)
+        Sample times (s), error, saturated command, delayed measurement, controller state
+        (rows) — for plots.
+    """
+
+    name: str
+    rmse: float
+    max_abs: float
+    diverged: bool
+    trial_rmse: tuple | None = None
+    ilc_convergence_norm: float | None = None
+    t: np.ndarray | None = field(default=None, compare=False, repr=False)
+    e: np.ndarray | None = field(default=None, compare=False, repr=False)
+    u: np.ndarray | None = field(default=None, compare=False, repr=False)
+    y_seen: np.ndarray | None = field(default=None, compare=False, repr=False)
+    x_ctrl: np.ndarray | None = field(default=None, compare=False, repr=False)
+
+    def to_dict(self) -> dict:
+        d = {"name": self.name, "rmse": _f(self.rmse), "max_abs": _f(self.max_abs),
+             "diverged": bool(self.diverged)}
+        if self.trial_rmse is not None:
+            d["trial_rmse"] = [_f(v) for v in self.trial_rmse]
+        if self.ilc_convergence_norm is not None:
+            d["ilc_convergence_norm"] = _f(self.ilc_convergence_norm)
+        return d
+
+    @classmethod
+    def from_dict(cls, d) -> "ScenarioResult":
+        def num(v):
+            return math.inf if v is None else float(v)
+
+        tr = d.get("trial_rmse")
+        return cls(name=str(d["name"]), rmse=num(d["rmse"]), max_abs=num(d["max_abs"]),
+                   diverged=bool(d["diverged"]),
+                   trial_rmse=None if tr is None else tuple(num(v) for v in tr),
+                   ilc_convergence_norm=None if "ilc_convergence_norm" not in d
+                   else num(d["ilc_convergence_norm"]))
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Per-scenario results of one :func:`simulate` call; ``to_dict`` is SPEC.md's JSON."""
+
+    scenarios: tuple
+    controller: str = field(default="", compare=False)
+    engine: str = field(default="", compare=False)
+
+    def __getitem__(self, name) -> ScenarioResult:
+        for s in self.scenarios:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+    @property
+    def diverged(self) -> bool:
+        return any(s.diverged for s in self.scenarios)
+
+    def to_dict(self) -> dict:
+        return {"schema": SIM_SCHEMA, "scenarios": [s.to_dict() for s in self.scenarios]}
+
+    @classmethod
+    def from_dict(cls, d) -> "SimResult":
+        if d.get("schema") != SIM_SCHEMA:
+            raise ValueError(f"not a simulation result (schema {d.get('schema')!r})")
+        return cls(tuple(ScenarioResult.from_dict(s) for s in d["scenarios"]))
+
+    def summary(self) -> str:
+        """A short human table (one line per scenario)."""
+        lines = []
+        for s in self.scenarios:
+            if s.diverged:
+                lines.append(f"{s.name:>12}: diverged")
+                continue
+            line = f"{s.name:>12}: rmse {s.rmse:.4g}  max {s.max_abs:.4g}"
+            if s.trial_rmse:
+                line += f"  trials {len(s.trial_rmse)} (last {s.trial_rmse[-1]:.4g})"
+            if s.ilc_convergence_norm is not None:
+                line += f"  ilc norm {s.ilc_convergence_norm:.3g}"
+            lines.append(line)
+        return "\n".join(lines)
+
+
+def _metrics(sc, out, diverged, scale, ilc, c_norm):
+    e = out[0]
+    mask = sc.metric_mask
+    bad = diverged or not np.all(np.abs(e) <= _loop.DIVERGENCE_FACTOR * scale)
+    rmse = math.inf if bad else float(np.sqrt(np.mean(e[mask] ** 2)))
+    mx = math.inf if bad else float(np.max(np.abs(e[mask])))
+    trial = None
+    if ilc:
+        N = sc.trial_len
+        nt = len(e) // N
+        with np.errstate(all="ignore"):
+            tr = np.sqrt(np.mean(e[:nt * N].reshape(nt, N) ** 2, axis=1))
+        trial = tuple(float(v) if np.isfinite(v) and v <= _loop.DIVERGENCE_FACTOR * scale
+                      else math.inf for v in tr)
+    nl = len(_loop.OUTPUTS)
+    return ScenarioResult(sc.name, rmse, mx, bool(bad), trial, c_norm, t=sc.time, e=out[0].copy(),
+                          u=out[2].copy(), y_seen=out[3].copy(), x_ctrl=out[nl:].copy())
+
+
+def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: int = 0,
+             engine: Literal["auto", "numpy", "casadi"] = "auto", trials: int | None = None,
+             ts_s: float | None = None, delay_frames: int | None = None,
+             noise_rms: float | None = None, jit: bool = False) -> SimResult:
+    """Simulate the sampled closed loop of CONTROL.md for a parameter set.
+
+    Parameters
+    ----------
+    plant : PlantModel, ``'paper'`` or path of a plant.json
+    params : ParamSet, preset name (``paper:improved-adrc``) or path of a params.json
+    scenarios : set name, scenario file, Scenario or sequence of them (default ``paper-table1``)
+    hysteresis : optional hysteresis model in front of the plant (protocol in ``loop``)
+    seed : int
+        Run seed for the noise (combined with each scenario's own seed).
+    engine : {'auto', 'numpy', 'casadi'}
+        ``numpy``: the plain Python loop (the oracle); ``casadi``: the compiled-graph fast path;
+        ``auto``: ``casadi``.
+    trials : int, optional
+        ILC only: run this many trials per scenario instead of ``duration_s``; the metric
+        window is then the last trial.
+    ts_s, delay_frames, noise_rms : optional overrides applied to every scenario.
+    jit : bool
+        Compile the CasADi path with gcc (worth it for repeated calls, not for one).
+
+    Returns
+    -------
+    SimResult
+    """
+    from ..plant import load_plant
+
+    plant = load_plant(plant)
+    ps = params if isinstance(params, ParamSet) else _load_params(params)
+    scs = get_scenarios(scenarios, ts_s=ts_s, delay_frames=delay_frames, noise_rms=noise_rms)
+    ilc = _loop.ilc_config(ps)
+    if trials is not None:
+        if not ilc:
+            raise ValueError("trials= applies to ILC parameter sets only")
+        scs = tuple(replace(sc, duration_s=trials * sc.trial_len * sc.ts_s,
+                            metric_start_s=(trials - 1) * sc.trial_len * sc.ts_s) for sc in scs)
+    if engine not in ("auto", "numpy", "casadi"):
+        raise ValueError(f"engine must be 'auto', 'numpy' or 'casadi', got {engine!r}")
+    eng = "casadi" if engine == "auto" else engine
+    norms = [None] * len(scs)
+    if ilc:
+        from .analysis import ilc_norm
+
+        norms = [ilc_norm(plant, ps, sc) for sc in scs]
+    results = []
+    if eng == "numpy":
+        for sc, nrm in zip(scs, norms):
+            sd = _loop.scenario_data(plant, sc, seed)
+            run = _loop.run_numpy(plant, ps, sd, hysteresis)
+            results.append(_metrics(sc, run.out, run.diverged, sd.scale, ilc, nrm))
+    else:
+        cl = _loop.build_closed_loop(plant, ps, scs, hysteresis=hysteresis, free=(), jit=jit,
+                                     seed=seed, outputs="all")
+        with np.errstate(all="ignore"):
+            res = cl.function(np.zeros(0))
+        S = len(scs)
+        for i, (sc, nrm) in enumerate(zip(scs, norms)):
+            out = np.asarray(res[2 * S + i], dtype=float)
+            results.append(_metrics(sc, out, False, cl.scales[i], ilc, nrm))
+    return SimResult(tuple(results), ps.controller, eng)
+
+
+def _load_params(spec) -> ParamSet:
+    from ..controllers.presets import load_params
+
+    return load_params(spec)
