@@ -28,7 +28,7 @@ from .._io import source_info
 from ..errors import InputError
 from ._csv import Table, read_table
 
-__all__ = ["FRF", "read_frf", "load_frf_log", "frf_from_table", "example_frf_path",
+__all__ = ["FRF", "read_frf", "load_frf_log", "frf_from_table", "example_frf_path", "synthetic_frf",
            "EXAMPLE_FRFS", "MIN_POINTS",
            "FREQ_HZ_ALIASES", "FREQ_RAD_ALIASES", "MAG_DB_ALIASES", "MAG_LIN_ALIASES",
            "PHASE_DEG_ALIASES", "PHASE_RAD_ALIASES", "RE_ALIASES", "IM_ALIASES",
@@ -173,6 +173,30 @@ def example_frf_path(name: str = "paper") -> Path:
     if name not in EXAMPLE_FRFS:
         raise ValueError(f"unknown example {name!r}; choose one of {', '.join(EXAMPLE_FRFS)}")
     return Path(__file__).resolve().parent / "examples" / EXAMPLE_FRFS[name]
+
+
+def synthetic_frf(model, f_hz, noise: float = 0.0, seed: int | None = 0) -> FRF:
+    """FRF of a known model with multiplicative complex Gaussian noise (for tests and benchmarks).
+
+    Parameters
+    ----------
+    model : object with ``freqresp(w_rad_s)``
+        E.g. a :class:`~fsmtune.plant.PlantModel` or a ``PlantFit``.
+    f_hz : array_like
+        Frequencies in Hz (positive, increasing).
+    noise : float
+        Relative rms of the complex noise: ``H·(1 + noise·(n1 + j·n2)/√2)``, n1, n2 ~ N(0, 1);
+        0.03 is "3 % complex noise".
+    seed : int or None
+        Seed of :func:`numpy.random.default_rng`.
+    """
+    w = 2 * np.pi * np.asarray(f_hz, dtype=float)
+    H = np.asarray(model.freqresp(w), dtype=complex)
+    if noise:
+        rng = np.random.default_rng(seed)
+        H = H * (1 + noise * (rng.standard_normal(w.size) + 1j * rng.standard_normal(w.size))
+                 / np.sqrt(2))
+    return FRF(w, H, summary={"method": "synthetic", "noise": noise, "seed": seed})
 
 
 def _col(table: Table, aliases) -> int | None:
