@@ -279,6 +279,8 @@ def ilc_impulse(plant, ps: ParamSet, n: int, delay_frames=None, ts_s=None, tol=1
 
     ``parallel``: process sensitivity (``u_ff`` → ``y_seen``); ``serial``: complementary
     sensitivity (``r`` correction → ``y_seen``). NaN-filled when the linear loop is unstable."""
+    if int(n) <= 0:
+        raise ValueError(f"ILC trial length must be positive, got {n}")
     A, B, C, D = closed_loop_ss(plant, ps, delay_frames, ts_s)
     if A.size and np.max(np.abs(np.linalg.eigvals(A))) >= 1.0:
         return np.full(n, np.nan)

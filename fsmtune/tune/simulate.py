@@ -178,6 +178,11 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
     ps = params if isinstance(params, ParamSet) else _load_params(params)
     scs = get_scenarios(scenarios, ts_s=ts_s, delay_frames=delay_frames, noise_rms=noise_rms)
     ilc = _loop.ilc_config(ps)
+    if ilc:
+        bad = [sc.name for sc in scs if sc.trial_len <= 0]
+        if bad:
+            raise ValueError(f"ILC needs a trial length: scenario(s) {', '.join(bad)} are not periodic "
+                             "in samples; give ilc_trial_len in the scenario file")
     if trials is not None:
         if not ilc:
             raise ValueError("trials= applies to ILC parameter sets only")

@@ -1,0 +1,59 @@
+"""``fsmtune simulate``: closed-loop metrics of a parameter set (SPEC.md).
+
+Reads the plant, parameter set, optional hysteresis model and scenarios, makes one library call
+(:func:`fsmtune.tune.simulate.simulate`), prints a summary to stderr and, with ``--json``, the
+simulation document (``fsmtune.simulation/1``) to stdout. ``--plot DIR`` writes the figures of
+:func:`fsmtune.tune.plots.plot_simulation` after the simulation succeeded.
+"""
+from __future__ import annotations
+
+import sys
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--plant", required=True, metavar="plant.json",
+                        help="plant file, or 'paper' for the paper's identified plant")
+    parser.add_argument("--params", required=True, metavar="params.json",
+                        help="parameter file, or a preset: paper:improved-adrc, paper:improved-adrc-ilc")
+    parser.add_argument("--hysteresis", default=None, metavar="hysteresis.json",
+                        help="hysteresis model put in front of the plant")
+    parser.add_argument("--scenarios", default="paper-table1", metavar="NAME|FILE",
+                        help="scenario set (paper-table1, paper-sim) or a TOML/JSON file (default paper-table1)")
+    parser.add_argument("--seed", type=int, default=0, help="noise seed (default 0)")
+    parser.add_argument("--plot", default=None, metavar="DIR",
+                        help="write time responses (and ILC error per trial) as PNG into DIR")
+    parser.add_argument("--json", action="store_true", help="print the simulation document to stdout")
+
+
+def run(args) -> int:
+    from .._io import dumps_json
+    from ..controllers.presets import load_params
+    from ..errors import InputError
+    from ..plant import load_plant
+    from ..tune.scenarios import get_scenarios
+    from ..tune.simulate import simulate
+
+    plant = load_plant(args.plant)
+    ps = load_params(args.params)
+    scs = get_scenarios(args.scenarios)
+    hyst = None
+    if args.hysteresis:
+        from ..identify.hysteresis import load_hysteresis
+
+        hyst = load_hysteresis(args.hysteresis)
+    try:
+        result = simulate(plant, ps, scs, hyst, seed=args.seed)
+    except ValueError as exc:  # e.g. ILC on a scenario that is not periodic in samples
+        raise InputError(args.scenarios, str(exc)) from None
+    if args.plot:
+        from ..tune.plots import plot_simulation
+
+        plot_simulation(result, args.plot, ps, (plant.input_unit, plant.output_unit))
+    print(f"fsmtune simulate: {ps.controller} on {args.scenarios}"
+          f" ({'with' if hyst is not None else 'no'} hysteresis)", file=sys.stderr)
+    print(result.summary(), file=sys.stderr)
+    if args.json:
+        sys.stdout.write(dumps_json(result.to_dict()))
+    return 0
