@@ -7,10 +7,13 @@ time-optimal synthesis function ``fhan``::
     v1 += Ts·v2
     v2 += Ts·fh
 
-``v1`` is the smoothed reference, ``v2`` its derivative and ``fh`` its second derivative.
+(the update of CONTROL.md: ``v1`` advances with the *old* ``v2``). ``v1`` is the smoothed reference, ``v2`` its derivative and ``fh`` its second derivative.
 ``r_td`` (gain ``r``, units of reference/s²) is the speed factor — the largest acceleration the
 TD may use; ``h`` (s) is the filter factor. ``h = Ts`` gives the discrete time-optimal tracker;
-``h > Ts`` smooths more. The paper: ``r = 50``, ``h = 0.01``.
+``h > Ts`` smooths more. The paper: ``r = 50``, ``h = 0.01``. With ``h = Ts`` a step is reached within
+``2·sqrt(|step|/r_td)`` plus two samples; because ``v1`` advances with the old ``v2`` (not the
+exact double-integrator update ``v1 += Ts·v2 + Ts²/2·fh``) the last sample may overshoot by at
+most ``r_td·Ts²/8`` (tests/test_controllers_td.py).
 
 Two algebraic forms of ``fhan`` are in use — the classic one of CONTROL.md and the one of Han
 (2009, IEEE TIE 56(3), eq. 3–6 of the seed paper) written with ``(sgn(y+d) − sgn(y−d))/2``
