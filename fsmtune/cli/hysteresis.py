@@ -1,0 +1,106 @@
+"""``fsmtune hysteresis LOG.csv [--model bouc-wen|pi] [--out hysteresis.json] [--plot loop.png]
+[--json]`` — loop metrics, Bouc–Wen and Prandtl–Ishlinskii models (SPEC.md)."""
+from __future__ import annotations
+
+import io
+import sys
+
+__all__ = ["add_arguments", "run", "plot_loops"]
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("log", metavar="LOG.csv", help="time_s,input,output log (SPEC.md)")
+    parser.add_argument("--model", choices=("bouc-wen", "pi"), default="bouc-wen",
+                        help="the model hysteresis.json marks for the simulator (both are "
+                             "always fitted and reported; default bouc-wen)")
+    parser.add_argument("--out", metavar="hysteresis.json", help="write the result here")
+    parser.add_argument("--plot", metavar="loop.png", help="plot the measured loops and models")
+    parser.add_argument("--output-lag", type=int, default=0, metavar="N",
+                        help="samples by which the output sensor reads late (removed first; "
+                             "default 0)")
+    parser.add_argument("--operators", type=int, default=12, metavar="N",
+                        help="play operators of the Prandtl–Ishlinskii model (default 12)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON")
+
+
+def plot_loops(ts, fit, lag: int = 0) -> bytes:
+    """PNG of the measured loops with both models' predictions (matplotlib, Agg backend)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ts = ts.with_output_lag(lag) if lag else ts
+    u, y = ts.input, ts.output
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    ax.plot(u, y, ".", ms=1.5, color="0.6", label="measured")
+    ax.plot(u, fit.predict(u, "bouc-wen"), "-", lw=0.8, color="C0",
+            label=f"Bouc–Wen ({fit.bw_nrmse_pct:.2f} %)")
+    ax.plot(u, fit.predict(u, "pi"), "--", lw=0.8, color="C3",
+            label=f"Prandtl–Ishlinskii ({fit.pi_nrmse_pct:.2f} %)")
+    iu = f" [{ts.input_unit}]" if ts.input_unit else ""
+    ou = f" [{ts.output_unit}]" if ts.output_unit else ""
+    ax.set_xlabel("input" + iu)
+    ax.set_ylabel("output" + ou)
+    ax.set_title(f"loops; max width {fit.max_width_pct:.1f} % of p-p")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    t = ts.time_s
+    ax2.plot(t, y - fit.predict(u, "bouc-wen"), lw=0.6, color="C0", label="Bouc–Wen")
+    ax2.plot(t, y - fit.predict(u, "pi"), lw=0.6, color="C3", alpha=0.7,
+             label="Prandtl–Ishlinskii")
+    ax2.set_xlabel("time [s]")
+    ax2.set_ylabel("measured − model" + ou)
+    ax2.set_title("model error")
+    ax2.legend(fontsize=8)
+    ax2.grid(alpha=0.3)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=120)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def _summary(fit, path) -> str:
+    lines = [f"fsmtune hysteresis: {path}: {fit.n_samples} samples"
+             + (f", output lag {fit.output_lag_samples}" if fit.output_lag_samples else "")]
+    iu, ou = fit.input_unit or "input units", fit.output_unit or "output units"
+    for l in fit.loops:
+        lines.append(f"  loop amplitude {l.amplitude:.4g} {iu}: width {l.width_pct:.2f} % of "
+                     f"{l.output_pp:.4g} {ou} p-p, area {l.area:.4g} ({l.n_cycles} cycles)")
+    bw = fit.bouc_wen
+    lines.append(f"  max width {fit.max_width_pct:.2f} %")
+    lines.append(f"  Bouc–Wen: d_p={bw.d_p:.4g} alpha={bw.alpha:.3g} beta={bw.beta:.3g} "
+                 f"gamma={bw.gamma:.3g} n={bw.n:.3g}; NRMSE {fit.bw_nrmse_pct:.2f} % "
+                 f"(RMSE {fit.bw_rmse:.3g} {ou})")
+    lines.append(f"  Prandtl–Ishlinskii: {len(fit.pi.weights)} play operators; NRMSE "
+                 f"{fit.pi_nrmse_pct:.2f} % (RMSE {fit.pi_rmse:.3g} {ou})")
+    lines.append(f"  simulator model: {fit.simulator_model} (normalised to unit mean slope)")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    from .._io import atomic_write_bytes, dumps_json, write_json
+    from ..data.timeseries import read_timeseries
+    from ..errors import InputError
+    from ..identify.hysteresis import identify_hysteresis
+
+    if args.output_lag < 0:
+        raise InputError(None, f"--output-lag must be >= 0, got {args.output_lag}")
+    if args.operators < 2:
+        raise InputError(None, f"--operators must be >= 2, got {args.operators}")
+    ts = read_timeseries(args.log)
+    if args.output_lag >= ts.n - 16:
+        raise InputError(args.log, f"--output-lag {args.output_lag} leaves too few samples")
+    fit = identify_hysteresis(ts, model=args.model, n_operators=args.operators,
+                              output_lag=args.output_lag)
+    png = plot_loops(ts, fit, args.output_lag) if args.plot else None
+    # every computation done: only now write the outputs (atomically)
+    if png is not None:
+        atomic_write_bytes(args.plot, png)
+    if args.out:
+        write_json(args.out, fit)
+    print(_summary(fit, args.log), file=sys.stderr)
+    if args.json:
+        sys.stdout.write(dumps_json(fit))
+    return 0

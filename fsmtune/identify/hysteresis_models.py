@@ -1,0 +1,343 @@
+"""Rate-independent hysteresis models: Bouc–Wen and Prandtl–Ishlinskii (CONTROL.md "Plant").
+
+Both models map an input signal ``u`` (input units, e.g. V) to ``v`` (the units of their
+parameters). They are used twice:
+
+* **fitted** to a log, where ``v`` is in output units and the log's output is
+  ``y = offset + v(u)`` (the offset is kept outside the model);
+* **in front of the linear plant** in the closed-loop simulator, normalised to unit mean slope
+  (``v ≈ u`` on average, ``v`` in *input* units), because the plant's gain ``k``, identified from
+  the FRF, already carries the actuator gain: the model adds only the loop's shape. See
+  :meth:`BoucWen.normalized` / :meth:`PrandtlIshlinskii.normalized`.
+
+Simulator protocol (shared with ``fsmtune.tune``): ``init_state() -> numpy.ndarray`` and
+``step(ops, state, u_new) -> (state_list, v)``. ``state[0]`` is the previous input; at the sample
+instant the input jumps from it to ``u_new`` and the model is integrated over that jump (Bouc–Wen:
+``substeps`` RK4 steps with ``u`` as the independent variable — exact for a rate-independent
+model up to the RK4 error; Prandtl–Ishlinskii: the play operators are exact in one step). ``v``
+is the model output after the jump. ``ops`` is the math namespace of
+:mod:`fsmtune.controllers.base`; only ``fabs``, ``sgn``, ``fmin``, ``fmax``, ``if_else`` and
+arithmetic are used, so the step can be put in a CasADi graph.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["BoucWen", "PrandtlIshlinskii", "play", "bw_z_batch", "model_from_dict",
+           "mean_slope"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Bouc–Wen
+# ---------------------------------------------------------------------------------------------
+
+def bw_z_batch(u, alpha, B, G, n, substeps: int = 1, z0=None, max_step: float | None = None):
+    """Bouc–Wen internal variable ``z`` (input units) for a batch of parameter sets.
+
+    Normalised form ``h = d_p·z`` of CONTROL.md: over an input increment ``du`` (sign ``s``)
+    ``dz/du = alpha − s·B·z·|z|^(n−1) − G·|z|^n`` with ``B = beta·|d_p|^(n−1)``,
+    ``G = gamma·|d_p|^(n−1)``; integrated by RK4 with ``substeps`` steps per sample increment.
+
+    Parameters
+    ----------
+    u : array (N,)
+        Input samples; ``z`` starts at ``z0`` (default 0) at ``u[0]``.
+    alpha, B, G, n : array (M,) or float
+        Parameter sets (broadcast together).
+    substeps : int
+        Least number of RK4 steps per sample increment.
+    z0 : float or array (M,), optional
+        Initial ``z`` (default 0).
+    max_step : float, optional
+        Largest RK4 step in input units; a larger increment is split into more steps (keeps
+        the integration stable and accurate when the internal variable saturates quickly).
+
+    Returns
+    -------
+    numpy.ndarray (N, M)
+    """
+    u = np.asarray(u, dtype=float)
+    alpha, B, G, n = np.broadcast_arrays(*(np.atleast_1d(np.asarray(a, dtype=float))
+                                           for a in (alpha, B, G, n)))
+    m = alpha.shape[0]
+    z = np.zeros(m) if z0 is None else np.array(np.broadcast_to(z0, (m,)), dtype=float)
+    out = np.empty((u.size, m))
+    out[0] = z
+    dus = np.diff(u)
+    nsub = np.full(dus.size, int(substeps))
+    if max_step:
+        nsub = np.maximum(nsub, np.ceil(np.abs(dus) / max_step).astype(int))
+    abs_ = np.abs
+    for k, (du, ns) in enumerate(zip(dus, nsub), start=1):
+        if du == 0.0:
+            out[k] = z
+            continue
+        sB = B if du > 0 else -B
+        du = du / ns
+
+        def f(z):
+            a = abs_(z) ** n
+            return alpha - sB * np.sign(z) * a - G * a
+
+        for _ in range(ns):
+            k1 = f(z)
+            k2 = f(z + 0.5 * du * k1)
+            k3 = f(z + 0.5 * du * k2)
+            k4 = f(z + du * k3)
+            z = z + du / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out[k] = z
+    return out
+
+
+@dataclass(frozen=True)
+class BoucWen:
+    """Rate-independent Bouc–Wen model (CONTROL.md): ``v = d_p·u − h``,
+    ``dh = alpha·d_p·du − beta·|du|·h·|h|^(n−1) − gamma·du·|h|^n``.
+
+    Parameters
+    ----------
+    d_p : float
+        Linear gain (units of ``v`` per input unit).
+    alpha : float
+        Hysteresis fraction, in (0, 1): the slope just after a reversal is ``d_p·(1 − alpha)``.
+    beta, gamma : float
+        Shape parameters (units of ``v`` to the power ``1 − n``); admissible: ``beta > 0``,
+        ``|gamma| <= beta``.
+    n : float
+        Sharpness exponent, ``n >= 1``.
+    substeps : int
+        RK4 steps per input jump in :meth:`step` and :meth:`simulate`.
+    """
+
+    d_p: float
+    alpha: float
+    beta: float
+    gamma: float
+    n: float
+    substeps: int = 2
+
+    kind = "bouc-wen"
+
+    # -- conversions to the normalised z-form used for simulation ----------------------------
+    def _zform(self):
+        s = abs(self.d_p) ** (self.n - 1.0)
+        return self.alpha, self.beta * s, self.gamma * s, self.n
+
+    @property
+    def z_sat(self) -> float:
+        """Saturation level of ``z = h/d_p`` (input units): ``(alpha/(B+G))^(1/n)``."""
+        a, B, G, n = self._zform()
+        return (a / (B + G)) ** (1.0 / n) if B + G > 0 else math.inf
+
+    @property
+    def max_step(self) -> float:
+        """Largest input step of an accurate RK4 sub-step: ``0.25·z_sat/n`` (input units)."""
+        return 0.25 * self.z_sat / max(self.n, 1.0)
+
+    def simulate(self, u, h0: float = 0.0) -> np.ndarray:
+        """``v`` for the input samples ``u`` (array), starting with ``h = h0`` at ``u[0]``.
+
+        Each sample increment is integrated with ``max(substeps, |du|/max_step)`` RK4 steps.
+        """
+        a, B, G, n = self._zform()
+        z = bw_z_batch(u, a, B, G, n, self.substeps, z0=h0 / self.d_p,
+                       max_step=self.max_step)[:, 0]
+        return self.d_p * (np.asarray(u, dtype=float) - z)
+
+    def scaled(self, c: float) -> "BoucWen":
+        """The model whose output is ``c·v`` (``h → c·h``, so ``beta, gamma → ·|c|^(1−n)``)."""
+        s = abs(c) ** (1.0 - self.n)
+        return BoucWen(self.d_p * c, self.alpha, self.beta * s, self.gamma * s, self.n,
+                       self.substeps)
+
+    def normalized(self, gain: float) -> "BoucWen":
+        """Simulator form: output divided by ``gain`` (the fitted model's mean slope)."""
+        return self.scaled(1.0 / gain)
+
+    # -- simulator protocol -------------------------------------------------------------------
+    def init_state(self) -> np.ndarray:
+        """``[u_prev, h]`` at rest: previous input 0, ``h = 0`` (so ``v = 0``)."""
+        return np.zeros(2)
+
+    def step(self, ops, state, u_new):
+        """Jump the input from ``state[0]`` to ``u_new``; integrate ``h`` over the jump.
+
+        Returns ``([u_new, h_new], v)`` with ``v = d_p·u_new − h_new``.
+        """
+        u_prev, h = state[0], state[1]
+        du = (u_new - u_prev) / self.substeps
+        s = ops.sgn(du)
+        a_dp, beta, gamma, n = self.alpha * self.d_p, self.beta, self.gamma, self.n
+
+        def f(h):  # dh/du over a jump of sign s (|du| = s·du)
+            a = ops.fabs(h) ** n
+            return a_dp - s * beta * ops.sgn(h) * a - gamma * a
+
+        for _ in range(self.substeps):
+            k1 = f(h)
+            k2 = f(h + 0.5 * du * k1)
+            k3 = f(h + 0.5 * du * k2)
+            k4 = f(h + du * k3)
+            h = h + du / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        return [u_new, h], self.d_p * u_new - h
+
+    def to_dict(self) -> dict:
+        return {"d_p": self.d_p, "alpha": self.alpha, "beta": self.beta, "gamma": self.gamma,
+                "n": self.n}
+
+    @classmethod
+    def from_dict(cls, d) -> "BoucWen":
+        return cls(float(d["d_p"]), float(d["alpha"]), float(d["beta"]), float(d["gamma"]),
+                   float(d["n"]), int(d.get("substeps", 2)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Prandtl–Ishlinskii
+# ---------------------------------------------------------------------------------------------
+
+def play(u, r, p0=None) -> np.ndarray:
+    """Play (backlash) operators ``F_r``: ``p[k] = max(u[k] − r, min(u[k] + r, p[k−1]))``.
+
+    Parameters
+    ----------
+    u : array (N,)
+        Input.
+    r : array (M,)
+        Thresholds, ``>= 0`` (input units).
+    p0 : array (M,) or None
+        State before ``u[0]``; default ``u[0]`` for every operator (relaxed at the first input).
+
+    Returns
+    -------
+    numpy.ndarray (N, M)
+    """
+    u = np.asarray(u, dtype=float)
+    r = np.asarray(r, dtype=float)
+    p = np.full(r.shape, u[0]) if p0 is None else np.array(p0, dtype=float)
+    out = np.empty((u.size, r.size))
+    for k, uk in enumerate(u):
+        p = np.maximum(uk - r, np.minimum(uk + r, p))
+        out[k] = p
+    return out
+
+
+@dataclass(frozen=True)
+class PrandtlIshlinskii:
+    """Prandtl–Ishlinskii model ``v = Σ w_i·F_{r_i}[u]`` (CONTROL.md).
+
+    Parameters
+    ----------
+    thresholds : tuple of float
+        ``0 = r_0 < r_1 < …`` (input units). ``r_0 = 0`` is the linear part.
+    weights : tuple of float
+        ``w_i`` (units of ``v`` per input unit); ``w_0 > 0`` and ``w_0 + … + w_j > 0`` for every
+        ``j`` make the model invertible (non-negative weights from the fit guarantee it).
+    """
+
+    thresholds: tuple
+    weights: tuple
+
+    kind = "pi"
+
+    def __post_init__(self):
+        r = tuple(float(x) for x in self.thresholds)
+        w = tuple(float(x) for x in self.weights)
+        if len(r) != len(w) or not r:
+            raise ValueError("thresholds and weights must be non-empty and of equal length")
+        if any(b <= a for a, b in zip(r, r[1:])) or r[0] < 0:
+            raise ValueError("thresholds must be non-negative and strictly increasing")
+        object.__setattr__(self, "thresholds", r)
+        object.__setattr__(self, "weights", w)
+
+    @property
+    def r(self) -> np.ndarray:
+        return np.asarray(self.thresholds)
+
+    @property
+    def w(self) -> np.ndarray:
+        return np.asarray(self.weights)
+
+    def simulate(self, u, p0=None) -> np.ndarray:
+        """``v`` for the input samples ``u``; play states ``p0`` before ``u[0]`` (default
+        relaxed at ``u[0]``)."""
+        return play(u, self.r, p0) @ self.w
+
+    def inverse(self) -> "PrandtlIshlinskii":
+        """The exact inverse, another PI model (Krejčí–Kuhnen):
+        ``r'_j = Σ_{i≤j} w_i·(r_j − r_i)``, ``w'_0 = 1/w_0``,
+        ``w'_j = −w_j / ((w_0+…+w_j)(w_0+…+w_{j−1}))``.
+
+        Requires ``r_0 = 0`` and all partial sums ``w_0+…+w_j > 0``. Composition is exact when
+        the inverse starts in the state :meth:`inverse_state` of this model's state.
+        """
+        r, w = self.r, self.w
+        if r[0] != 0.0:
+            raise ValueError("the inverse needs r_0 = 0 (a linear part)")
+        cw = np.cumsum(w)
+        if np.any(cw <= 0):
+            raise ValueError("PI model not invertible: a partial weight sum is <= 0")
+        r_inv = np.array([np.sum(w[: j + 1] * (r[j] - r[: j + 1])) for j in range(r.size)])
+        w_inv = np.empty_like(w)
+        w_inv[0] = 1.0 / w[0]
+        w_inv[1:] = -w[1:] / (cw[1:] * cw[:-1])
+        return PrandtlIshlinskii(tuple(r_inv), tuple(w_inv))
+
+    def inverse_state(self, p) -> np.ndarray:
+        """Inverse model's play states matching this model's states ``p``:
+        ``p'_j = (w_0+…+w_j)·p_j + Σ_{i>j} w_i·p_i``."""
+        p = np.asarray(p, dtype=float)
+        w = self.w
+        cw = np.cumsum(w)
+        tail = np.r_[np.cumsum((w * p)[::-1])[::-1][1:], 0.0]
+        return cw * p + tail
+
+    def scaled(self, c: float) -> "PrandtlIshlinskii":
+        """The model whose output is ``c·v``."""
+        return PrandtlIshlinskii(self.thresholds, tuple(c * x for x in self.weights))
+
+    def normalized(self, gain: float) -> "PrandtlIshlinskii":
+        """Simulator form: output divided by ``gain`` (the fitted model's mean slope)."""
+        return self.scaled(1.0 / gain)
+
+    # -- simulator protocol -------------------------------------------------------------------
+    def init_state(self) -> np.ndarray:
+        """``[u_prev, p_0, …, p_{M−1}]`` at rest: all zero (so ``v = 0``)."""
+        return np.zeros(1 + len(self.thresholds))
+
+    def step(self, ops, state, u_new):
+        """Jump the input to ``u_new``; the play operators are exact in one step.
+
+        Returns ``([u_new, p_0', …], v)`` with ``v = Σ w_i·p_i'``.
+        """
+        new, v = [u_new], 0.0
+        for i, (r, w) in enumerate(zip(self.thresholds, self.weights)):
+            p = ops.fmax(u_new - r, ops.fmin(u_new + r, state[1 + i]))
+            new.append(p)
+            v = v + w * p
+        return new, v
+
+    def to_dict(self) -> dict:
+        return {"thresholds": list(self.thresholds), "weights": list(self.weights)}
+
+    @classmethod
+    def from_dict(cls, d) -> "PrandtlIshlinskii":
+        return cls(tuple(d["thresholds"]), tuple(d["weights"]))
+
+
+def model_from_dict(kind: str, d):
+    """``BoucWen`` for ``kind == "bouc-wen"``, ``PrandtlIshlinskii`` for ``"pi"``."""
+    if kind == "bouc-wen":
+        return BoucWen.from_dict(d)
+    if kind == "pi":
+        return PrandtlIshlinskii.from_dict(d)
+    raise ValueError(f"unknown hysteresis model {kind!r}; valid: 'bouc-wen', 'pi'")
+
+
+def mean_slope(u, v) -> float:
+    """Least-squares slope of ``v`` against ``u`` (with intercept): the model's mean gain."""
+    u = np.asarray(u, dtype=float) - np.mean(u)
+    v = np.asarray(v, dtype=float) - np.mean(v)
+    return float(u @ v / (u @ u))
