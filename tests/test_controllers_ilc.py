@@ -1,0 +1,148 @@
+"""ILC (eq. 29): the update, its timing convention, the lifted matrices and the convergence norm
+checked against a direct simulation of the trials on a toy loop."""
+import math
+
+import numpy as np
+import pytest
+
+from fsmtune.controllers.base import NUMPY, ParamSet, casadi_ops
+from fsmtune.controllers.ilc import (ilc_convergence_norm, ilc_derive, ilc_index, ilc_update,
+                                     impulse_matrix, learning_matrix, q_matrix, q_taps)
+
+
+def _ps(forget="none", **gains):
+    g = {"ilc_p": 1.0, "ilc_gamma": 0.0, "ilc_lead": 0.0, **gains}
+    return ParamSet("integrator", options={"ilc": True, "ilc_forget": forget, "ilc_arch": "serial"},
+                    gains=g)
+
+
+def _derived(ps):
+    return ps.law.derive(NUMPY, ps, ps.gains)
+
+
+def test_q_taps_are_a_zero_phase_unit_dc_low_pass():
+    assert list(q_taps(0)) == [1.0]
+    q = q_taps(3)
+    assert q[0] + 2 * q[1:].sum() == pytest.approx(1.0) and np.all(np.diff(q) < 0)
+    g = _derived(_ps(ilc_q_halfwidth=3.0))
+    Q = q_matrix(g, 16)
+    assert np.allclose(Q, Q.T) and np.allclose(Q.sum(axis=1), 1.0)
+    eig = np.fft.fft(Q[:, 0])
+    assert np.max(np.abs(eig.imag)) < 1e-12 and abs(eig[8]) < 0.2  # real (zero phase), low pass
+
+
+def test_lead_defaults_to_delay_frames_plus_one():
+    ps = ParamSet("improved-adrc-ilc", delay_frames=3)
+    assert ps.law.derive(NUMPY, ps, {})["ilc_lead"] == 4.0
+
+
+@pytest.mark.parametrize("forget,j", [("none", 3), ("paper", 1), ("paper", 2), ("const", 5)])
+def test_update_matches_the_lifted_form_and_the_timing_convention(forget, j):
+    """``ilc_update`` is eq. 29 elementwise, and the applied signal a[t] = c[(t+1) mod N] obeys
+    a_{j+1} = Q·((1 − φ)·a_j + φ·a_1 + L·e_j) with the lifted L and Q."""
+    n, ts = 12, 1e-3
+    ps = _ps(forget, ilc_p=0.7, ilc_gamma=2e-4, ilc_lead=2.0, ilc_q_halfwidth=2.0, ilc_forget_phi=0.1)
+    g = _derived(ps)
+    rng = np.random.default_rng(0)
+    c, c1, e = rng.normal(size=n), rng.normal(size=n), rng.normal(size=n)
+    phi = {"none": 0.0, "paper": 1.0 / j ** 3, "const": 0.1}[forget]
+    raw = np.array([(1 - phi) * c[t] + phi * c1[t] + 0.7 * e[(t + 2) % n]
+                    + 2e-4 / ts * (e[(t + 2) % n] - e[(t + 1) % n]) for t in range(n)])
+    q = q_taps(2)
+    want = np.array([sum(q[abs(k)] * raw[(t + k) % n] for k in range(-2, 3)) for t in range(n)])
+    got = ilc_update(NUMPY, ps, g, c, c1, e, j)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    S = np.roll(np.eye(n), 1, axis=1)  # (S·c)[t] = c[t+1]
+    assert all((S @ c)[t] == c[ilc_index(t, n)] for t in range(n))
+    a_next = q_matrix(g, n) @ ((1 - phi) * (S @ c) + phi * (S @ c1) + learning_matrix(ps, g, n) @ e)
+    np.testing.assert_allclose(S @ got, a_next, rtol=1e-12, atol=1e-12)
+
+
+def test_update_numpy_and_casadi_agree():
+    import casadi as ca
+
+    n = 10
+    ps = _ps("paper", ilc_p=0.5, ilc_gamma=1e-4, ilc_lead=3.0, ilc_q_halfwidth=1.0)
+    g = _derived(ps)
+    cj, c1, e = (ca.SX.sym(s, n) for s in ("cj", "c1", "e"))
+    p = ca.SX.sym("p")
+    gs = {**g, "ilc_p": p}
+    f = ca.Function("f", [cj, c1, e, p], [ilc_update(casadi_ops(), ps, gs, cj, c1, e, 2)])
+    rng = np.random.default_rng(1)
+    vals = [rng.normal(size=n) for _ in range(3)]
+    got = np.array(f(*vals, 0.5)).ravel()
+    np.testing.assert_allclose(got, ilc_update(NUMPY, ps, g, *vals, 2), rtol=1e-13, atol=1e-13)
+
+
+class ToyLoop:
+    """A stable closed loop  x[t+1] = p·x[t] + b·(a[t] + r[t])  measured as  y[t] = x[t]
+    (serial-like: the learned signal enters with the reference); e = r − y. The response of y to
+    a unit a[t] starts at t+1: g[n] = b·p^(n−1) for n >= 1."""
+
+    def __init__(self, p=0.6, b=0.4, n=20):
+        self.p, self.b, self.n = p, b, n
+
+    def impulse(self):
+        g = np.zeros(self.n)
+        for k in range(1, 60 * self.n):
+            g[k % self.n] += self.b * self.p ** (k - 1)
+        return g
+
+    def trials(self, ps, n_trials):
+        g = _derived(ps)
+        n = self.n
+        t = np.arange(n)
+        r = np.sin(2 * np.pi * t / n) + 0.5 * np.cos(6 * np.pi * t / n)
+        c = np.zeros(n)
+        c1 = c.copy()
+        x = 0.0
+        rms = []
+        for j in range(1, n_trials + 1):
+            e = np.zeros(n)
+            for k in range(n):  # one controller call per sample, back-to-back trials
+                a = c[ilc_index(k, n)]
+                e[k] = r[k] - x
+                x = self.p * x + self.b * (a + r[k])
+            rms.append(math.sqrt(np.mean(e ** 2)))
+            c = ilc_update(NUMPY, ps, g, c, c1, e, j)
+        return np.array(rms)
+
+
+@pytest.mark.parametrize("gains,converges", [
+    ({"ilc_p": 1.0, "ilc_lead": 0.0}, True),     # L·G ≈ 1 at low frequency: ‖I − LG‖ = 0.75
+    ({"ilc_p": 0.5, "ilc_lead": 0.0}, True),     # 0.875
+    ({"ilc_p": 6.0, "ilc_lead": 0.0}, False),    # too much gain
+    ({"ilc_p": 1.0, "ilc_lead": 6.0}, False),    # wrong lead: phase error beyond 90°
+])
+def test_convergence_norm_predicts_the_trials(gains, converges):
+    toy = ToyLoop()
+    ps = _ps("none", **gains)
+    norm = ilc_convergence_norm(ps, _derived(ps), toy.impulse())
+    rms = toy.trials(ps, 80)
+    if converges:
+        assert norm < 1.0
+        assert rms[-1] < 1e-4 * rms[0]
+        # monotone in the 2-norm once the start-up transient of the loop is gone
+        assert np.all(np.diff(rms[3:]) <= 1e-12 + 1e-9 * rms[3:-1])
+    else:
+        assert norm > 1.2
+        assert rms[-1] > 100 * rms[0]
+
+
+def test_impulse_matrix_is_the_periodic_convolution():
+    rng = np.random.default_rng(2)
+    g, a = rng.normal(size=8), rng.normal(size=8)
+    G = impulse_matrix(g)
+    want = [sum(g[(t - tau) % 8] * a[tau] for tau in range(8)) for t in range(8)]
+    np.testing.assert_allclose(G @ a, want)
+    # the 2-norm of the circulant equals the largest |DFT| (what ilc_convergence_norm uses)
+    ps = _ps("none", ilc_p=0.3, ilc_lead=2.0)
+    gd = _derived(ps)
+    M = q_matrix(gd, 8) @ (np.eye(8) - learning_matrix(ps, gd, 8) @ G)
+    assert ilc_convergence_norm(ps, gd, g) == pytest.approx(np.linalg.norm(M, 2), rel=1e-12)
+
+
+def test_structural_ilc_gains_must_be_integers():
+    ps = _ps("none", ilc_lead=1.5)
+    with pytest.raises(ValueError, match="ilc_lead"):
+        ilc_derive(NUMPY, ps, dict(ps.gains))
