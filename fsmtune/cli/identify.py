@@ -1,0 +1,110 @@
+"""``fsmtune identify FRF.csv``: fit k, wn, zeta and the delay to an FRF (or time-series) log.
+
+Reads the log, makes one library call (:func:`fsmtune.identify.plant_fit.fit_plant`), then
+writes ``plant.json`` (and the plot with ``--plot``) only after everything succeeded.
+matplotlib is imported only with ``--plot``.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+__all__ = ["add_arguments", "run", "identify_file", "describe_columns"]
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("frf", metavar="FRF.csv",
+                        help="FRF log (freq_hz + mag_db/phase_deg, mag/phase or re/im) or a "
+                             "time-series log (time_s, input, output)")
+    parser.add_argument("--out", default="plant.json", metavar="plant.json",
+                        help="plant file to write (default: plant.json)")
+    parser.add_argument("--plot", default=None, metavar="fit.png",
+                        help="write the fit plot (measured vs fitted, residuals) as PNG")
+    parser.add_argument("--fmin", type=float, default=None, metavar="HZ", help="lower end of the fit band (Hz)")
+    parser.add_argument("--fmax", type=float, default=None, metavar="HZ", help="upper end of the fit band (Hz)")
+    parser.add_argument("--no-delay", action="store_true", help="fix the delay at 0 instead of fitting it")
+    parser.add_argument("--modes", type=int, default=1, choices=(1, 2, 3),
+                        help="number of resonant modes (1 = the plant of CONTROL.md; 2-3 add extra modes)")
+    parser.add_argument("--weighting", default="auto", choices=("auto", "none", "coherence"),
+                        help="residual weights (auto: by coherence when the log has it)")
+    parser.add_argument("--max-rms-log-error", type=float, default=None, metavar="E",
+                        help="acceptance limit on the rms complex log residual (default 0.3)")
+    parser.add_argument("--json", action="store_true", help="print the plant document to stdout")
+
+
+def describe_columns(frf) -> str:
+    """One-line description of the columns/units the reader used (from ``FRF.summary``)."""
+    s = frf.summary
+    if s.get("method") and s.get("method") != "measured FRF":
+        return f"{s['method']} ({s.get('detail', '')})".replace(" ()", "")
+    r = s.get("response", {})
+    if r.get("form") == "re/im":
+        resp = f"{r['re']} + {r['im']} (real/imaginary)"
+    else:
+        resp = (f"{r.get('magnitude')} [{r.get('magnitude_unit')}] + {r.get('phase')} "
+                f"[{r.get('phase_unit')}, {'wrapped' if r.get('phase_wrapped') else 'unwrapped'}]")
+    coh = f", coherence {s['coherence']}" if s.get("coherence") else ""
+    ign = f"; ignored {', '.join(s['ignored'])}" if s.get("ignored") else ""
+    return f"{s.get('frequency')} [{s.get('frequency_unit')}], {resp}{coh}{ign}"
+
+
+def identify_file(path, fmin_hz=None, fmax_hz=None, fit_delay=True, n_modes=1,
+                  weighting="auto", max_rms_log_error=None):
+    """Read ``path`` and fit it; returns ``(frf, fit)``. Errors are :class:`InputError`."""
+    from ..data.frf import load_frf_log
+    from ..errors import InputError
+    from ..identify.plant_fit import DEFAULT_MAX_RMS_LOG_ERROR, fit_plant
+
+    for name, v in (("--fmin", fmin_hz), ("--fmax", fmax_hz)):
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise InputError(None, f"{name} must be a positive frequency in Hz, got {v:g}")
+    frf = load_frf_log(path)
+    try:
+        fit = fit_plant(frf, fmin_hz=fmin_hz, fmax_hz=fmax_hz, fit_delay=fit_delay,
+                        n_modes=n_modes, weighting=weighting,
+                        max_rms_log_error=(DEFAULT_MAX_RMS_LOG_ERROR if max_rms_log_error is None
+                                           else max_rms_log_error))
+    except ValueError as exc:
+        raise InputError(path, str(exc)) from None
+    return frf, fit
+
+
+def run(args) -> int:
+    from .._io import dumps_json, write_json
+    from ..errors import AcceptanceError
+
+    frf, fit = identify_file(args.frf, args.fmin, args.fmax, not args.no_delay, args.modes,
+                             args.weighting, args.max_rms_log_error)
+    doc = fit.to_dict()
+    png = None
+    if args.plot:
+        from ..identify.plots import fit_figure_png
+
+        png = fit_figure_png(frf, fit)  # rendered before anything is written
+    p = fit.plant
+    name = Path(args.frf).name
+    print(f"fsmtune identify: {name}: {frf.n} points, {describe_columns(frf)}", file=sys.stderr)
+    print(f"  k = {p.k:.5g}, wn = {p.wn_rad_s:.5g} rad/s ({p.wn_rad_s / 2 / math.pi:.5g} Hz), "
+          f"zeta = {p.zeta:.4g}, delay = {p.delay_s * 1e6:.2f} us; "
+          f"rms log error {fit.metrics['rms_log_error']:.3g} over "
+          f"{fit.metrics['freq_range_hz'][0]:.4g}-{fit.metrics['freq_range_hz'][1]:.4g} Hz",
+          file=sys.stderr)
+    for md in fit.extra_modes:
+        print(f"  extra mode: k = {md['k']:.4g}, wn = {md['wn_rad_s'] / 2 / math.pi:.5g} Hz, "
+              f"zeta = {md['zeta']:.3g}", file=sys.stderr)
+    if png is not None:
+        from .._io import atomic_write_bytes
+
+        atomic_write_bytes(args.plot, png)
+        print(f"  wrote {args.plot}", file=sys.stderr)
+    if not fit.accepted:
+        raise AcceptanceError(
+            f"{name}: fit not accepted (rms log error {fit.metrics['rms_log_error']:.3g} > "
+            f"{fit.max_rms_log_error:g}, status: {fit.metrics['status']}); no plant file "
+            "written — narrow the band (--fmin/--fmax) or add modes (--modes 2)", payload=doc)
+    write_json(args.out, doc)
+    print(f"  wrote {args.out}", file=sys.stderr)
+    if args.json:
+        sys.stdout.write(dumps_json(doc))
+    return 0
