@@ -40,7 +40,7 @@ def test_derive_is_finite_with_numpy(ps):
 
 @pytest.mark.parametrize("ps", VARIANTS, ids=_id)
 def test_numpy_and_casadi_steps_agree_open_loop(ps):
-    """One CasADi Function of ``step`` (exact ops) against the numpy step on 400 random inputs.
+    """One CasADi Function of ``step`` (exact ops) against the numpy step on 1000 random inputs.
 
     Variants whose controller is unstable on its own (zoh ESO with the plant model, see
     ``caveats``) grow exponentially open loop; they are compared while finite (>= 20 samples)."""
@@ -58,7 +58,7 @@ def test_numpy_and_casadi_steps_agree_open_loop(ps):
     x_np = law.init_state(ps)
     x_ca = law.init_state(ps)
     k = 0
-    for k in range(400):
+    for k in range(1000):
         if np.max(np.abs(x_np)) > 1e200:
             break
         rr, yy, ff = rng.normal(), 0.3 * rng.normal(), 1e-3 * rng.normal()
@@ -122,3 +122,31 @@ def test_the_paper_preset_reports_its_unstable_observer():
     assert caveats(ParamSet("improved-adrc", gains={"b0": 300.0},
                             options={"eso_model": "none", "eso_disc": "zoh"})) == []
     assert caveats(ParamSet("integrator")) == [] and caveats(ParamSet("pid")) == []
+
+
+@pytest.mark.parametrize("kind", sorted(KINDS))
+def test_smooth_tuner_ops_approach_the_exact_law(kind):
+    """``casadi_ops(eps)`` (the tuner's smooth surrogates, with gradients through sgn, |.| and
+    sig) gives the exact law back as eps -> 0, away from the switching surfaces."""
+    import casadi as ca
+
+    ps = ParamSet(kind)
+    law = ps.law
+    n = law.state_size(ps)
+    xs, r, y = ca.SX.sym("x", n), ca.SX.sym("r"), ca.SX.sym("y")
+    fs = {}
+    for eps in (None, 1e-9):
+        ops = casadi_ops(eps=eps)
+        xn, u = law.step(ops, ps, law.derive(ops, ps, ps.gains), [xs[i] for i in range(n)], r, y)
+        fs[eps] = ca.Function("f", [xs, r, y], [ca.vertcat(*xn), u])
+        # the smooth variant has a non-zero gradient w.r.t. the measurement
+    grad = ca.Function("g", [xs, r, y], [ca.jacobian(fs[1e-9](xs, r, y)[1], y)])
+    rng = np.random.default_rng(4)
+    x = law.init_state(ps)
+    for k in range(300):
+        rr, yy = rng.normal(), 0.3 * rng.normal()
+        xe, ue = fs[None](x, rr, yy)
+        xsm, usm = fs[1e-9](x, rr, yy)
+        assert float(usm) == pytest.approx(float(ue), rel=1e-6, abs=1e-12)
+        x = np.array(xe).ravel()
+    assert float(grad(x, 0.1, 0.2)) != 0.0
