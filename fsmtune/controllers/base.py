@@ -62,6 +62,8 @@ class NumpyOps:
 
     @staticmethod
     def if_else(cond, a, b):
+        if np.ndim(cond) == 0:  # scalar condition (the per-sample oracle): no array round trip
+            return a if cond else b
         return np.where(cond, a, b)
 
     @staticmethod
