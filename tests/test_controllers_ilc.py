@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fsmtune.controllers.base import NUMPY, ParamSet, casadi_ops
-from fsmtune.controllers.ilc import (ilc_convergence_norm, ilc_derive, ilc_index, ilc_update,
+from fsmtune.controllers.ilc import (ilc_convergence_norm, ilc_convergence_spectrum, ilc_derive, ilc_index, ilc_update,
                                      impulse_matrix, learning_matrix, q_matrix, q_taps)
 
 
@@ -140,6 +140,23 @@ def test_impulse_matrix_is_the_periodic_convolution():
     gd = _derived(ps)
     M = q_matrix(gd, 8) @ (np.eye(8) - learning_matrix(ps, gd, 8) @ G)
     assert ilc_convergence_norm(ps, gd, g) == pytest.approx(np.linalg.norm(M, 2), rel=1e-12)
+    f, lam = ilc_convergence_spectrum(ps, gd, g)
+    assert f[1] == pytest.approx(1.0 / (8 * 1e-3)) and lam.max() == pytest.approx(np.linalg.norm(M, 2))
+    # each DFT bin is an eigenvector of the trial map with eigenvalue λ_m
+    m = 3
+    v = np.exp(2j * np.pi * m * np.arange(8) / 8)
+    assert np.abs(M @ v) == pytest.approx(lam[m] * np.abs(v))
+
+
+def test_integrator_feed_forward_is_not_integrated():
+    """Parallel ILC adds u_ff at the plant input: a constant u_ff with zero error gives a constant
+    command u_ff (not a ramp), so the learned signal sees the process sensitivity."""
+    ps = ParamSet("integrator", gains={"g": 0.34, "g2": 0.05, "k": 1.59})
+    g = _derived(ps)
+    x = ps.law.init_state(ps)
+    for _ in range(5):
+        x, u = ps.law.step(NUMPY, ps, g, x, 0.0, 0.0, 0.25)
+        assert float(u) == 0.25
 
 
 def test_structural_ilc_gains_must_be_integers():

@@ -35,7 +35,8 @@ import numpy as np
 
 __all__ = ["ILC_GAINS", "ILC_DEFAULTS", "ILC_ARCHS", "ILC_FORGETS", "ilc_enabled", "ilc_arch",
            "ilc_derive", "ilc_phi", "ilc_update", "ilc_index", "q_taps", "learning_matrix",
-           "q_matrix", "impulse_matrix", "iteration_matrix", "ilc_convergence_norm"]
+           "q_matrix", "impulse_matrix", "iteration_matrix", "ilc_convergence_spectrum",
+           "ilc_convergence_norm"]
 
 ILC_GAINS = ("ilc_p", "ilc_gamma", "ilc_lead", "ilc_trial_len", "ilc_forget_phi", "ilc_q_halfwidth")
 #: The paper's P = 1, Γ = 0.5. ``ilc_lead`` defaults to ``delay_frames + 1`` (see ilc_derive);
@@ -195,6 +196,19 @@ def iteration_matrix(ps, g, g_impulse) -> np.ndarray:
     mode = _choice(ps, "ilc_forget", ILC_FORGETS, "paper")
     phi = float(g["ilc_forget_phi"]) if mode == "const" else 0.0
     return q_matrix(g, n) @ ((1.0 - phi) * np.eye(n) - learning_matrix(ps, g, n) @ G)
+
+
+def ilc_convergence_spectrum(ps, g, g_impulse):
+    """Per-frequency gains of the trial-to-trial map: ``(f_hz, |λ_m|)`` for ``m = 0..N−1``.
+
+    ``M`` is circulant, so each DFT bin ``f_m = m/(N·Ts)`` (folded to ``[−1/(2Ts), 1/(2Ts))``)
+    evolves independently, multiplied by ``λ_m`` per trial; the 2-norm is ``max |λ_m|``. Useful
+    to see *where* the iteration grows (e.g. near Nyquist, which a Q-filter removes, or at the
+    disturbance frequencies, which decides whether ILC helps at all).
+    """
+    M = iteration_matrix(ps, g, g_impulse)
+    n = M.shape[0]
+    return np.fft.fftfreq(n, ps.ts_s), np.abs(np.fft.fft(M[:, 0]))
 
 
 def ilc_convergence_norm(ps, g, g_impulse) -> float:

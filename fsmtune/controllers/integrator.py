@@ -7,6 +7,11 @@ Single or double integrator, optionally leaky, normalised by the plant's static 
     u[k]  = leak·u[k-1] + g·e/k + i2    (then saturated; the saturated value is stored,
                                          which is the anti-windup)
 
+A feed-forward ``u_ff`` (parallel ILC) is added before saturation and is *not* integrated: the
+state keeps the feedback part of the applied command, ``u_fb = sat(v + u_ff) − u_ff``, so that
+``u_ff`` acts at the plant input as an additive signal (process sensitivity), as for every
+other kind. With ``u_ff = 0`` this is exactly the law above.
+
 Gains: ``g``, ``g2``, ``leak`` (1 = pure integrator), ``k`` (plant static gain used to
 normalise). This module is also the worked example of the law protocol in ``base.py``.
 """
@@ -24,7 +29,7 @@ class IntegratorLaw:
     default_options = {}
 
     def state_size(self, ps) -> int:
-        return 2  # [u_prev, i2]
+        return 2  # [u_prev (feedback part of the last applied command), i2]
 
     def init_state(self, ps) -> np.ndarray:
         return np.zeros(self.state_size(ps))
@@ -46,7 +51,7 @@ class IntegratorLaw:
         e = r - y
         i2 = i2 + g["g2"] * e * g["inv_k"]
         u = ops.sat(g["leak"] * u_prev + g["g"] * e * g["inv_k"] + i2 + u_ff, ps.u_max)
-        return [u, i2], u
+        return [u - u_ff, i2], u
 
 
 LAW = IntegratorLaw()
