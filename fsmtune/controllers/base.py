@@ -16,6 +16,15 @@ tuner's graph, and the linearisation used for sensitivity analysis):
     the gains plus the constants computed from them (observer gains, discretised matrices, ...).
     With ``NUMPY`` this is what the firmware header stores, so the C does no design work.
 ``law.init_state(ps) -> numpy.ndarray`` and ``law.state_size(ps) -> int``.
+``law.state_names(ps) -> list[str]``, ``law.default_options`` (the kind's option defaults) and
+``law.caveats(ps, gains) -> list[str]``
+    the state layout by name; warnings computed from the numbers (e.g. an observer that is
+    unstable on its own, CONTROL.md "Measured" 2), empty when none — see :func:`caveats`.
+
+Kinds (``KINDS``): ``adrc``, ``improved-adrc``, ``improved-adrc-ilc`` (:mod:`.adrc`, composed
+from :mod:`.td`, :mod:`.eso`, :mod:`.nlsef`, :mod:`.smc`), ``pid`` (:mod:`.pid`) and
+``integrator`` (:mod:`.integrator`); ILC (:mod:`.ilc`) is applied by the caller between trials.
+:func:`linearize_law` gives the linear part of any kind as a state space.
 
 Ops variants: :data:`NUMPY` (exact), :func:`casadi_ops` (exact, or smooth surrogates with
 ``eps`` for optimisation, or ``linear_part=True`` which drops the switching and fractional

@@ -31,6 +31,9 @@ class IntegratorLaw:
     def state_size(self, ps) -> int:
         return 2  # [u_prev (feedback part of the last applied command), i2]
 
+    def state_names(self, ps) -> list:
+        return ["u_prev", "i2"]
+
     def init_state(self, ps) -> np.ndarray:
         return np.zeros(self.state_size(ps))
 
