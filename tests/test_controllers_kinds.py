@@ -150,3 +150,19 @@ def test_smooth_tuner_ops_approach_the_exact_law(kind):
         assert float(usm) == pytest.approx(float(ue), rel=1e-6, abs=1e-12)
         x = np.array(xe).ravel()
     assert float(grad(x, 0.1, 0.2)) != 0.0
+
+
+@pytest.mark.parametrize("ps", VARIANTS, ids=_id)
+def test_state_names_describe_the_state(ps):
+    law = ps.law
+    names = law.state_names(ps)
+    assert len(names) == law.state_size(ps) == law.init_state(ps).size and len(set(names)) == len(names)
+
+
+@pytest.mark.parametrize("kind", ["adrc", "improved-adrc", "pid", "integrator"])
+def test_ilc_can_be_added_to_any_feedback_kind(kind):
+    ps = ParamSet(kind, delay_frames=2, options={"ilc": True, "ilc_arch": "serial"},
+                  gains={"ilc_p": 0.2})
+    g = ps.law.derive(NUMPY, ps, ps.gains)
+    assert g["ilc_p"] == 0.2 and g["ilc_lead"] == 3.0 and g["ilc_q_0"] == 1.0
+    assert "ilc_p" not in ParamSet(kind).law.derive(NUMPY, ParamSet(kind), {})
