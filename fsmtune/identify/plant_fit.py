@@ -398,7 +398,6 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
         Bad options, or fewer points in the band than parameters + 4.
     """
     from scipy.optimize import least_squares
-    from scipy.stats import t as student_t
 
     t0 = time.perf_counter()
     if n_modes not in (1, 2, 3):
@@ -461,8 +460,13 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
         return np.asarray(lo), np.asarray(hi)
 
     def solve(x0, nm):
+        # With extra modes, tr_solver="lsmr" (matrix-vector products only): the "exact" solver
+        # takes an SVD of the (2N × p) Jacobian per iteration, which multi-threaded OpenBLAS
+        # makes 10–50× slower on a loaded 2-core machine (3 modes, 1400 points: 7.6 s vs 0.95 s).
+        # For the 4-parameter default "exact" is faster (less Python work per iteration).
         res = least_squares(prob.residual, x0, jac=prob.jac, bounds=bounds(nm), method="trf",
-                            x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100)
+                            tr_solver="exact" if nm == 1 else "lsmr", x_scale="jac",
+                            xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100 * nm)
         return res
 
     best = None
@@ -520,7 +524,7 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
     }
 
     # 3. 95 % intervals from the Jacobian
-    ci, note = _intervals(prob, best, fit_delay, tau, modes, m, n_par, hi_tau, student_t)
+    ci, note = _intervals(prob, best, fit_delay, tau, modes, m, n_par, hi_tau)
     # say so when a primary parameter ended on a bound (its interval is then not meaningful)
     names = (["delay_s"] if fit_delay else []) + ["k", "wn_rad_s", "zeta"]
     at_bound = [n for n, a in zip(names, best.active_mask[:len(names)])
@@ -541,7 +545,7 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
                     source=frf.source, options=options, max_rms_log_error=max_rms_log_error)
 
 
-def _intervals(prob, res, fit_delay, tau, modes, m, n_par, hi_tau, student_t):
+def _intervals(prob, res, fit_delay, tau, modes, m, n_par, hi_tau):
     """95 % intervals of k, wn, zeta, delay from the weighted Jacobian at the optimum."""
     none = {n: None for n in _PARAMS}
     dof = 2 * m - n_par  # two real residuals (log-magnitude and phase) per point
@@ -563,7 +567,9 @@ def _intervals(prob, res, fit_delay, tau, modes, m, n_par, hi_tau, student_t):
     s2 = 2.0 * res.cost / dof
     cov = (vt.T / sv ** 2) @ vt / np.outer(scale, scale) * s2
     sd = np.sqrt(np.abs(np.diag(cov)))
-    q = float(student_t.ppf(0.975, dof))
+    from scipy.special import stdtrit
+
+    q = float(stdtrit(dof, 0.975))  # Student-t quantile (scipy.stats would cost 0.5 s of import)
     notes = []
     off = 1 if fit_delay else 0
     k, wn, z = modes[0]
