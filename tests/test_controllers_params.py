@@ -33,6 +33,14 @@ def test_document_round_trips(tmp_path, name):
         ps.law.derive(NUMPY, ps, ps.gains)["eso_l_2"])
 
 
+def test_every_option_round_trips(tmp_path):
+    ps = ParamSet("improved-adrc", delay_frames=2,
+                  options={"eso_model": "none", "eso_disc": "zoh", "eso_form": "han",
+                           "eso_delay_comp": True, "adaptive": "eq20"})
+    back = load_params(write_json(tmp_path / "p.json", params_document(ps)))
+    assert dict(back.options) == {**ps.law.default_options, **dict(ps.options)}
+
+
 def test_integrator_with_ilc_round_trips(tmp_path):
     ps = ParamSet("integrator", u_max=10.0, gains={"g": 0.34, "g2": 0.05, "k": 1.59, "ilc_p": 0.3,
                                                     "ilc_gamma": 0.0, "ilc_lead": 2.0},

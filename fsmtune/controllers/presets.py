@@ -12,7 +12,7 @@ paper gives none).
 ``params.json`` keys: ``schema``, ``version``, ``controller``, ``ts_s``, ``delay_frames``,
 ``u_max`` (``null`` = no limit), ``gains`` (every gain the kind uses, plus the derived
 constants such as ``beta01``; derived entries are informative and recomputed on load),
-``options`` (the kind's discrete choices: ``eso_model``, ``eso_disc``, ``eso_delay_comp``,
+``options`` (the kind's discrete choices: ``eso_model``, ``eso_disc``, ``eso_form``, ``eso_delay_comp``,
 ``adaptive``, ``ilc``, ``ilc_arch``, ``ilc_forget``), and optionally ``predicted``,
 ``baseline``, ``robustness``, ``solver``.
 """
@@ -27,7 +27,8 @@ __all__ = ["PRESETS", "PARAMS_SCHEMA", "OPTION_NAMES", "preset", "load_params", 
 
 PARAMS_SCHEMA = "fsmtune.params/1"
 #: every option any kind understands; a params.json with another key is rejected.
-OPTION_NAMES = ("eso_model", "eso_disc", "eso_delay_comp", "adaptive", "ilc", "ilc_arch", "ilc_forget")
+OPTION_NAMES = ("eso_model", "eso_disc", "eso_form", "eso_delay_comp", "adaptive", "ilc", "ilc_arch",
+                "ilc_forget")
 
 _PAPER_GAINS = {"r": 50.0, "h": 0.01, "w0": 10.0, "b0": 2.26e7, "a0": 1.42e7, "a1": 6.03e3,
                 "c": 100.0, "lambda1": 200.0, "mu1": 300.0, "q1": 5.0, "p1": 7.0, "gamma1": 1.0,
