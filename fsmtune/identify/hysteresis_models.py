@@ -70,6 +70,12 @@ def bw_z_batch(u, alpha, B, G, n, substeps: int = 1, z0=None, max_step: float | 
     nsub = np.full(dus.size, int(substeps))
     if max_step:
         nsub = np.maximum(nsub, np.ceil(np.abs(dus) / max_step).astype(int))
+    if m <= 16:  # few parameter sets: plain floats are much faster than small numpy arrays
+        dl, nl = dus.tolist(), nsub.tolist()
+        for j in range(m):
+            out[:, j] = _bw_z_scalar(dl, nl, float(alpha[j]), float(B[j]), float(G[j]),
+                                     float(n[j]), float(z[j]))
+        return out
     abs_ = np.abs
     for k, (du, ns) in enumerate(zip(dus, nsub), start=1):
         if du == 0.0:
@@ -89,6 +95,30 @@ def bw_z_batch(u, alpha, B, G, n, substeps: int = 1, z0=None, max_step: float | 
             k4 = f(z + du * k3)
             z = z + du / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
         out[k] = z
+    return out
+
+
+def _bw_z_scalar(dus, nsub, alpha, B, G, n, z):
+    """:func:`bw_z_batch` for one parameter set, in plain Python floats."""
+    out = [z]
+    for du, ns in zip(dus, nsub):
+        if du != 0.0:
+            sB = B if du > 0 else -B
+            h = du / ns
+            for _ in range(ns):
+                a = abs(z) ** n
+                k1 = alpha - (sB if z > 0 else -sB if z < 0 else 0.0) * a - G * a
+                zz = z + 0.5 * h * k1
+                a = abs(zz) ** n
+                k2 = alpha - (sB if zz > 0 else -sB if zz < 0 else 0.0) * a - G * a
+                zz = z + 0.5 * h * k2
+                a = abs(zz) ** n
+                k3 = alpha - (sB if zz > 0 else -sB if zz < 0 else 0.0) * a - G * a
+                zz = z + h * k3
+                a = abs(zz) ** n
+                k4 = alpha - (sB if zz > 0 else -sB if zz < 0 else 0.0) * a - G * a
+                z = z + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        out.append(z)
     return out
 
 
