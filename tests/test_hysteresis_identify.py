@@ -135,3 +135,19 @@ def test_piezo_models_train_and_validate():
         assert np.std(err) < 1.0                    # µm, drift removed
     # the linear gain is the paper's (K = 12.53 um/V) within 5 %
     assert fit.bw_gain == pytest.approx(12.53, rel=0.05)
+
+
+def test_negative_gain_actuator():
+    ts = _log(10.0, 0.002, seed=5)
+    neg = TimeSeries(ts.time_s, ts.input, 7.0 - ts.output)
+    fit = identify_hysteresis(neg, model="pi")
+    assert fit.bouc_wen.d_p == pytest.approx(-TRUE.d_p, rel=0.02)
+    assert fit.bw_nrmse_pct < 0.5 and fit.pi_nrmse_pct < 2.0
+    assert all(w <= 0 for w in fit.pi.weights)
+    # the simulator form has positive unit mean slope whatever the sign: k carries the sign
+    for m in ("bouc-wen", "pi"):
+        assert mean_slope(neg.input, fit.simulator(m).simulate(neg.input)) == pytest.approx(1.0, rel=1e-3)
+    loops, _ = analyze_loops(neg.time_s, neg.input, neg.output)
+    pos, _ = analyze_loops(ts.time_s, ts.input, ts.output)
+    for a, b in zip(loops, pos):
+        assert a.width_pct == pytest.approx(b.width_pct, abs=1e-9)

@@ -39,6 +39,14 @@ def test_pi_inverse_composed_with_pi_is_identity(seed):
         assert np.max(np.abs(v_back - v)) <= 1e-9 * np.max(np.abs(v))
 
 
+def test_pi_inverse_of_negative_gain_model():
+    m = _random_pi(np.random.default_rng(4)).scaled(-2.0)
+    u = _rich_input()
+    p0 = play(np.array([0.0, 0.9, -0.3]), m.r, np.zeros(len(m.r)))[-1]
+    u_back = m.inverse().simulate(m.simulate(u, p0), m.inverse_state(p0))
+    assert np.max(np.abs(u_back - u)) <= 1e-9 * np.max(np.abs(u))
+
+
 def test_pi_inverse_of_linear_model_is_reciprocal_gain():
     m = PrandtlIshlinskii((0.0,), (2.5,))
     assert m.inverse().weights == (0.4,)

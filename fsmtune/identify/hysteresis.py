@@ -411,7 +411,7 @@ def fit_prandtl_ishlinskii(u, y, n_operators: int = 12) -> _PIResult:
     Thresholds ``r_i = i·R/n_operators``, ``i = 0 … n_operators−1`` (R = half the input range;
     ``r_0 = 0`` is the linear part); play states relaxed at ``u[0]``. The offset is free: the
     columns and ``y`` are centred before NNLS. ``w_0`` is kept ≥ 1e-3·Σw so that the exact
-    inverse exists.
+    inverse exists. A log with a negative mean slope gets non-positive weights.
 
     Returns
     -------
@@ -424,16 +424,17 @@ def fit_prandtl_ishlinskii(u, y, n_operators: int = 12) -> _PIResult:
     R = 0.5 * float(np.ptp(u))
     r = R * np.arange(n_operators) / n_operators
     P = play(u, r)
+    # An actuator whose output falls as its input rises (negative gain) is fitted with weights
+    # of one sign too: all non-positive.
+    sign = 1.0 if mean_slope(u, y) >= 0 else -1.0
     Pm, ym = P.mean(0), y.mean()
-    Pc, yc = P - Pm, y - ym
+    Pc, yc = P - Pm, sign * (y - ym)
     w, _ = nnls(Pc, yc)
-    if w.sum() <= 0:
-        raise AcceptanceError("Prandtl–Ishlinskii fit: all weights zero (output does not "
-                              "increase with input?)")
-    w0_min = 1e-3 * w.sum()
+    w0_min = 1e-3 * w.sum() if w.sum() > 0 else 1e-9 * np.ptp(y) / np.ptp(u)
     if w[0] < w0_min:  # w_0 = w0_min + w0', w0' >= 0
         w, _ = nnls(Pc, yc - w0_min * Pc[:, 0])
         w[0] += w0_min
+    w = sign * w
     off = float(ym - Pm @ w)
     yhat = off + P @ w
     return _PIResult(PrandtlIshlinskii(tuple(r), tuple(w)), off, _nrmse_pct(y, yhat),

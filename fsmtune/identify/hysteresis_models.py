@@ -300,12 +300,18 @@ class PrandtlIshlinskii:
         ``r'_j = Σ_{i≤j} w_i·(r_j − r_i)``, ``w'_0 = 1/w_0``,
         ``w'_j = −w_j / ((w_0+…+w_j)(w_0+…+w_{j−1}))``.
 
-        Requires ``r_0 = 0`` and all partial sums ``w_0+…+w_j > 0``. Composition is exact when
+        Requires ``r_0 = 0`` and all partial sums ``w_0+…+w_j > 0`` (or all ``< 0``: a negative
+        gain, handled through ``−M``). Composition is exact when
         the inverse starts in the state :meth:`inverse_state` of this model's state.
         """
         r, w = self.r, self.w
         if r[0] != 0.0:
             raise ValueError("the inverse needs r_0 = 0 (a linear part)")
+        if w[0] < 0:
+            # negative gain: M = −N with N positive; play operators are odd, so
+            # M⁻¹(v) = N⁻¹(−v) = −N⁻¹(v): same thresholds, weights negated (same state map)
+            n_inv = self.scaled(-1.0).inverse()
+            return PrandtlIshlinskii(n_inv.thresholds, tuple(-x for x in n_inv.weights))
         cw = np.cumsum(w)
         if np.any(cw <= 0):
             raise ValueError("PI model not invertible: a partial weight sum is <= 0")
