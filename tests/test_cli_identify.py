@@ -186,7 +186,7 @@ def malformed_csv(draw):
     elif kind == "blank":
         return draw(st.sampled_from(["", "\n\n", "   \n", "# only a comment\n", "#a\n#b\n\n"]))
     elif kind == "ragged":
-        rows[i] = rows[i][: draw(st.integers(0, 2))] if draw(st.booleans()) else rows[i] + ["1"]
+        rows[i] = rows[i][: draw(st.integers(1, 2))] if draw(st.booleans()) else rows[i] + ["1"]
     elif kind == "coherence":
         header = header + ["coherence"]
         rows = [r + ["0.9"] for r in rows]
@@ -215,6 +215,33 @@ def test_property_arbitrary_content_never_crashes(content):
         assert rc in (0, 2, 3)
         if rc == 2:
             assert len(stderr.strip().splitlines()) == 1 and not out.exists()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(8, 40), st.floats(-3, 6), st.floats(0.1, 4), st.integers(0, 2**32 - 1),
+       st.sampled_from(["freq_hz,mag_db,phase_deg", "omega_rad_s,mag,phase_rad", "f,re,im"]))
+def test_property_valid_but_arbitrary_response_is_exit_0_or_3(n, f0_exp, decades, seed, header):
+    """Well-formed logs of any response (noise, flat, wild): a result or exit 3, never a crash,
+    and a plant file only with exit 0."""
+    rng = np.random.default_rng(seed)
+    f = np.sort(10 ** (f0_exp + decades * rng.random(n)))
+    f = np.unique(np.round(f, 6))
+    if f.size < 8 or f[0] <= 0:
+        return
+    H = (rng.standard_normal(f.size) + 1j * rng.standard_normal(f.size)) * 10 ** rng.uniform(-3, 3)
+    if header.startswith("freq_hz"):
+        rows = [[a, 20 * np.log10(abs(h)), np.degrees(np.angle(h))] for a, h in zip(f, H)]
+    elif header.startswith("omega"):
+        rows = [[2 * np.pi * a, abs(h), np.angle(h)] for a, h in zip(f, H)]
+    else:
+        rows = [[a, h.real, h.imag] for a, h in zip(f, H)]
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "any.csv"
+        p.write_text(header + "\n" + "\n".join(",".join(f"{v:.10g}" for v in r) for r in rows))
+        out = Path(d) / "plant.json"
+        rc, stdout, stderr = run_cli("identify", str(p), "--out", str(out))
+        assert rc in (0, 3), stderr
+        assert out.exists() == (rc == 0)
 
 
 # ---------------------------------------------------------------- real processes

@@ -137,6 +137,13 @@ def test_no_delay_option_and_band():
         10 * fit_plant(delayed).metrics["rms_log_error"]
 
 
+def test_flat_response_is_not_accepted():
+    # a constant gain has no resonance: wn and zeta are not determined, whatever the rms error
+    fit = fit_plant(FRF(2 * np.pi * np.geomspace(1, 100, 20), np.ones(20)))
+    assert fit.metrics["rms_log_error"] < 0.01
+    assert not fit.accepted and "not determined" in " ".join(fit.acceptance_issues)
+
+
 def test_bad_options_raise_value_error():
     frf = synthetic_frf(PlantModel(1, 1000, 0.5), np.geomspace(10, 1000, 30))
     with pytest.raises(ValueError, match="n_modes"):
@@ -218,10 +225,15 @@ def test_real_fsm_channel_what_fits_and_what_does_not():
     frf = read_frf(example_frf_path("cubespec"))
     whole = fit_plant(frf)
     assert not whole.accepted and whole.metrics["rms_log_error"] > 1.0
+    assert any("rms log error" in i for i in whole.acceptance_issues)
+    # below the first resonance the static gain and the delay are determined, the damping not:
+    # the fit says so instead of passing a made-up zeta downstream
     low = fit_plant(frf, fmax_hz=500)
-    assert low.accepted
     assert low.plant.k == pytest.approx(-2.7, rel=0.05)          # um/V, sign inversion
+    assert low.ci95["k"][1] - low.ci95["k"][0] < 0.05
     assert 50e-6 < low.plant.delay_s < 250e-6
+    assert not low.accepted and low.ci95["zeta"] is None
+    assert any("zeta" in i for i in low.acceptance_issues)
     three = fit_plant(frf, fmax_hz=1100, n_modes=3)
     assert three.accepted
     found = sorted([three.plant.wn_rad_s] + [m["wn_rad_s"] for m in three.extra_modes])

@@ -100,9 +100,9 @@ def run(args) -> int:
         print(f"  wrote {args.plot}", file=sys.stderr)
     if not fit.accepted:
         raise AcceptanceError(
-            f"{name}: fit not accepted (rms log error {fit.metrics['rms_log_error']:.3g} > "
-            f"{fit.max_rms_log_error:g}, status: {fit.metrics['status']}); no plant file "
-            "written — narrow the band (--fmin/--fmax) or add modes (--modes 2)", payload=doc)
+            f"{name}: fit not accepted ({'; '.join(fit.acceptance_issues)}); no plant file "
+            "written — change the band (--fmin/--fmax) or the number of modes (--modes)",
+            payload=doc)
     write_json(args.out, doc)
     print(f"  wrote {args.out}", file=sys.stderr)
     if args.json:

@@ -90,11 +90,28 @@ class PlantFit:
         return _model(np.asarray(w_rad_s, dtype=float), self.plant.delay_s, modes)
 
     @property
-    def accepted(self) -> bool:
-        """The fit's own acceptance test: converged and ``rms_log_error <= max_rms_log_error``."""
+    def acceptance_issues(self) -> list:
+        """Why the fit fails its own acceptance test (empty when accepted): not converged,
+        ``rms_log_error > max_rms_log_error``, or ``k``/``wn``/``zeta`` not determined by the
+        data (interval not computable or parameter on a bound of its search range)."""
+        issues = []
+        if not self.metrics.get("converged", False):
+            issues.append(f"not converged ({self.metrics.get('status')})")
         e = self.metrics.get("rms_log_error")
-        return bool(self.metrics.get("converged", False) and e is not None
-                    and math.isfinite(e) and e <= self.max_rms_log_error)
+        if e is None or not math.isfinite(e) or e > self.max_rms_log_error:
+            issues.append(f"rms log error {e:.3g} > {self.max_rms_log_error:g}" if e is not None
+                          else "no rms log error")
+        undetermined = list(self.metrics.get("undetermined", []))
+        undetermined += [n for n in ("k", "wn_rad_s", "zeta")
+                         if n in self.ci95 and self.ci95[n] is None and n not in undetermined]
+        if undetermined:
+            issues.append(", ".join(undetermined) + " not determined by the data in this band")
+        return issues
+
+    @property
+    def accepted(self) -> bool:
+        """The fit's own acceptance test: :attr:`acceptance_issues` is empty."""
+        return not self.acceptance_issues
 
     # ------------------------------------------------------------------ I/O
     def to_dict(self) -> dict:
@@ -105,6 +122,7 @@ class PlantFit:
                "freq_range_hz": self.metrics.get("freq_range_hz")}
         fit.update({k: v for k, v in self.metrics.items() if k not in fit})
         fit["accepted"] = self.accepted
+        fit["acceptance_issues"] = self.acceptance_issues
         fit["max_rms_log_error"] = self.max_rms_log_error
         return {
             "schema": "fsmtune.plant/1", "version": __version__,
@@ -128,6 +146,7 @@ class PlantFit:
         plant = PlantModel.from_dict(d)
         fit = dict(d.get("fit") or {})
         fit.pop("accepted", None)
+        fit.pop("acceptance_issues", None)
         thr = float(fit.pop("max_rms_log_error", DEFAULT_MAX_RMS_LOG_ERROR))
         if isinstance(fit.get("freq_range_hz"), list):
             fit["freq_range_hz"] = list(fit["freq_range_hz"])
@@ -153,6 +172,8 @@ class PlantFit:
                      f"({m.get('rms_mag_db'):.3g} dB, {m.get('rms_phase_deg'):.3g} deg rms)"
                      f"  -> {'accepted' if self.accepted else 'NOT accepted'} "
                      f"(limit {self.max_rms_log_error:g})")
+        for issue in self.acceptance_issues:
+            lines.append(f"    not accepted: {issue}")
         lines.append("[[Variables]]")
         fmt = {"k": ("k", p.k, "{:.6g}", ""),
                "wn_rad_s": ("wn", p.wn_rad_s, "{:.6g}", f" rad/s  ({p.wn_rad_s / 2 / math.pi:.5g} Hz)"),
@@ -315,7 +336,10 @@ def _levy_scan(w, H, taus, point_wt=None):
     v[:, 0] = np.sum(q * h2 * wn_ ** 2)
     v[:, 2] = S[:, 2].real
     yy = np.sum(q * h2 * wn_ ** 4)
-    sol = np.linalg.solve(M, v[..., None])[..., 0]
+    try:
+        sol = np.linalg.solve(M, v[..., None])[..., 0]
+    except np.linalg.LinAlgError:  # a response that says nothing about one coefficient
+        sol = (np.linalg.pinv(M) @ v[..., None])[..., 0]
     cost = yy - np.sum(sol * v, axis=1)
     ok = (sol[:, 0] > 0) & (sol[:, 1] > 0) & np.isfinite(cost)
     return np.where(ok, cost, np.inf)
@@ -532,6 +556,8 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
     if at_bound:
         extra_note = ", ".join(at_bound) + " at the bound of its search range"
         note = f"{note}; {extra_note}" if note else extra_note
+    metrics["undetermined"] = sorted(set(at_bound) | {n for n in ("k", "wn_rad_s", "zeta")
+                                                       if ci.get(n) is None})
 
     k1, wn1, z1 = modes[0]
     units = {"input_unit": frf.input_unit or "V", "output_unit": frf.output_unit or "urad"}
