@@ -63,6 +63,7 @@ def test_identify_fit_not_accepted_is_exit_3_with_json_and_no_plant_file(tmp_pat
     doc = json.loads(stdout)
     assert doc["fit"]["accepted"] is False and doc["fit"]["rms_log_error"] > 0.3
     assert "not accepted" in stderr and not out.exists()
+    assert doc["fit"]["acceptance_issues"] and "rms log error" in doc["fit"]["acceptance_issues"][0]
 
 
 def test_time_series_log_is_identified(tmp_path):

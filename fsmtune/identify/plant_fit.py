@@ -431,8 +431,10 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
     sub = frf.band(fmin_hz, fmax_hz)
     n_par = 3 * n_modes + (1 if fit_delay else 0)
     if sub.n < n_par + 4:
-        raise ValueError(f"only {sub.n} points in the band {fmin_hz or sub.f_hz[:1]}–"
-                         f"{fmax_hz or sub.f_hz[-1:]} Hz, need at least {n_par + 4}")
+        lo = f"{fmin_hz:g}" if fmin_hz is not None else f"{frf.f_hz[0]:.4g}"
+        hi = f"{fmax_hz:g}" if fmax_hz is not None else f"{frf.f_hz[-1]:.4g}"
+        raise ValueError(f"only {sub.n} points in the band {lo}-{hi} Hz, need at least "
+                         f"{n_par + 4} for {n_par} parameters")
     w, H = sub.w_rad_s, sub.H
     wt, weighting_used = _weights(sub, weighting)
     prob = _Problem(w, H, wt, fit_delay)
