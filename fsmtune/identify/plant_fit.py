@@ -2,13 +2,15 @@
 
 Method (robust to a bad start, no user-supplied initial guess):
 
-1. **Delay search.** For each trial delay ``tau_j`` on a grid fine enough that the phase error at
-   the highest frequency stays below half a radian (``dtau = 0.5/w_max``), the delay is removed
-   from the data, ``Hc = H·e^(s·tau_j)``, and the rational part is fitted *linearly*: Levy's
-   equation error ``Hc·(s² + a1·s + a0) − b`` (frequency-normalised for conditioning), refined by
-   Sanathanan–Koerner iterations that divide by the previous denominator and by ``|H|`` so the
-   linear problem approximates the relative (log) error. All trial delays are solved at once
-   (batched 3×3 normal equations). Each trial is scored by the complex log residual.
+1. **Delay search.** Trial delays ``tau_j`` cover ``[0, delay_max_s]`` with a step fine enough
+   that the phase error at the highest frequency stays below half a radian (``0.5/w_max``; at
+   most 4000 trials). For each, the delay is removed, ``Hc = H·e^(s·tau_j)``, and the rational
+   part is fitted *linearly*: Levy's equation error ``Hc·(s² + a1·s + a0) − b``
+   (frequency-normalised for conditioning). All trials are scanned at once — with
+   delay-independent weights the normal equations need only three sums ``Σ q·H·sⁿ·e^(jw·tau)``,
+   one matrix product — and near the 8 best minima of that scan Sanathanan–Koerner iterations
+   (dividing by the previous denominator and by ``|H|``, so the linear problem approximates the
+   relative, i.e. log, error) refine the start and score it by the complex log residual.
 2. **Nonlinear refinement.** From the best few local minima of that score, bounded nonlinear
    least squares (:func:`scipy.optimize.least_squares`, trust-region reflective) minimises the
    complex log residual ``log(H / G(jw))`` (real part: log-magnitude, imaginary part: phase
