@@ -211,6 +211,11 @@ def analyze_loops(t, u, y, path=None):
     path : optional
         File name for error messages.
 
+    A cycle is minimum → maximum → minimum of the input (turning points with a 2 % dead band),
+    kept when its two minima agree within ``CLOSURE_RTOL`` of its range; consecutive kept cycles
+    whose amplitude and centre agree within ``BLOCK_RTOL`` of the amplitude form a block. When
+    any block has two or more cycles, single-cycle blocks (amplitude transitions) are dropped.
+
     Returns
     -------
     loops : list of LoopMetrics
@@ -244,6 +249,11 @@ def analyze_loops(t, u, y, path=None):
                 members.append((a, b, c, amp, centre))
                 continue
         blocks.append((amp, centre, [(a, b, c, amp, centre)]))
+    # A single cycle between steady blocks is the transition of an amplitude change, not an
+    # excitation level: when some amplitude was held for two cycles or more, drop such
+    # singletons. (A sweep, where every cycle differs, keeps them all.)
+    if any(len(m) >= 2 for _, _, m in blocks):
+        blocks = [b for b in blocks if len(b[2]) >= 2]
     loops, measured = [], []
     for _, _, members in blocks:
         a, b, c, amp, centre = members[-1]
