@@ -116,7 +116,7 @@ def test_fit_time_under_100_ms():
         t = time.perf_counter()
         fit_plant(frf)
         times.append(time.perf_counter() - t)
-    # the requirement is 100 ms; the margin absorbs the shared 2-core machine's jitter
+    # the requirement is 100 ms; the best of 5 runs discounts other jobs on the 2 cores
     assert min(times) < 0.1, times
 
 
