@@ -129,3 +129,25 @@ def test_fit_that_fails_its_acceptance_test_exits_3(tmp_path, capsys):
     assert rc == 3 and "NRMSE" in err
     assert json.loads(out)["schema"] == SCHEMA              # the JSON still says why
     assert not out_json.exists()
+
+
+def test_ten_thousand_samples_under_60_s(tmp_path, capsys):
+    import time
+
+    from fsmtune.identify.hysteresis_models import BoucWen
+
+    t = np.arange(10_000) / 5000.0
+    amp = np.where(t < 1.0, 0.8, 1.8)
+    u = -amp * np.cos(2 * np.pi * 10 * t)
+    v = BoucWen(12.0, 0.35, 0.05, -0.02, 2.5, substeps=1).simulate(u)
+    y = v + 0.004 * np.ptp(v) * np.random.default_rng(2).standard_normal(t.size)
+    f = _write(tmp_path, "time_s,input,output\n"
+               + "\n".join(f"{a:.6f},{b:.6f},{c:.6f}" for a, b, c in zip(t, u, y)), "big.csv")
+    t0 = time.perf_counter()
+    rc, out, err = _run(capsys, f, "--json", "--plot", tmp_path / "p.png")
+    elapsed = time.perf_counter() - t0
+    assert rc == 0, err
+    assert elapsed < 60.0
+    d = json.loads(out)
+    assert d["bouc_wen"]["n"] == pytest.approx(2.5, abs=0.2)
+    assert d["bouc_wen"]["fit_nrmse_pct"] < 1.0

@@ -123,9 +123,14 @@ def test_piezo_width_matches_independent_measurement():
     assert 18.0 < l1[0].width_pct < loops[0].width_pct - 2.0
 
 
-def test_piezo_models_train_and_validate():
-    ts = _piezo()   # the whole identification run (8027 samples, ~2 s)
-    fit = identify_hysteresis(ts, output_lag=1)
+@pytest.fixture(scope="module")
+def piezo_fit():
+    # the whole identification run (8027 samples, ~2 s); the sensor reads one sample late
+    return identify_hysteresis(_piezo(), output_lag=1)
+
+
+def test_piezo_models_train_and_validate(piezo_fit):
+    fit = piezo_fit
     val = read_columns(PIEZO / "Test_Vi_Do_Di.dat", 0.005, 1, 5, rows=(0, 3700)).with_output_lag(1)
     for model, nrmse, rmse in (("bouc-wen", fit.bw_nrmse_pct, fit.bw_rmse),
                                ("pi", fit.pi_nrmse_pct, fit.pi_rmse)):
@@ -151,3 +156,26 @@ def test_negative_gain_actuator():
     pos, _ = analyze_loops(ts.time_s, ts.input, ts.output)
     for a, b in zip(loops, pos):
         assert a.width_pct == pytest.approx(b.width_pct, abs=1e-9)
+
+
+def test_pi_feedforward_inverts_the_fitted_model(piezo_fit):
+    fit = piezo_fit
+    t = np.arange(3000) * 0.005
+    y_d = -97.0 + 20 * np.sin(2 * np.pi * t) * np.minimum(1, t / 5)   # µm, growing loops
+    u = fit.feedforward(y_d)
+    back = fit.predict(u, "pi")
+    assert np.max(np.abs(back - y_d)) <= 1e-9 * np.max(np.abs(y_d))
+    assert 0.0 < u.min() and u.max() < 3.6                              # within the run's range
+
+
+def test_non_uniform_sampling_and_amplitude_transitions():
+    ts = _log(5.0, 0.002, seed=3)
+    keep = np.sort(np.random.default_rng(1).choice(ts.n, ts.n * 2 // 3, replace=False))
+    nu = TimeSeries(ts.time_s[keep], ts.input[keep], ts.output[keep])
+    assert not nu.uniform
+    loops, _ = analyze_loops(nu.time_s, nu.input, nu.output)
+    truth = _true_widths(5.0)
+    # the ramp cycles between blocks are not reported: exactly the three amplitudes
+    assert [round(l.amplitude) for l in loops] == [10, 20, 30]
+    for l, (w, _) in zip(loops, truth):
+        assert abs(l.width_pct - w) < 1.0

@@ -523,6 +523,12 @@ class HysteresisFit:
             return self.pi_offset + self.pi.simulate(u)
         raise ValueError(f"model must be one of {MODELS}, got {model!r}")
 
+    def feedforward(self, y_desired) -> np.ndarray:
+        """Input that makes the fitted Prandtl–Ishlinskii model produce ``y_desired`` (log
+        units): the exact inverse PI model applied to ``y_desired − offset``, relaxed at the
+        first sample — so ``predict(feedforward(y), "pi") == y`` (to rounding)."""
+        return self.pi.inverse().simulate(np.asarray(y_desired, dtype=float) - self.pi_offset)
+
     def simulator(self, model: ModelName | None = None):
         """The normalised model object for the closed-loop simulator (unit mean slope; input
         and output in input units). Protocol: ``init_state()``, ``step(ops, state, u_new)``."""
