@@ -34,20 +34,22 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
     argv = sys.argv[1:]
+    # Build the full argument set only for the command being run, so that its start-up pays
+    # for its own imports alone; the other subcommands are listed without importing them.
+    chosen = next((a for a in argv if a in COMMANDS), None)
     for name, (modname, help_) in COMMANDS.items():
         p = sub.add_parser(name, help=help_, description=help_)
-        # Build the full argument set only for the command being run (keeps start-up light);
-        # `fsmtune --help` just lists the commands.
-        if name in argv or "--help" not in argv and "-h" not in argv:
-            try:
-                mod = importlib.import_module(modname)
-            except ModuleNotFoundError as exc:
-                if exc.name != modname:
-                    raise
-                p.set_defaults(_unavailable=name)
-                continue
-            mod.add_arguments(p)
-            p.set_defaults(_run=mod.run)
+        if name != chosen:
+            continue
+        try:
+            mod = importlib.import_module(modname)
+        except ModuleNotFoundError as exc:
+            if exc.name != modname:
+                raise
+            p.set_defaults(_unavailable=name)
+            continue
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
     return parser
 
 
