@@ -93,7 +93,7 @@ def run(args) -> int:
     if args.output_lag >= ts.n - 16:
         raise InputError(args.log, f"--output-lag {args.output_lag} leaves too few samples")
     fit = identify_hysteresis(ts, model=args.model, n_operators=args.operators,
-                              output_lag=args.output_lag)
+                              output_lag=args.output_lag, path=args.log)
     png = plot_loops(ts, fit, args.output_lag) if args.plot else None
     # every computation done: only now write the outputs (atomically)
     if png is not None:

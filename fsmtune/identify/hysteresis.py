@@ -27,19 +27,17 @@ closed-loop simulator puts in front of the linear plant (protocol in
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
-from .. import __version__
 from .._io import header, read_json
 from ..errors import AcceptanceError, InputError
-from .hysteresis_models import (BoucWen, PrandtlIshlinskii, bw_z_batch, mean_slope,
-                                model_from_dict, play)
+from .hysteresis_models import BoucWen, PrandtlIshlinskii, bw_z_batch, mean_slope, play
 
-__all__ = ["LoopMetrics", "HysteresisFit", "analyze_loops", "fit_bouc_wen",
+__all__ = ["LoopMetrics", "HysteresisFit", "BoucWenFit", "PrandtlIshlinskiiFit",
+           "analyze_loops", "fit_bouc_wen",
            "fit_prandtl_ishlinskii", "identify_hysteresis", "load_hysteresis",
            "read_hysteresis_fit", "turning_points", "branch_width", "SCHEMA", "MODELS",
            "MAX_ACCEPTED_NRMSE_PCT"]
@@ -321,7 +319,12 @@ def _resample_path(u, step):
 
 
 @dataclass(frozen=True)
-class _BWResult:
+class BoucWenFit:
+    """Result of :func:`fit_bouc_wen`: ``y ≈ offset + model.simulate(u)``.
+
+    ``nrmse_pct`` (% of the output p-p) and ``rmse`` (output units) over every sample;
+    ``nfev``: residual evaluations of the local refinement."""
+
     model: BoucWen
     offset: float
     nrmse_pct: float
@@ -329,7 +332,7 @@ class _BWResult:
     nfev: int
 
 
-def fit_bouc_wen(u, y) -> _BWResult:
+def fit_bouc_wen(u, y) -> BoucWenFit:
     """Fit ``y = offset + d_p·u − h`` with the rate-independent Bouc–Wen ``h`` (CONTROL.md).
 
     Global start: a grid of 9·5·4·3 shapes (alpha, z_max, gamma/beta, n), each with its optimal
@@ -346,8 +349,7 @@ def fit_bouc_wen(u, y) -> _BWResult:
 
     Returns
     -------
-    result with ``model`` (BoucWen, output units), ``offset``, ``nrmse_pct`` and ``rmse``
-    (output units) on all samples, ``nfev``.
+    BoucWenFit
     """
     from scipy.optimize import least_squares
 
@@ -403,19 +405,22 @@ def fit_bouc_wen(u, y) -> _BWResult:
     v = model.simulate(u)
     off = float(np.mean(y - v))
     r = y - off - v
-    return _BWResult(model, off, _nrmse_pct(y, y - r), float(np.sqrt(np.mean(r ** 2))),
+    return BoucWenFit(model, off, _nrmse_pct(y, y - r), float(np.sqrt(np.mean(r ** 2))),
                      int(sol.nfev))
 
 
 @dataclass(frozen=True)
-class _PIResult:
+class PrandtlIshlinskiiFit:
+    """Result of :func:`fit_prandtl_ishlinskii`: ``y ≈ offset + model.simulate(u)``;
+    ``nrmse_pct`` (%) and ``rmse`` (output units) over every sample."""
+
     model: PrandtlIshlinskii
     offset: float
     nrmse_pct: float
     rmse: float
 
 
-def fit_prandtl_ishlinskii(u, y, n_operators: int = 12) -> _PIResult:
+def fit_prandtl_ishlinskii(u, y, n_operators: int = 12) -> PrandtlIshlinskiiFit:
     """Fit ``y = offset + Σ w_i·F_{r_i}[u]`` by NNLS (CONTROL.md Prandtl–Ishlinskii).
 
     Thresholds ``r_i = i·R/n_operators``, ``i = 0 … n_operators−1`` (R = half the input range;
@@ -425,7 +430,7 @@ def fit_prandtl_ishlinskii(u, y, n_operators: int = 12) -> _PIResult:
 
     Returns
     -------
-    result with ``model``, ``offset``, ``nrmse_pct`` and ``rmse`` (output units).
+    PrandtlIshlinskiiFit
     """
     from scipy.optimize import nnls
 
@@ -447,7 +452,7 @@ def fit_prandtl_ishlinskii(u, y, n_operators: int = 12) -> _PIResult:
     w = sign * w
     off = float(ym - Pm @ w)
     yhat = off + P @ w
-    return _PIResult(PrandtlIshlinskii(tuple(r), tuple(w)), off, _nrmse_pct(y, yhat),
+    return PrandtlIshlinskiiFit(PrandtlIshlinskii(tuple(r), tuple(w)), off, _nrmse_pct(y, yhat),
                      float(np.sqrt(np.mean((y - yhat) ** 2))))
 
 
@@ -584,7 +589,7 @@ class HysteresisFit:
 
 
 def identify_hysteresis(ts, model: ModelName = "bouc-wen", n_operators: int = 12,
-                        output_lag: int = 0) -> HysteresisFit:
+                        output_lag: int = 0, path=None) -> HysteresisFit:
     """Loop metrics and both models for a :class:`~fsmtune.data.timeseries.TimeSeries`.
 
     Parameters
@@ -597,6 +602,8 @@ def identify_hysteresis(ts, model: ModelName = "bouc-wen", n_operators: int = 12
         Play operators of the Prandtl–Ishlinskii model.
     output_lag : int
         Samples by which the sensor reads late; removed first (``TimeSeries.with_output_lag``).
+    path : optional
+        File named in error messages (default: the log's source file name).
 
     Raises
     ------
@@ -608,7 +615,8 @@ def identify_hysteresis(ts, model: ModelName = "bouc-wen", n_operators: int = 12
     """
     if model not in MODELS:
         raise ValueError(f"model must be one of {MODELS}, got {model!r}")
-    path = ts.source["file"] if ts.source else None
+    if path is None and ts.source:
+        path = ts.source["file"]
     if output_lag:
         ts = ts.with_output_lag(output_lag)
     loops, _ = analyze_loops(ts.time_s, ts.input, ts.output, path)
