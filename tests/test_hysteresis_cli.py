@@ -151,3 +151,18 @@ def test_ten_thousand_samples_under_60_s(tmp_path, capsys):
     d = json.loads(out)
     assert d["bouc_wen"]["n"] == pytest.approx(2.5, abs=0.2)
     assert d["bouc_wen"]["fit_nrmse_pct"] < 1.0
+
+
+def test_bad_hysteresis_json_names_the_file(tmp_path):
+    from fsmtune.errors import InputError
+
+    f = tmp_path / "h.json"
+    f.write_text('{"schema": "fsmtune.plant/1"}')
+    with pytest.raises(InputError, match=r"h.json: schema 'fsmtune.plant/1'"):
+        load_hysteresis(f)
+    f.write_text('{"schema": "%s", "metrics": {"loops": []}}' % SCHEMA)
+    with pytest.raises(InputError, match=r"h.json: not a valid hysteresis file"):
+        load_hysteresis(f)
+    f.write_text('{"schema": ')
+    with pytest.raises(InputError, match=r"h.json, row 1"):
+        load_hysteresis(f)
