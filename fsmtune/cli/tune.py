@@ -1,0 +1,94 @@
+"""``fsmtune tune``: a tuned parameter set (SPEC.md).
+
+Reads the plant (``paper`` or a plant.json), optional hysteresis model and scenarios, makes one
+library call (:func:`fsmtune.tune.tuner.tune`), prints a progress line per start and stage and a
+summary on stderr and, with ``--json``, the params document on stdout. ``--out`` is written
+(atomically) only when the tuned set passed its acceptance test; otherwise the exit status is 3
+and ``--json`` prints the document with ``solver.acceptance`` saying why.
+"""
+from __future__ import annotations
+
+import sys
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(parser) -> None:
+    from ..tune.space import KIND_NAMES
+
+    parser.add_argument("--plant", required=True, metavar="plant.json",
+                        help="plant file, or 'paper' for the paper's identified plant")
+    parser.add_argument("--hysteresis", default=None, metavar="hysteresis.json",
+                        help="hysteresis model put in front of the plant")
+    parser.add_argument("--controller", default="improved-adrc-ilc", choices=KIND_NAMES, metavar="KIND",
+                        help=f"controller kind: {', '.join(KIND_NAMES)} (default improved-adrc-ilc)")
+    parser.add_argument("--scenarios", default="paper-table1", metavar="NAME|FILE",
+                        help="scenario set (paper-table1, paper-sim) or a TOML/JSON file (default paper-table1)")
+    parser.add_argument("--ts", type=float, default=None, metavar="S",
+                        help="controller period in s (default: the scenarios', 1e-3)")
+    parser.add_argument("--delay-frames", type=int, default=None, metavar="N",
+                        help="camera delay in frames (default: the scenarios', 1)")
+    parser.add_argument("--u-max", type=float, default=None, metavar="U",
+                        help="actuator limit |u| <= U (default: none)")
+    parser.add_argument("--noise-rms", type=float, default=None, metavar="Y",
+                        help="measurement noise rms (default: the scenarios')")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the noise and the solver (default 0)")
+    parser.add_argument("--max-sensitivity", type=float, default=2.0, metavar="MS",
+                        help="bound on the sensitivity peak of the linear part (default 2.0)")
+    parser.add_argument("--no-robust", action="store_true", help="skip the robustness variants")
+    parser.add_argument("--budget", default="default", choices=("default", "fast"),
+                        help="solver effort (default: default)")
+    parser.add_argument("--out", default=None, metavar="params.json", help="write the tuned parameter set")
+    parser.add_argument("--json", action="store_true", help="print the params document to stdout")
+
+
+def run(args) -> int:
+    import math
+
+    from .._io import dumps_json, write_json
+    from ..errors import AcceptanceError, InputError
+    from ..plant import load_plant
+    from ..tune.scenarios import get_scenarios
+    from ..tune.tuner import tune
+
+    if args.ts is not None and not (args.ts > 0 and math.isfinite(args.ts)):
+        raise InputError(None, f"--ts must be a positive number of seconds, got {args.ts}")
+    if args.delay_frames is not None and args.delay_frames < 0:
+        raise InputError(None, f"--delay-frames must be >= 0, got {args.delay_frames}")
+    if args.u_max is not None and not args.u_max > 0:
+        raise InputError(None, f"--u-max must be positive, got {args.u_max}")
+    if args.noise_rms is not None and not args.noise_rms >= 0:
+        raise InputError(None, f"--noise-rms must be >= 0, got {args.noise_rms}")
+    if not args.max_sensitivity > 1.0:
+        raise InputError(None, f"--max-sensitivity must exceed 1 (|S| >= 1 somewhere), got {args.max_sensitivity}")
+    plant = load_plant(args.plant)
+    try:
+        scs = get_scenarios(args.scenarios, ts_s=args.ts, delay_frames=args.delay_frames,
+                            noise_rms=args.noise_rms)
+    except ValueError as exc:
+        raise InputError(args.scenarios, str(exc)) from None
+    hyst = None
+    if args.hysteresis:
+        from ..identify.hysteresis import load_hysteresis
+
+        hyst = load_hysteresis(args.hysteresis)
+
+    def progress(line):
+        print(f"fsmtune tune: {line}", file=sys.stderr, flush=True)
+
+    try:
+        result = tune(plant, args.controller, scs, hyst, u_max=args.u_max, seed=args.seed,
+                      max_sensitivity=args.max_sensitivity, robust=not args.no_robust,
+                      budget=args.budget, progress=progress, on_reject="return")
+    except ValueError as exc:  # e.g. ILC on scenarios that are not periodic in samples
+        raise InputError(args.scenarios, str(exc)) from None
+    doc = result.to_dict()
+    print(result.summary(), file=sys.stderr)
+    if not result.accepted:
+        raise AcceptanceError(f"tuned set not accepted: {'; '.join(result.reasons)}", doc)
+    if args.out:
+        write_json(args.out, doc)
+        print(f"fsmtune tune: wrote {args.out}", file=sys.stderr)
+    if args.json:
+        sys.stdout.write(dumps_json(doc))
+    return 0

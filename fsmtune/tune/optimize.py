@@ -1,0 +1,332 @@
+"""The optimisation problem and its solver (issue 5): CasADi cost, constraints, global + polish.
+
+:class:`Problem` is one continuous sub-problem (a :class:`~fsmtune.tune.space.Space`) on one
+scenario set:
+
+cost
+    ``J(p) = mean_i [ mean_{window_i} e_i² + ρ_u · mean_{window_i} (Δu_i)² ]`` — the mean square
+    of the true error over each scenario's metric window (CONTROL.md), plus a small control-rate
+    penalty ``ρ_u`` (µrad²/V², default 1e-4) that discourages chattering without competing with
+    the error. Built by :func:`fsmtune.tune.loop.build_closed_loop` from the same controller
+    definitions as the simulator: one SX step rolled with ``mapaccum``, ILC trials unrolled,
+    smooth surrogates of ``sgn``/``|·|``/``sig`` with width ``eps`` (CasADi gives ``sign`` a
+    zero derivative), JIT-compiled with gcc. The solvers see ``log J`` (the cost spans six
+    decades between a diverging and a converged ILC loop).
+constraints
+    (:class:`~fsmtune.tune.constraints.LinearChecks`) ``Ms ≤ Ms_max`` of the linear part,
+    closed-loop stability, ESO spectral radius < 1, ILC norm < 1 on every trial length, as a
+    quadratic penalty ``ρ·Σ max(0, g_i)²`` on normalised violations; a linearly unstable
+    candidate is not simulated at all (it gets a constant bad value).
+solver (:func:`solve`)
+    a global stage (scipy differential evolution, Sobol initial population, seeded, on the
+    compiled cost) and then a gradient polish of the best DE point and of each given start
+    (paper gains, bandwidth rule) with L-BFGS-B on the unit cube (log10 of the gains), exact
+    CasADi gradients of ``J`` and forward differences of the cheap constraint penalty. Non-finite
+    costs or gradients return a constant bad value with a zero gradient, so the line search backs
+    off instead of following a 1e34 gradient out of the stability region.
+
+The reported figures never come from here: :mod:`fsmtune.tune.tuner` simulates the final gains
+exactly (non-smooth) on the nominal plant and every robustness variant.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..controllers.base import ParamSet
+from .constraints import LinearChecks
+from .space import Space
+
+__all__ = ["Problem", "StartResult", "solve", "BAD", "RATE_WEIGHT", "ILC_NORM_MAX"]
+
+#: objective value (in log J units) of a candidate that cannot be simulated or is unstable
+BAD = 40.0
+#: default control-rate weight ρ_u (output unit² per input unit²)
+RATE_WEIGHT = 1e-4
+#: ILC norm target used inside the optimiser (acceptance is < 1)
+ILC_NORM_MAX = 0.98
+_PENALTY = 1e3
+
+
+@dataclass(frozen=True)
+class StartResult:
+    """One start of one space after the polish.
+
+    Attributes
+    ----------
+    name : str
+        ``paper``, ``bandwidth``, ``global`` (best DE point), ...
+    space : str
+        Label of the space (the discrete choice).
+    x : numpy.ndarray
+        Unit-cube point (log10 of the gains, scaled to the bounds).
+    gains : dict
+        All gains (fixed and free).
+    f_start, f_end : float
+        Objective (``log J`` + penalty) at the start and after the polish.
+    cost_start, cost_end : float
+        ``J`` (smooth surrogate, µrad²) at the start and after the polish.
+    feasible : bool
+        No constraint violated at the end (linear checks).
+    iterations, evaluations : int
+    wall_s : float
+    status : str
+    """
+
+    name: str
+    space: str
+    x: np.ndarray = field(repr=False)
+    gains: dict
+    f_start: float
+    f_end: float
+    cost_start: float
+    cost_end: float
+    feasible: bool
+    iterations: int
+    evaluations: int
+    wall_s: float
+    status: str
+
+    def to_dict(self) -> dict:
+        def num(v):
+            return float(v) if math.isfinite(v) else None
+
+        return {"name": self.name, "space": self.space, "cost_before": num(self.cost_start),
+                "cost_after": num(self.cost_end), "objective_before": num(self.f_start),
+                "objective_after": num(self.f_end), "feasible": self.feasible,
+                "iterations": self.iterations, "evaluations": self.evaluations,
+                "wall_s": round(self.wall_s, 3), "status": self.status}
+
+
+class Problem:
+    """One continuous tuning sub-problem (see the module docstring).
+
+    Parameters
+    ----------
+    plant : PlantModel
+    space : Space
+    scenarios : tuple of Scenario
+    ts_s : float
+    delay_frames : int
+        Delay the controller is designed for (``ParamSet.delay_frames``).
+    u_max : float
+    hysteresis : optional hysteresis model
+    eps : float or None
+        Smoothing width of the surrogates (``None``: exact CasADi math).
+    max_sensitivity : float
+        ``Ms`` bound; the optimiser aims 1 % inside it (its frequency grid is coarser than the
+        report's).
+    rate_weight : float
+        ``ρ_u`` of the cost.
+    seed : int
+        Noise seed of the scenario data.
+    jit : bool
+        Compile with gcc.
+    variants : sequence of (PlantModel, int)
+        Robustness variants (plant, camera delay): their linear closed loops must stay stable
+        (a cheap necessary condition for the exact robustness check of the tuner).
+    """
+
+    def __init__(self, plant, space: Space, scenarios, *, ts_s, delay_frames, u_max=math.inf,
+                 hysteresis=None, eps=None, max_sensitivity=2.0, rate_weight=RATE_WEIGHT, seed=0,
+                 jit=True, variants=()):
+        import casadi as ca
+
+        from .loop import build_closed_loop, ilc_config
+
+        self.space = space
+        self.eps = eps
+        self.ps = ParamSet(space.kind, ts_s, delay_frames, u_max, dict(space.fixed), dict(space.options))
+        self.ms_target = 0.99 * float(max_sensitivity)
+        self.scenarios = tuple(scenarios)
+        self.ilc = ilc_config(self.ps) is not None
+        t0 = time.perf_counter()
+        cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
+                               eps=eps, jit=jit, seed=seed)
+        self.closed_loop = cl
+        p = ca.MX.sym("p", space.dim)
+        e, u = cl(p)
+        terms = []
+        for w, ei, ui, m in zip(cl.weights, e, u, cl.masks):
+            ms = ca.dot(w, ei * ei)
+            du = ui[:, 1:] - ui[:, :-1]
+            m1 = m[1:].astype(float)
+            wr = ca.DM(m1 / max(1.0, m1.sum())).T
+            terms.append(ms + rate_weight * ca.dot(wr, du * du))
+        J = sum(terms) / len(terms)
+        self._J = ca.Function("J", [p], [J])
+        self._JG = ca.Function("JG", [p], [J, ca.gradient(J, p)])
+        self._ms = ca.Function("ms", [p], [ca.vertcat(*[ca.dot(w, ei * ei) for w, ei in zip(cl.weights, e)])])
+        # warm up (the JIT compile happens on the first call)
+        with np.errstate(all="ignore"):
+            self._JG(cl.p0)
+        self.build_s = time.perf_counter() - t0
+        trial_lens = sorted({sc.trial_len for sc in self.scenarios}) if self.ilc else ()
+        D = self.scenarios[0].delay_frames if self.scenarios else delay_frames
+        self.checks = LinearChecks(plant, self.ps, space.names, D, ts_s, trial_lens, variants)
+        self.n_eval = 0
+        self.n_grad = 0
+
+    # -- pieces ------------------------------------------------------------------------------
+    def violation(self, x) -> float:
+        """Sum of squared normalised constraint violations at unit point ``x`` (``inf``: the
+        linear closed loop is unstable)."""
+        pv = self.space.from_unit(x)
+        c = self.checks(pv)
+        if not c.stable or not math.isfinite(c.ms):
+            return math.inf
+        v = max(0.0, c.ms / self.ms_target - 1.0) ** 2
+        if not math.isnan(c.eso_rho):
+            v += 100.0 * max(0.0, c.eso_rho - 0.999) ** 2
+        for nrm in c.ilc_norms:
+            v += max(0.0, nrm / ILC_NORM_MAX - 1.0) ** 2
+        for rho in self.checks.variant_radii(pv):
+            # the linear loop must stay stable on every robustness variant
+            v += 100.0 * max(0.0, rho - 0.999) ** 2 if math.isfinite(rho) else 1e6
+        return v
+
+    def cost(self, x) -> float:
+        """``J`` (smooth surrogate) at unit point ``x`` (``inf`` when not finite)."""
+        with np.errstate(all="ignore"):
+            v = float(self._J(self.space.from_unit(x)))
+        self.n_eval += 1
+        return v if math.isfinite(v) and v >= 0 else math.inf
+
+    def mean_squares(self, x) -> np.ndarray:
+        """Per-scenario window mean squares of ``e`` (surrogate model) at ``x``."""
+        with np.errstate(all="ignore"):
+            return np.asarray(self._ms(self.space.from_unit(x)), dtype=float).ravel()
+
+    def objective(self, x) -> float:
+        """``log J + ρ·violation`` (the global stage's function; :data:`BAD` when unusable)."""
+        viol = self.violation(x)
+        if not math.isfinite(viol):
+            return BAD + 1.0
+        J = self.cost(x)
+        if not math.isfinite(J) or J <= 0:
+            return BAD
+        return math.log(J) + _PENALTY * viol
+
+    def objective_grad(self, x):
+        """``(f, ∂f/∂x)`` with CasADi's exact gradient of ``J`` and forward differences of the
+        penalty (only where it is active)."""
+        x = np.asarray(x, dtype=float)
+        viol = self.violation(x)
+        if not math.isfinite(viol):
+            return BAD + 1.0, np.zeros_like(x)
+        pv = self.space.from_unit(x)
+        with np.errstate(all="ignore"):
+            J, g = self._JG(pv)
+        self.n_grad += 1
+        J = float(J)
+        g = np.asarray(g, dtype=float).ravel()
+        if not (math.isfinite(J) and J > 0 and np.all(np.isfinite(g))):
+            return BAD, np.zeros_like(x)
+        # chain rule through p = 10^(lo + x·(hi − lo))
+        span = np.array([math.log10(v.hi) - math.log10(v.lo) for v in self.space.variables])
+        dpdx = pv * math.log(10.0) * span
+        f = math.log(J) + _PENALTY * viol
+        grad = g * dpdx / J
+        if viol > 0:
+            h = 1e-6
+            for i in range(len(x)):
+                xh = x.copy()
+                xh[i] = x[i] + h if x[i] + h <= 1.0 else x[i] - h
+                vh = self.violation(xh)
+                if math.isfinite(vh):
+                    grad[i] += _PENALTY * (vh - viol) / (xh[i] - x[i])
+        if not np.all(np.isfinite(grad)):
+            return BAD, np.zeros_like(x)
+        return f, grad
+
+    def feasible(self, x, tol=1e-6) -> bool:
+        """No constraint violated beyond ``tol`` (squared normalised violation)."""
+        return self.violation(x) <= tol
+
+    # -- stages ------------------------------------------------------------------------------
+    def global_search(self, seed: int, popsize: int = 6, maxiter: int = 15, x0=None):
+        """Differential evolution on the unit cube (Sobol initial population, seeded).
+
+        Returns ``(x_best, f_best, result)``; the population's best few distinct points are in
+        ``result.population``."""
+        from scipy.optimize import differential_evolution
+
+        bounds = [(0.0, 1.0)] * self.space.dim
+        with np.errstate(all="ignore"):
+            res = differential_evolution(self.objective, bounds, strategy="best1bin", maxiter=maxiter,
+                                         popsize=popsize, tol=1e-3, mutation=(0.5, 1.0),
+                                         recombination=0.7, rng=np.random.default_rng(seed),
+                                         polish=False, init="sobol", x0=x0, updating="immediate")
+        return np.asarray(res.x), float(res.fun), res
+
+    def polish(self, x0, maxiter: int = 60):
+        """L-BFGS-B from ``x0`` on the unit cube. Returns ``(x, f, result)``."""
+        from scipy.optimize import minimize
+
+        with np.errstate(all="ignore"):
+            res = minimize(self.objective_grad, np.clip(np.asarray(x0, dtype=float), 0, 1), jac=True,
+                           method="L-BFGS-B", bounds=[(0.0, 1.0)] * self.space.dim,
+                           options={"maxiter": maxiter, "ftol": 1e-9, "gtol": 1e-7, "maxls": 30})
+        return np.asarray(res.x), float(res.fun), res
+
+
+def solve(problems, starts, seed: int, *, global_stage=True, popsize=6, maxiter_global=15,
+          maxiter_polish=60, progress=None):
+    """Global stage on the first problem, then polish every start through the stages.
+
+    Parameters
+    ----------
+    problems : list of Problem
+        The same space at decreasing smoothing widths (the stages): the global search uses
+        ``problems[0]``; each start is polished on each problem in turn.
+    starts : list of (name, unit point)
+        Named starts (paper gains, bandwidth rule, ...); ``global`` is added from the DE.
+    seed : int
+    progress : callable(str) or None
+        Receives one line per start and stage.
+
+    Returns
+    -------
+    list of StartResult, one per start (after the last stage), and the global-stage record.
+    """
+    say = progress or (lambda s: None)
+    P0 = problems[0]
+    label = P0.space.label
+    starts = list(starts)
+    glob = {}
+    if global_stage:
+        t0 = time.perf_counter()
+        n0 = P0.n_eval
+        x0 = starts[0][1] if starts else None
+        xg, fg, res = P0.global_search(seed, popsize=popsize, maxiter=maxiter_global, x0=x0)
+        glob = {"space": label, "method": "differential_evolution", "iterations": int(res.nit),
+                "evaluations": int(res.nfev), "objective": fg if math.isfinite(fg) else None,
+                "wall_s": round(time.perf_counter() - t0, 3)}
+        say(f"[{label}] global (DE, {res.nit} gen, {res.nfev} evals): objective {fg:.4g}"
+            f" in {time.perf_counter() - t0:.1f} s")
+        starts.append(("global", xg))
+    out = []
+    for name, x in starts:
+        t0 = time.perf_counter()
+        x = np.asarray(x, dtype=float)
+        f_start = P0.objective(x)
+        c_start = P0.cost(x)
+        iters = evals = 0
+        status = "ok"
+        f = f_start
+        for k, P in enumerate(problems):
+            n0 = P.n_grad
+            x, f, res = P.polish(x, maxiter=maxiter_polish)
+            iters += int(res.nit)
+            evals += P.n_grad - n0
+            status = str(res.message) if not res.success else "converged"
+            eps_s = "exact" if P.eps is None else f"eps={P.eps:g}"
+            say(f"[{label}] start {name}, stage {k + 1}/{len(problems)} ({eps_s}): "
+                f"objective {f:.4g} after {res.nit} it")
+        Pl = problems[-1]
+        out.append(StartResult(name, label, x, Pl.space.gains(x), f_start, f, c_start, Pl.cost(x),
+                               Pl.feasible(x), iters, evals, time.perf_counter() - t0, status))
+    return out, glob

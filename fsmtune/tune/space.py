@@ -1,0 +1,223 @@
+"""The tuner's search spaces: decision variables in log space with bounds, per controller kind.
+
+A :class:`Space` is one continuous sub-problem: the free gains (each a :class:`Var` with bounds,
+searched in ``log10``), the gains held fixed, and one combination of the kind's discrete choices
+(observer model and discretisation; ILC architecture, lead, Q-filter, forgetting). The discrete
+choices are enumerated (:func:`feedback_spaces`, :func:`ilc_spaces`) and each space is solved on its
+own; the tuner keeps the best accepted one.
+
+Bounds and why (paper plant units: µrad, V, s; ``Ts`` the controller period):
+
+* ESO bandwidth ``w0`` in ``[1, 1.9/Ts]`` rad/s: the Euler observer's error poles sit at
+  ``1 − w0·Ts`` (``f0 = 0``), Schur-stable only for ``w0·Ts < 2`` — the discrete stability limit
+  bounds the variable so the search never visits an observer that diverges on its own; for
+  ``zoh`` the poles are ``exp(−w0·Ts)`` and the same range is used.
+* ``b0`` in ``[10⁻², 10²]·b`` (plant-model observer) or ``[1, 10⁸]`` (``f0 = 0``, a tuning gain).
+* SMC ``c``, ``λ1`` in ``[1, 10⁴]`` 1/s; ``μ1`` in ``[10⁻³, 10⁵]``; ``γ1`` in ``[10⁻⁴, 10³]``;
+  ``D̂_max`` in ``[10⁻², 10⁵]`` (units of ``b0·u``).
+* NLSEF ``β1`` in ``[1, 10⁸]``, ``β2`` in ``[10⁻², 10⁵]``, ``α1`` in ``[0.2, 1]``, ``α2`` in
+  ``[1, 2]``, ``δ`` in ``[10⁻³, 10]`` µrad.
+* PID (gains in units of ``1/k``): ``kp·k`` in ``[10⁻⁴, 2]``, ``ki·k`` in ``[1, 2/Ts]``,
+  ``kd·k`` in ``[10⁻⁸, 10⁻²]`` s, ``tf`` in ``[Ts/10, 100·Ts]``.
+* integrator ``g`` in ``[10⁻³, 2]``, ``g2`` in ``[10⁻⁶, 1]`` (normalised by ``k``).
+* ILC ``P`` in ``[10⁻³, 2]``, ``Γ`` in ``[10⁻⁸, 10⁻²]`` s, constant forgetting ``φ`` in
+  ``[10⁻⁴, 0.2]``; lead ``D + {0, 1, 2}``; ``serial`` and ``parallel``; Q half-width 0, 2 or 5.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+
+__all__ = ["Var", "Space", "feedback_spaces", "ilc_spaces", "bandwidth_start", "paper_start",
+           "FEEDBACK_KIND", "KIND_NAMES"]
+
+KIND_NAMES = ("adrc", "improved-adrc", "improved-adrc-ilc", "pid", "integrator")
+#: the feedback kind an ILC kind learns on top of
+FEEDBACK_KIND = {"improved-adrc-ilc": "improved-adrc"}
+
+
+@dataclass(frozen=True)
+class Var:
+    """One decision variable, searched as ``log10(value)`` in ``[log10(lo), log10(hi)]``."""
+
+    name: str
+    lo: float
+    hi: float
+
+    def __post_init__(self):
+        if not (0 < self.lo < self.hi and math.isfinite(self.hi)):
+            raise ValueError(f"bad bounds for {self.name}: [{self.lo}, {self.hi}]")
+
+    def to_unit(self, v: float) -> float:
+        """``[lo, hi]`` → ``[0, 1]`` in log space (values outside are clipped)."""
+        v = min(max(float(v), self.lo), self.hi)
+        return (math.log10(v) - math.log10(self.lo)) / (math.log10(self.hi) - math.log10(self.lo))
+
+    def from_unit(self, x: float) -> float:
+        x = min(max(float(x), 0.0), 1.0)
+        return 10.0 ** (math.log10(self.lo) + x * (math.log10(self.hi) - math.log10(self.lo)))
+
+
+@dataclass(frozen=True)
+class Space:
+    """A continuous sub-problem: ``variables`` free, ``fixed`` gains held, ``options`` set.
+
+    ``label`` names the discrete choice (e.g. ``eso=none/zoh``) in progress lines and the
+    solver report."""
+
+    kind: str
+    variables: tuple
+    fixed: Mapping = field(default_factory=dict)
+    options: Mapping = field(default_factory=dict)
+    label: str = ""
+
+    def __post_init__(self):
+        object.__setattr__(self, "fixed", MappingProxyType(dict(self.fixed)))
+        object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
+
+    @property
+    def names(self) -> tuple:
+        return tuple(v.name for v in self.variables)
+
+    @property
+    def dim(self) -> int:
+        return len(self.variables)
+
+    def to_unit(self, gains: Mapping) -> np.ndarray:
+        return np.array([v.to_unit(gains[v.name]) for v in self.variables])
+
+    def from_unit(self, x) -> np.ndarray:
+        """Gain values (in :attr:`names` order) of a unit-cube point."""
+        return np.array([v.from_unit(xi) for v, xi in zip(self.variables, np.asarray(x, dtype=float))])
+
+    def gains(self, x) -> dict:
+        """All gains (fixed and free) of a unit-cube point."""
+        return {**dict(self.fixed), **dict(zip(self.names, self.from_unit(x)))}
+
+    def to_dict(self) -> dict:
+        return {"label": self.label, "options": dict(self.options), "fixed": dict(self.fixed),
+                "variables": [{"name": v.name, "lo": v.lo, "hi": v.hi} for v in self.variables]}
+
+
+def _adrc_common(plant, ts_s, model):
+    w0 = Var("w0", 1.0, 1.9 / ts_s)
+    b0 = Var("b0", plant.b * 1e-2, plant.b * 1e2) if model == "plant" else Var("b0", 1.0, 1e8)
+    fixed = {"r": 50.0, "h": 0.01}
+    if model == "plant":
+        fixed.update(a0=plant.a0, a1=plant.a1)
+    return [w0, b0], fixed
+
+
+def feedback_spaces(kind: str, plant, ts_s: float = 1e-3, delay_frames: int = 1) -> list:
+    """The continuous sub-problems of a feedback kind, one per discrete choice.
+
+    ``improved-adrc-ilc`` gives the spaces of its feedback part (``improved-adrc`` gains with
+    the ILC kind's options); :func:`ilc_spaces` adds the learning gains afterwards.
+    """
+    kind_fb = FEEDBACK_KIND.get(kind, kind)
+    k = abs(plant.k)
+    if kind_fb == "integrator":
+        return [Space(kind, (Var("g", 1e-3, 2.0), Var("g2", 1e-6, 1.0)),
+                      {"leak": 1.0, "k": plant.k}, {}, "double integrator")]
+    if kind_fb == "pid":
+        return [Space(kind, (Var("kp", 1e-4 / k, 2.0 / k), Var("ki", 1.0 / k, 2.0 / ts_s / k),
+                             Var("kd", 1e-8 / k, 1e-2 / k), Var("tf_s", ts_s / 10, 100 * ts_s)),
+                      {"kaw": 1.0 / (10 * ts_s)}, {}, "pid")]
+    out = []
+    # discrete observer choices; the plant-model Euler observer is kept: its exclusion (spectral
+    # radius > 1 at every w0 for a1·Ts = 6) is found by the ESO-stability check, not assumed
+    choices = [("none", "euler"), ("none", "zoh"), ("plant", "zoh"), ("plant", "euler")]
+    for model, disc in choices:
+        common, fixed = _adrc_common(plant, ts_s, model)
+        opts = {"eso_model": model, "eso_disc": disc, "eso_delay_comp": delay_frames > 1}
+        if kind_fb == "adrc":
+            vs = common + [Var("beta1", 1.0, 1e8), Var("beta2", 1e-2, 1e5), Var("alpha1", 0.2, 1.0),
+                           Var("alpha2", 1.0, 2.0), Var("delta", 1e-3, 10.0)]
+        else:
+            vs = common + [Var("c", 1.0, 1e4), Var("lambda1", 1.0, 1e4), Var("mu1", 1e-3, 1e5),
+                           Var("gamma1", 1e-4, 1e3), Var("d_max", 1e-2, 1e5)]
+            fixed.update(q1=5.0, p1=7.0)
+            opts["adaptive"] = "bounded"
+        if kind == "improved-adrc-ilc":
+            opts["ilc"] = False  # feedback part first; learning is added by ilc_spaces
+        out.append(Space(kind, tuple(vs), fixed, opts, f"eso={model}/{disc}"))
+    return out
+
+
+def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, delay_frames: int = 1
+               ) -> list:
+    """ILC sub-problems on top of tuned feedback gains: one per architecture, lead, Q-filter and
+    forgetting choice. Free: ``ilc_p``, ``ilc_gamma`` (and ``ilc_forget_phi`` with constant
+    forgetting); the feedback gains are held."""
+    out = []
+    base_opts = {**dict(feedback_options), "ilc": True}
+    for arch in ("serial", "parallel"):
+        for lead in (delay_frames, delay_frames + 1, delay_frames + 2):
+            for q in (0, 2, 5):
+                for forget in ("none", "const"):
+                    vs = [Var("ilc_p", 1e-3, 2.0), Var("ilc_gamma", 1e-8, 1e-2)]
+                    if forget == "const":
+                        vs.append(Var("ilc_forget_phi", 1e-4, 0.2))
+                    fixed = {**dict(feedback_gains), "ilc_lead": float(max(lead, 0)),
+                             "ilc_q_halfwidth": float(q), "ilc_trial_len": 0.0}
+                    if forget == "none":
+                        fixed["ilc_forget_phi"] = 0.0
+                    opts = {**base_opts, "ilc_arch": arch, "ilc_forget": forget}
+                    out.append(Space(kind, tuple(vs), fixed, opts,
+                                     f"ilc={arch}/lead{lead}/q{q}/{forget}"))
+    return out
+
+
+def bandwidth_start(space: Space, plant, ts_s: float, delay_frames: int) -> dict:
+    """A bandwidth-rule start: crossover ``wc`` a fraction of the delay-limited bandwidth
+    (``wc ≈ 0.25/((D + 1.5)·Ts)``), observer ``w0 = 4·wc``, ``c = λ1 = wc`` (critically damped
+    sliding dynamics), ``b0`` the plant's high-frequency gain ``b`` (plant model) or
+    ``k·wn²``-scaled for ``f0 = 0``; integrator/PID gains giving the same crossover."""
+    wc = 0.25 / ((delay_frames + 1.5) * ts_s)
+    k = plant.k
+    g = {}
+    names = space.names
+    if "g" in names:  # integrator: loop gain g/(z−1) crosses at wc·Ts ≈ g
+        g.update(g=wc * ts_s, g2=(wc * ts_s) ** 2 / 4)
+    if "ki" in names:
+        g.update(kp=0.1 / k, ki=wc / k, kd=1e-6 / k, tf_s=ts_s)
+    if "w0" in names:
+        g.update(w0=min(4 * wc, 1.5 / ts_s))
+        g["b0"] = plant.b if space.options.get("eso_model") == "plant" else wc * wc * k * 4
+    if "c" in names:
+        g.update(c=wc, lambda1=wc, mu1=1.0, gamma1=1e-3, d_max=1.0)
+    if "beta1" in names:
+        g.update(beta1=wc * wc, beta2=2 * wc, alpha1=0.75, alpha2=1.25, delta=0.1)
+    if "ilc_p" in names:
+        g.update(ilc_p=0.3, ilc_gamma=1e-6, ilc_forget_phi=1e-3)
+    return {n: float(g[n]) for n in names if n in g}
+
+
+def paper_start(space: Space) -> dict | None:
+    """The paper's gains (CONTROL.md) mapped into the space (clipped to its bounds), where the
+    paper gives them; ``None`` for kinds without paper gains (PID, integrator use the law's
+    defaults as their "paper" start)."""
+    from ..controllers.presets import PRESETS
+
+    kind = space.kind
+    src = dict(PRESETS["paper:improved-adrc-ilc"].gains)
+    if kind in ("pid", "integrator"):
+        from ..controllers.base import get_law
+
+        src = dict(get_law(kind).defaults)
+    elif kind == "adrc":
+        from ..controllers.nlsef import NLSEF_DEFAULTS
+
+        src.update(NLSEF_DEFAULTS)
+    if space.options.get("eso_model") == "none" and "b0" in space.names:
+        src["b0"] = min(src.get("b0", 1.0), 1e8)
+    out = {}
+    for v in space.variables:
+        if v.name not in src:
+            return None
+        out[v.name] = min(max(float(src[v.name]), v.lo), v.hi)
+    return out

@@ -1,0 +1,111 @@
+"""``tune`` and ``fsmtune tune`` on reduced problems (short horizons, two scenarios)."""
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fsmtune.cli import main
+from fsmtune.controllers.base import ParamSet
+from fsmtune.errors import AcceptanceError
+from fsmtune.plant import PAPER_PLANT
+from fsmtune.tune.analysis import sensitivity_peak
+from fsmtune.tune.scenarios import paper_table1
+from fsmtune.tune.simulate import simulate
+from fsmtune.tune.tuner import VARIANT_NAMES, TuneResult, acceptance, tune
+
+K = PAPER_PLANT.k
+
+
+def _short(n_s=1.2, start=0.8):
+    """5 Hz and 20 Hz of paper-table1, shortened (the tuner's logic, not its full cost)."""
+    sc = paper_table1()
+    return tuple(replace(s, duration_s=n_s, metric_start_s=start) for s in (sc[0], sc[3]))
+
+
+@pytest.fixture(scope="module")
+def integ_result():
+    return tune(PAPER_PLANT, "integrator", _short(), seed=3, budget="fast")
+
+
+def test_integrator_tune_is_robust_and_beats_its_defaults(integ_result):
+    r = integ_result
+    assert r.accepted and not r.reasons
+    # the constraint holds on the report's own analysis
+    assert sensitivity_peak(PAPER_PLANT, r.params) <= 2.0
+    assert r.robustness["sensitivity_peak"] == pytest.approx(sensitivity_peak(PAPER_PLANT, r.params))
+    # better than the untuned defaults (g = 0.34, g2 = 0.05, Ms 1.97) on the mean square
+    pred = np.array([s.rmse for s in r.predicted.scenarios])
+    base = np.array([s.rmse for s in r.baseline.scenarios])
+    assert np.mean(pred ** 2) < np.mean(base ** 2)
+    # every robustness variant reported, none diverged, each within 3x nominal
+    names = [v["name"] for v in r.robustness["variants"]]
+    assert names == list(VARIANT_NAMES)
+    for v in r.robustness["variants"]:
+        assert not v["diverged"]
+        for sc, ratio in v["rmse_ratio"].items():
+            assert ratio <= 3.0
+
+
+def test_predicted_is_the_exact_simulation(integ_result):
+    r = integ_result
+    sim = simulate(PAPER_PLANT, r.params, _short(), seed=3, engine="numpy")
+    for a, b in zip(sim.scenarios, r.predicted.scenarios):
+        assert a.rmse == pytest.approx(b.rmse, rel=1e-9)
+
+
+def test_result_round_trips_through_params_json(integ_result):
+    d = integ_result.to_dict()
+    assert d["schema"] == "fsmtune.params/1" and d["controller"] == "integrator"
+    for key in ("predicted", "baseline", "robustness", "solver"):
+        assert key in d
+    for key in ("status", "iterations", "wall_s", "cost_before", "cost_after", "starts"):
+        assert key in d["solver"]
+    assert d["solver"]["cost_after"] <= d["solver"]["cost_before"]
+    back = TuneResult.from_dict(json.loads(json.dumps(d)))
+    assert back.params.gains["g"] == integ_result.params.gains["g"]
+    assert back.predicted == integ_result.predicted and back.accepted
+
+
+def test_seed_makes_the_tune_reproducible(integ_result):
+    again = tune(PAPER_PLANT, "integrator", _short(), seed=3, budget="fast")
+    assert dict(again.params.gains) == dict(integ_result.params.gains)
+    assert again.predicted == integ_result.predicted
+    strip = lambda d: {k: v for k, v in d.items() if "wall" not in k}
+    assert [strip(s) for s in again.solver["starts"]] == [strip(s) for s in integ_result.solver["starts"]]
+
+
+def test_acceptance_rejects_a_fragile_set():
+    # CONTROL.md item 3: RMSE-only integrator g = 0.9 has Ms = 27.7; one more frame destabilises it
+    ps = ParamSet("integrator", gains={"g": 0.9, "g2": 0.05, "k": K})
+    acc = acceptance(PAPER_PLANT, ps, _short(), seed=0)
+    assert not acc.accepted
+    assert any("Ms" in r for r in acc.reasons)
+    assert any(r.startswith("delay +1 frame") for r in acc.reasons)
+
+
+def test_rejected_tune_is_exit_3_with_reasons_and_no_file(tmp_path, capsys, monkeypatch):
+    import fsmtune.tune.tuner as tuner
+
+    # no variant may exceed half the nominal RMSE: every set fails the robustness test
+    monkeypatch.setattr(tuner, "RMSE_RATIO_MAX", 0.5)
+    out = tmp_path / "p.json"
+    scen = tmp_path / "s.json"
+    scen.write_text(json.dumps({"scenario": [
+        {"name": "ccd-20hz", "topology": "ccd", "beam": [{"amplitude": 50.0, "freq_hz": 20.0}],
+         "duration_s": 0.6, "metric_start_s": 0.3, "noise_rms": 0.1}]}))
+    code = main(["tune", "--plant", "paper", "--controller", "integrator", "--scenarios", str(scen),
+                 "--budget", "fast", "--out", str(out), "--json"])
+    cap = capsys.readouterr()
+    assert code == 3 and not out.exists()
+    d = json.loads(cap.out)
+    acc = d["solver"]["acceptance"]
+    assert acc["accepted"] is False and any("x nominal" in r for r in acc["reasons"])
+    assert "not accepted" in cap.err
+
+
+def test_bad_input_is_exit_2(tmp_path, capsys):
+    assert main(["tune", "--plant", str(tmp_path / "missing.json"), "--controller", "integrator"]) == 2
+    assert "missing.json" in capsys.readouterr().err
+    assert main(["tune", "--plant", "paper", "--ts", "-1"]) == 2
