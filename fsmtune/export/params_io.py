@@ -83,8 +83,8 @@ def load_params_document(spec):
     doc = read_json(path)
     bad = export_failures(doc)
     if bad:
-        raise AcceptanceError(f"{path}: refusing to export: {bad[0]}"
-                              + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""),
+        raise AcceptanceError(f"{path}: refusing to export: " + "; ".join(bad[:3])
+                              + (f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""),
                               payload={"file": str(path), "reasons": bad})
     return load_params(path), doc, path
 
