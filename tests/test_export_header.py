@@ -155,6 +155,10 @@ def _doc(ps, **sections):
     (lambda d: d.__setitem__("robustness", {"sensitivity_peak": 1.9, "variants": [
         {"name": "k x0.7", "rmse": {"ccd-5hz": 1.0}, "diverged": True}]}), "diverged"),
     (lambda d: d.__setitem__("solver", {"status": "Solve_Succeeded", "accepted": False}), "accepted"),
+    # what `fsmtune tune` records for a rejected set
+    (lambda d: d.__setitem__("solver", {"status": "ok", "acceptance": {"accepted": False,
+                                                                        "reasons": ["Ms 2.4 > 2"]}}),
+     "solver.acceptance.accepted"),
     (lambda d: d["gains"].__setitem__("b0", 1e-46), "ctl_inv_b"),  # 1/b0 overflows float32
 ])
 def test_refuses_non_finite_or_failed_sets(tmp_path, capsys, mutate, reason):
@@ -178,8 +182,10 @@ def test_accepts_a_clean_tuned_looking_document():
                predicted={"schema": "fsmtune.simulation/1",
                           "scenarios": [{"name": "ccd-5hz", "rmse": 1.0, "max_abs": 2.0, "diverged": False}]},
                robustness={"sensitivity_peak": 1.9, "variants": [{"name": "k x0.7", "diverged": False}]},
-               solver={"status": "Solve_Succeeded", "iterations": 12})
-    assert export_failures(doc) == []
+               solver={"status": "Solve_Succeeded", "iterations": 12,
+                       "acceptance": {"accepted": True, "reasons": []},
+                       "candidates": [{"start": "paper", "accepted": False, "reasons": ["diverged"]}]})
+    assert export_failures(doc) == []  # a rejected candidate in the history is not a verdict
 
 
 # ---- CLI, TOML, prefix ---------------------------------------------------------------------

@@ -8,8 +8,10 @@ an actuator limit) has no TOML form and is left out with a comment saying so.
 :func:`export_failures` is the rule by which ``fsmtune export`` refuses a set (exit 3): a
 non-finite number among the gains or ``ts_s``/``u_max``, or a document that records a failed
 validation — any ``diverged: true`` or non-finite ``rmse`` under ``predicted`` or
-``robustness``, or an explicit ``accepted``/``passed``/``success: false`` in ``solver``,
-``robustness``, ``acceptance`` or ``validation``.
+``robustness``, or a verdict ``accepted``/``passed``/``success: false`` at the top of
+``solver``, ``acceptance`` or ``validation`` or in their ``acceptance``/``validation`` blocks
+(``fsmtune tune`` writes ``solver.acceptance.accepted``); the history of rejected candidates a
+tuner keeps in lists under ``solver`` is not a verdict on the set.
 """
 from __future__ import annotations
 
@@ -42,26 +44,31 @@ def export_failures(doc: dict) -> list:
         if _nonfinite(doc.get(k)):
             out.append(f"{k} is not finite ({doc.get(k)!r})")
 
-    def walk(node, where):
+    def walk(node, where, verdicts):
+        # verdicts: whether accepted/passed/success keys here judge *this* set (not inside a
+        # list, where a tuner keeps the history of rejected candidates)
         if isinstance(node, dict):
             for k, v in node.items():
                 w = f"{where}.{k}"
                 if k == "diverged" and v is True:
                     out.append(f"{where} diverged")
-                elif k in ("accepted", "passed", "success") and v is False:
+                elif k in ("accepted", "passed", "success") and v is False and verdicts:
                     out.append(f"{w} is false")
                 elif k == "rmse" and where.startswith(("predicted", "robustness")) and (
                         v is None or _nonfinite(v)):
                     out.append(f"{w} is not finite")
                 else:
-                    walk(v, w)
-        elif isinstance(node, list):
+                    walk(v, w, verdicts and k in ("acceptance", "validation"))
+        elif isinstance(node, list) and where.startswith(("predicted", "robustness")):
             for i, v in enumerate(node):
-                walk(v, f"{where}[{i}]")
+                walk(v, f"{where}[{i}]", False)
 
-    for sec in ("predicted", "robustness", "solver", "acceptance", "validation"):
+    for sec in ("predicted", "robustness"):
         if sec in doc:
-            walk(doc[sec], sec)
+            walk(doc[sec], sec, False)
+    for sec in ("solver", "acceptance", "validation"):
+        if isinstance(doc.get(sec), dict):
+            walk(doc[sec], sec, True)
     return out
 
 

@@ -15,6 +15,11 @@
  * value available at the sample; the gains were designed for FSM_DELAY_FRAMES frames of delay.
  * The algorithm is that of fsmtune's Python laws (fsmtune/controllers/), operation for
  * operation, so that the two agree to float precision (fsmtune's tests check this).
+ *
+ * Timing: every call does the same work except, with ILC, the call that ends a trial
+ * (every FSM_ILC_TRIAL_LEN-th), which also computes the next trial's learned signal:
+ * O(FSM_ILC_TRIAL_LEN * FSM_ILC_Q_LEN) operations in that one sample (benchmarks/bench_c_step.py
+ * measures both). Memory: the state holds 2 (3 with a Q-filter) float arrays of the trial length.
  */
 #ifndef FSM_CTRL_H
 #define FSM_CTRL_H
