@@ -127,7 +127,11 @@ def test_ilc_on_integrator_numpy_equals_casadi(arch, p):
     ev = cl.evaluate()
     e_np = [run_numpy(PAPER_PLANT, ps, scenario_data(PAPER_PLANT, sc)).out[0] for sc in scs]
     for a, b in zip(ev["e"], e_np):
-        assert np.max(np.abs(a - b)) < 1e-9 * max(1.0, np.max(np.abs(b)))
+        # compare while the run is still numerically meaningful: a diverging parallel loop
+        # overflows to inf/nan at slightly different samples in the two paths
+        ok = np.cumprod(np.isfinite(a) & np.isfinite(b) & (np.abs(b) < 1e8)).astype(bool)
+        assert ok[: len(ok) // 2].all()
+        assert np.max(np.abs(a[ok] - b[ok])) < 1e-9 * max(1.0, np.max(np.abs(b[ok])))
     if arch == "serial":
         # CONTROL.md item 4: converges to the noise floor, 0.09/0.09/0.09/0.14 µrad
         assert np.all(ev["rmse"] < 0.15) and np.all(ev["rmse"] > 0.05), ev["rmse"]
