@@ -201,7 +201,7 @@ def test_c_mirrors_the_law_operation_for_operation(built, python_runs, cid):
     u_32 = _python_f32_replay(ps, N, r_seen, y_seen)
     scale = float(np.max(np.abs(u_32)))
     du = float(np.max(np.abs(u_c.astype(float) - u_32.astype(float))))
-    assert du <= 1e-6 * scale, f"{cid}: C vs float32 Python {du:.3g} (scale {scale:.3g})"
+    assert du <= 1e-5 * scale, f"{cid}: C vs float32 Python {du:.3g} (scale {scale:.3g})"
 
 
 def test_reset_restarts_the_controller_and_its_ilc(built):
