@@ -231,3 +231,18 @@ def test_ilc_learns_only_at_trial_boundaries(built):
     u_plain = _python_f32_replay(ps.with_options(ilc=False), 0, r, y)
     assert np.allclose(u_ilc[:N - 1], u_plain[:N - 1], rtol=1e-5, atol=1e-7 * np.max(np.abs(u_plain)))
     assert not np.allclose(u_ilc[N:], u_plain[N:], rtol=1e-3)
+
+
+@pytest.mark.parametrize("td", [{"r": 0.0}, {"h": 0.0}, {"r": 400.0, "h": 0.001}])
+def test_td_guards_match_the_law(tmp_path, td):
+    """The TD's guarded branches (r = 0 holds still, h = 0 the bang-bang limit) and the
+    time-optimal h = Ts case, open loop on a reference step and sine against the float32 law."""
+    ps = ParamSet("improved-adrc", 1e-3, 1, INF, {**_HAND, **td}, {**_LIN, "eso_disc": "zoh"})
+    export_c(ps, tmp_path)
+    ctrl = CController(build_shared(tmp_path))
+    t = np.arange(1200) * 1e-3
+    r = np.where(t > 0.1, 1.0, 0.0) + 0.3 * np.sin(2 * np.pi * 3 * t)
+    y = 0.8 * np.roll(r, 5)
+    u_c = ctrl.run(r, y)
+    u_32 = _python_f32_replay(ps, 0, r, y)
+    assert np.max(np.abs(u_c - u_32)) <= 1e-5 * np.max(np.abs(u_32))
