@@ -49,6 +49,7 @@ RATE_WEIGHT = 1e-4
 #: ILC norm target used inside the optimiser (acceptance is < 1)
 ILC_NORM_MAX = 0.98
 _PENALTY = 1e3
+_ROBUST = 1.0
 
 
 @dataclass(frozen=True)
@@ -128,11 +129,19 @@ class Problem:
     variants : sequence of (PlantModel, int)
         Robustness variants (plant, camera delay): their linear closed loops must stay stable
         (a cheap necessary condition for the exact robustness check of the tuner).
+    cost_variants : sequence of (name, PlantModel, scenarios)
+        Variants simulated inside the cost (same surrogate): a scenario whose mean square on a
+        variant exceeds ``0.8·ratio_max²`` times its nominal one is penalised,
+        ``ρ_r·Σ max(0, log(ms_v/ms_nom) − log(0.8·ratio_max²))²`` — the nonlinear terms can make a
+        loop whose linear part is robust fall into a limit cycle on a variant, which only a
+        simulation shows.
+    ratio_max : float
+        The acceptance test's RMSE ratio (3).
     """
 
     def __init__(self, plant, space: Space, scenarios, *, ts_s, delay_frames, u_max=math.inf,
                  hysteresis=None, eps=None, max_sensitivity=2.0, rate_weight=RATE_WEIGHT, seed=0,
-                 jit=True, variants=()):
+                 jit=True, variants=(), cost_variants=(), ratio_max=3.0):
         import casadi as ca
 
         from .loop import build_closed_loop, ilc_config
@@ -157,9 +166,21 @@ class Problem:
             wr = ca.DM(m1 / max(1.0, m1.sum())).T
             terms.append(ms + rate_weight * ca.dot(wr, du * du))
         J = sum(terms) / len(terms)
-        self._J = ca.Function("J", [p], [J])
-        self._JG = ca.Function("JG", [p], [J, ca.gradient(J, p)])
-        self._ms = ca.Function("ms", [p], [ca.vertcat(*[ca.dot(w, ei * ei) for w, ei in zip(cl.weights, e)])])
+        ms_nom = [ca.dot(w, ei * ei) for w, ei in zip(cl.weights, e)]
+        R = 0 * J
+        self.cost_variants = tuple(name for name, _, _ in cost_variants)
+        thr = math.log(0.8 * ratio_max ** 2)
+        for name, pv, scv in cost_variants:
+            clv = build_closed_loop(pv, self.ps, scv, hysteresis, free=space.names, eps=eps, jit=jit,
+                                    seed=seed)
+            ev, _ = clv(p)
+            for w, ei, mn in zip(clv.weights, ev, ms_nom):
+                r = ca.log(ca.dot(w, ei * ei) + 1e-12) - ca.log(mn + 1e-12) - thr
+                R = R + ca.fmax(r, 0) ** 2
+        f = ca.log(J) + _ROBUST * R
+        self._J = ca.Function("J", [p], [J, f])
+        self._JG = ca.Function("JG", [p], [J, f, ca.gradient(f, p)])
+        self._ms = ca.Function("ms", [p], [ca.vertcat(*ms_nom)])
         # warm up (the JIT compile happens on the first call)
         with np.errstate(all="ignore"):
             self._JG(cl.p0)
@@ -190,10 +211,15 @@ class Problem:
 
     def cost(self, x) -> float:
         """``J`` (smooth surrogate) at unit point ``x`` (``inf`` when not finite)."""
+        return self._cost2(x)[0]
+
+    def _cost2(self, x):
+        """``(J, log J + robust penalty)``, ``inf`` where not finite."""
         with np.errstate(all="ignore"):
-            v = float(self._J(self.space.from_unit(x)))
+            J, f = (float(v) for v in self._J(self.space.from_unit(x)))
         self.n_eval += 1
-        return v if math.isfinite(v) and v >= 0 else math.inf
+        ok = math.isfinite(J) and J > 0 and math.isfinite(f)
+        return (J, f) if ok else (math.inf, math.inf)
 
     def mean_squares(self, x) -> np.ndarray:
         """Per-scenario window mean squares of ``e`` (surrogate model) at ``x``."""
@@ -205,10 +231,10 @@ class Problem:
         viol = self.violation(x)
         if not math.isfinite(viol):
             return BAD + 1.0
-        J = self.cost(x)
-        if not math.isfinite(J) or J <= 0:
+        J, f = self._cost2(x)
+        if not math.isfinite(f):
             return BAD
-        return math.log(J) + _PENALTY * viol
+        return f + _PENALTY * viol
 
     def objective_grad(self, x):
         """``(f, ∂f/∂x)`` with CasADi's exact gradient of ``J`` and forward differences of the
@@ -219,17 +245,17 @@ class Problem:
             return BAD + 1.0, np.zeros_like(x)
         pv = self.space.from_unit(x)
         with np.errstate(all="ignore"):
-            J, g = self._JG(pv)
+            J, f0, g = self._JG(pv)
         self.n_grad += 1
-        J = float(J)
+        J, f0 = float(J), float(f0)
         g = np.asarray(g, dtype=float).ravel()
-        if not (math.isfinite(J) and J > 0 and np.all(np.isfinite(g))):
+        if not (math.isfinite(J) and J > 0 and math.isfinite(f0) and np.all(np.isfinite(g))):
             return BAD, np.zeros_like(x)
         # chain rule through p = 10^(lo + x·(hi − lo))
         span = np.array([math.log10(v.hi) - math.log10(v.lo) for v in self.space.variables])
         dpdx = pv * math.log(10.0) * span
-        f = math.log(J) + _PENALTY * viol
-        grad = g * dpdx / J
+        f = f0 + _PENALTY * viol
+        grad = g * dpdx
         if viol > 0:
             h = 1e-6
             for i in range(len(x)):
@@ -242,8 +268,9 @@ class Problem:
             return BAD, np.zeros_like(x)
         return f, grad
 
-    def feasible(self, x, tol=1e-6) -> bool:
-        """No constraint violated beyond ``tol`` (squared normalised violation)."""
+    def feasible(self, x, tol=1e-4) -> bool:
+        """No constraint violated beyond ``tol`` (squared normalised violation; the optimiser's
+        targets sit 1-2 % inside the real bounds, so 1e-4 still meets them)."""
         return self.violation(x) <= tol
 
     # -- stages ------------------------------------------------------------------------------
@@ -274,7 +301,7 @@ class Problem:
 
 
 def solve(problems, starts, seed: int, *, global_stage=True, popsize=6, maxiter_global=15,
-          maxiter_polish=60, progress=None):
+          maxiter_polish=60, keep=2, progress=None):
     """Global stage on the first problem, then polish every start through the stages.
 
     Parameters
@@ -285,6 +312,8 @@ def solve(problems, starts, seed: int, *, global_stage=True, popsize=6, maxiter_
     starts : list of (name, unit point)
         Named starts (paper gains, bandwidth rule, ...); ``global`` is added from the DE.
     seed : int
+    keep : int
+        Starts carried into the stages after the first (the best by objective).
     progress : callable(str) or None
         Receives one line per start and stage.
 
@@ -308,25 +337,36 @@ def solve(problems, starts, seed: int, *, global_stage=True, popsize=6, maxiter_
         say(f"[{label}] global (DE, {res.nit} gen, {res.nfev} evals): objective {fg:.4g}"
             f" in {time.perf_counter() - t0:.1f} s")
         starts.append(("global", xg))
-    out = []
+    # stage 1 polishes every start; the later (tighter) stages only the best ``keep`` of them
+    runs = []
     for name, x in starts:
-        t0 = time.perf_counter()
         x = np.asarray(x, dtype=float)
-        f_start = P0.objective(x)
-        c_start = P0.cost(x)
-        iters = evals = 0
-        status = "ok"
-        f = f_start
-        for k, P in enumerate(problems):
+        rec = {"name": name, "x": x, "f_start": P0.objective(x), "c_start": P0.cost(x), "iters": 0,
+               "evals": 0, "status": "not started", "wall": 0.0, "f": math.inf}
+        if rec["f_start"] >= BAD:
+            rec.update(f=rec["f_start"], status="start not simulable (unstable or diverging)")
+            say(f"[{label}] start {name}: not simulable, skipped")
+        runs.append(rec)
+    for k, P in enumerate(problems):
+        live = [r for r in runs if r["f_start"] < BAD]
+        if k > 0:
+            live = sorted(live, key=lambda r: r["f"])[:keep]
+        for r in live:
+            t0 = time.perf_counter()
             n0 = P.n_grad
-            x, f, res = P.polish(x, maxiter=maxiter_polish)
-            iters += int(res.nit)
-            evals += P.n_grad - n0
-            status = str(res.message) if not res.success else "converged"
+            r["x"], r["f"], res = P.polish(r["x"], maxiter=maxiter_polish)
+            r["iters"] += int(res.nit)
+            r["evals"] += P.n_grad - n0
+            r["status"] = "converged" if res.success else str(res.message)
+            r["wall"] += time.perf_counter() - t0
+            r["stage"] = k
             eps_s = "exact" if P.eps is None else f"eps={P.eps:g}"
-            say(f"[{label}] start {name}, stage {k + 1}/{len(problems)} ({eps_s}): "
-                f"objective {f:.4g} after {res.nit} it")
-        Pl = problems[-1]
-        out.append(StartResult(name, label, x, Pl.space.gains(x), f_start, f, c_start, Pl.cost(x),
-                               Pl.feasible(x), iters, evals, time.perf_counter() - t0, status))
+            say(f"[{label}] start {r['name']}, stage {k + 1}/{len(problems)} ({eps_s}): "
+                f"objective {r['f']:.4g} after {res.nit} it")
+    out = []
+    for r in runs:
+        Pl = problems[r.get("stage", 0)]
+        x = r["x"]
+        out.append(StartResult(r["name"], label, x, Pl.space.gains(x), r["f_start"], r["f"], r["c_start"],
+                               Pl.cost(x), Pl.feasible(x), r["iters"], r["evals"], r["wall"], r["status"]))
     return out, glob

@@ -13,7 +13,7 @@ Bounds and why (paper plant units: µrad, V, s; ``Ts`` the controller period):
   bounds the variable so the search never visits an observer that diverges on its own; for
   ``zoh`` the poles are ``exp(−w0·Ts)`` and the same range is used.
 * ``b0`` in ``[10⁻², 10²]·b`` (plant-model observer) or ``[1, 10⁸]`` (``f0 = 0``, a tuning gain).
-* SMC ``c``, ``λ1`` in ``[1, 10⁴]`` 1/s; ``μ1`` in ``[10⁻³, 10⁵]``; ``γ1`` in ``[10⁻⁴, 10³]``;
+* SMC ``c``, ``λ1`` in ``[0.1, 10⁵]`` 1/s; ``μ1`` in ``[10⁻³, 10⁵]``; ``γ1`` in ``[10⁻⁴, 10³]``;
   ``D̂_max`` in ``[10⁻², 10⁵]`` (units of ``b0·u``).
 * NLSEF ``β1`` in ``[1, 10⁸]``, ``β2`` in ``[10⁻², 10⁵]``, ``α1`` in ``[0.2, 1]``, ``α2`` in
   ``[1, 2]``, ``δ`` in ``[10⁻³, 10]`` µrad.
@@ -138,7 +138,7 @@ def feedback_spaces(kind: str, plant, ts_s: float = 1e-3, delay_frames: int = 1)
             vs = common + [Var("beta1", 1.0, 1e8), Var("beta2", 1e-2, 1e5), Var("alpha1", 0.2, 1.0),
                            Var("alpha2", 1.0, 2.0), Var("delta", 1e-3, 10.0)]
         else:
-            vs = common + [Var("c", 1.0, 1e4), Var("lambda1", 1.0, 1e4), Var("mu1", 1e-3, 1e5),
+            vs = common + [Var("c", 0.1, 1e5), Var("lambda1", 0.1, 1e5), Var("mu1", 1e-3, 1e5),
                            Var("gamma1", 1e-4, 1e3), Var("d_max", 1e-2, 1e5)]
             fixed.update(q1=5.0, p1=7.0)
             opts["adaptive"] = "bounded"

@@ -44,6 +44,9 @@ _VARIANTS = (("k x0.7", 0.7, 1.0, 0), ("k x1.3", 1.3, 1.0, 0), ("wn x0.8", 1.0, 
 VARIANT_NAMES = tuple(v[0] for v in _VARIANTS)
 #: a variant may at most triple the nominal RMSE of a scenario
 RMSE_RATIO_MAX = 3.0
+#: variants simulated inside the cost (the ones that break nonlinear loops first: more gain,
+#: more delay); all five are checked exactly at the end
+_COST_VARIANTS = ("k x1.3", "delay +1 frame")
 #: fraction of metric-window samples allowed at the actuator limit
 _SAT_FRACTION_MAX = 0.01
 
@@ -318,9 +321,11 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
             say(f"[{sp.label}] skipped: no point of the screen meets the linear constraints")
             continue
         t0 = time.perf_counter()
+        cvars = [v for v in robustness_variants(plant, scs) if v[0] in _COST_VARIANTS] if robust else []
         probs = [Problem(plant, sp, scs, ts_s=ts, delay_frames=D, u_max=u_max, hysteresis=hysteresis,
                          eps=e, max_sensitivity=max_sensitivity, rate_weight=rate_weight, seed=seed,
-                         variants=lin_var, jit=budget.get("jit", True)) for e in eps_stages]
+                         variants=lin_var, jit=budget.get("jit", True), cost_variants=cvars,
+                         ratio_max=RMSE_RATIO_MAX) for e in eps_stages]
         say(f"[{sp.label}] built {len(probs)} stage(s) in {time.perf_counter() - t0:.1f} s "
             f"(screen: {100 * frac:.0f} % feasible)")
         starts = starts_fn(sp)
@@ -328,7 +333,8 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
             starts.append(("screen", xbest))
         res, glob = solve(probs, starts, seed, popsize=budget["popsize"],
                           maxiter_global=budget["maxiter_global"],
-                          maxiter_polish=budget["maxiter_polish"], progress=say)
+                          maxiter_polish=budget["maxiter_polish"], keep=budget.get("keep", 2),
+                          progress=say)
         glob_rec.append(glob)
         iters += glob.get("iterations", 0) + sum(r.iterations for r in res)
         starts_rec += [r.to_dict() for r in res]
