@@ -79,14 +79,16 @@ class RunOptions:
         Band of the plant fit (Hz).
     prefix : str
         Prefix of the C files and identifiers.
+    budget : str or tuple of (str, value)
+        Solver effort of every tuning run: ``"default"``, ``"fast"`` (quick looks), or the
+        entries of a budget dict as pairs (``fsmtune.tune.tuner.BUDGETS``; reduced tunes for
+        tests), a tuple so the options stay hashable.
     tune_kw : tuple of (str, value)
-        Extra keyword arguments of the tuner (reduced tunes for tests: e.g.
-        ``(("global_stage", False),)``); a tuple of pairs so the options stay hashable.
+        Further keyword arguments of :func:`fsmtune.tune.tuner.tune` (e.g. ``rate_weight``).
     tune : bool
         ``False``: skip tuning and simulate the paper presets / the kinds' default gains instead
-        (a quick look; then no parameter or C file is written).
-    paper_reference : bool
-        Also simulate the paper's gains as a reference row.
+        (a quick look; then no parameter or C file is written). With tuning, the report's
+        reference row is the tuner's baseline of the delivered kind (the paper's gains).
     figures : bool
         Draw the report's figures (matplotlib).
     """
@@ -105,9 +107,9 @@ class RunOptions:
     fmin_hz: float | None = None
     fmax_hz: float | None = None
     prefix: str = "fsm"
+    budget: object = "default"
     tune_kw: tuple = ()
     tune: bool = True
-    paper_reference: bool = True
     figures: bool = True
 
     def __post_init__(self):
@@ -120,11 +122,14 @@ class RunOptions:
             raise ValueError(f"hysteresis_model must be 'bouc-wen' or 'pi', got {self.hysteresis_model!r}")
         object.__setattr__(self, "baselines", tuple(k for k in self.baselines if k != self.kind))
         object.__setattr__(self, "tune_kw", tuple((str(k), v) for k, v in dict(self.tune_kw).items()))
+        if not isinstance(self.budget, str):
+            object.__setattr__(self, "budget", tuple((str(k), v) for k, v in dict(self.budget).items()))
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["baselines"] = list(self.baselines)
         d["tune_kw"] = dict(self.tune_kw)
+        d["budget"] = self.budget if isinstance(self.budget, str) else dict(self.budget)
         return d
 
 
@@ -222,18 +227,16 @@ def _scenario_summary(s) -> dict:
 
 # ------------------------------------------------------------------------------ tuning adapter
 
-def _tune(plant, kind, scenarios, hyst, ts_s, delay_frames, opts: RunOptions, progress):
-    """Tune one kind with the library tuner; returns ``(ParamSet, params.json dict)``.
-
-    Raises AcceptanceError when the tuned set fails its own acceptance test."""
+def _tune(plant, kind, scenarios, hyst, ts_s, delay_frames, opts: RunOptions, say):
+    """Tune one kind with the library tuner (:func:`fsmtune.tune.tuner.tune`); returns the
+    :class:`~fsmtune.tune.tuner.TuneResult` whether accepted or not (the caller decides)."""
     from .tune.tuner import tune
 
-    kw = dict(controller=kind, scenarios=scenarios, hysteresis=hyst, ts_s=ts_s,
-              delay_frames=delay_frames, u_max=math.inf if opts.u_max is None else opts.u_max,
-              seed=opts.seed, max_sensitivity=opts.max_sensitivity, robust=opts.robust)
-    kw.update(dict(opts.tune_kw))
-    res = tune(plant, **kw)
-    return res.params, res.to_dict()
+    budget = opts.budget if isinstance(opts.budget, str) else dict(opts.budget)
+    return tune(plant, kind, scenarios, hyst, ts_s=ts_s, delay_frames=delay_frames,
+                u_max=opts.u_max, seed=opts.seed, max_sensitivity=opts.max_sensitivity,
+                robust=opts.robust, budget=budget, progress=say, on_reject="return",
+                **dict(opts.tune_kw))
 
 
 def _untuned(kind, ts_s, delay_frames, opts):
@@ -402,72 +405,64 @@ def run_unit(frf_path, out_dir, hysteresis_log=None, options: RunOptions | None 
         from .tune.simulate import simulate
 
         kinds = (opts.kind, *opts.baselines)
+        budget_arg = f" --budget {opts.budget}" if isinstance(opts.budget, str) else ""
         for i, kind in enumerate(kinds):
             fname = "params.json" if kind == opts.kind else f"params-{kind}.json"
             role = "tuned" if kind == opts.kind else "baseline"
             what = "tune" if opts.tune else "simulate (untuned)"
+            res = None
             try:
                 with prog.step(f"tune {kind}", f"{what} {kind} ({i + 1}/{len(kinds)})"):
                     if opts.tune:
-                        ps, doc = _tune(plant, kind, scs, hyst_model, opts.ts_s, D, opts, prog)
+                        res = _tune(plant, kind, scs, hyst_model, opts.ts_s, D, opts,
+                                    lambda line, k=kind: prog.say(f"  {k}: {line}"))
+                        ps, doc, sim = res.params, res.to_dict(), res.predicted
                     else:
                         ps, doc = _untuned(kind, opts.ts_s, D, opts)
-                    sim = simulate(plant, ps, scs, hyst_model, seed=opts.seed)
+                        sim = simulate(plant, ps, scs, hyst_model, seed=opts.seed)
                     loop = analyse_loop(plant, ps, scs)
-            except AcceptanceError as exc:
-                if kind == opts.kind:
-                    st["runs"].append(ControllerRun(kind, kind, role, exc.payload, error=str(exc)))
-                    raise _Stop("rejected", 3, f"tuning {kind}: {exc}") from None
-                st["runs"].append(ControllerRun(kind, kind, role, exc.payload, error=str(exc)))
-                summary["baselines"][kind] = {"error": str(exc)}
-                continue
             except (FsmtuneError, ValueError) as exc:
                 if kind == opts.kind:
                     raise _Stop("error", 2, f"tuning {kind}: {exc}") from None
                 st["runs"].append(ControllerRun(kind, kind, role, None, error=str(exc)))
                 summary["baselines"][kind] = {"error": str(exc)}
                 continue
+            rejected = None if res is None or res.accepted else "; ".join(res.reasons)
             label = kind if opts.tune else f"{kind} (untuned)"
-            st["runs"].append(ControllerRun(label, kind, role, doc, sim, loop,
-                                            file=fname if opts.tune else None))
+            st["runs"].append(ControllerRun(label, kind, role, doc, sim, loop, rejected=rejected,
+                                            file=fname if opts.tune and not rejected else None))
             if kind == opts.kind:
                 summary["scenarios"] = {s.name: _scenario_summary(s) for s in sim.scenarios}
                 summary["ms"] = loop.ms if loop.stable else math.inf
-                main_ps, main_doc = ps, doc
+                main_ps = ps
             else:
-                summary["baselines"][kind] = {s.name: s.rmse for s in sim.scenarios}
-            if opts.tune:
-                text = dumps_json(doc)
-                writes[fname] = text.encode()
+                summary["baselines"][kind] = ({s.name: s.rmse for s in sim.scenarios}
+                                              if not rejected else {"error": f"not accepted: {rejected}"})
+            if res is not None and res.baseline is not None and kind == opts.kind:
+                from .tune.tuner import baseline_params
+
+                bps = baseline_params(kind, plant, opts.ts_s, D,
+                                      math.inf if opts.u_max is None else opts.u_max)
+                try:
+                    bloop = analyse_loop(plant, bps, scs)
+                except ValueError:
+                    bloop = None
+                base_label = (f"paper gains ({kind})" if kind in PAPER_REFERENCE
+                              else f"untuned defaults ({kind})")
+                st["runs"].append(ControllerRun(base_label, kind, "reference", None, res.baseline,
+                                                bloop))
+            if rejected and kind == opts.kind:
+                raise _Stop("rejected", 3, f"tuned {kind} not accepted: {rejected}")
+            if opts.tune and not rejected:
+                writes[fname] = dumps_json(doc).encode()
                 commands.append(
                     f"fsmtune tune --plant {_q(out / 'plant-loop.json')}{hyst_arg} --controller {kind}"
                     f"{scen_arg} --ts {opts.ts_s:g} --delay-frames {D} --seed {opts.seed} "
-                    f"--max-sensitivity {opts.max_sensitivity:g}"
+                    f"--max-sensitivity {opts.max_sensitivity:g}{budget_arg}"
                     + ("" if opts.robust else " --no-robust")
                     + (f" --u-max {opts.u_max:g}" if opts.u_max is not None else "")
                     + (f" --noise-rms {opts.noise_rms:g}" if opts.noise_rms is not None else "")
                     + f" --out {_q(out / fname)}")
-
-        # ---------------------------------------------------------------- 5. references
-        if opts.paper_reference and opts.tune:
-            from .controllers.presets import PRESETS
-
-            for kind in (k for k in kinds if k in PAPER_REFERENCE):
-                name = PAPER_REFERENCE[kind]
-                p0 = PRESETS[name]
-                from .controllers.base import ParamSet
-
-                ps0 = ParamSet(p0.controller, opts.ts_s, D, p0.u_max, p0.gains, p0.options)
-                with prog.step("references", f"simulate {name}"):
-                    try:
-                        sim0 = simulate(plant, ps0, scs, hyst_model, seed=opts.seed)
-                        loop0 = analyse_loop(plant, ps0, scs)
-                    except ValueError as exc:
-                        st["runs"].append(ControllerRun(f"paper gains ({kind})", kind, "reference",
-                                                        error=str(exc)))
-                        continue
-                st["runs"].append(ControllerRun(f"paper gains ({kind})", kind, "reference",
-                                                None, sim0, loop0))
 
         # ---------------------------------------------------------------- 6. export
         if opts.tune:

@@ -53,7 +53,9 @@ class ControllerRun:
     loop : LoopAnalysis or None
         Linear analysis (``Ms``, margins, ``|S|``).
     error : str or None
-        Why this controller has no result (tuning failed its acceptance test, ...).
+        Why this controller has no result at all (bad option, tuner error, ...).
+    rejected : str or None
+        The result exists but failed its acceptance test: the reasons (shown beside it).
     file : str or None
         The parameter file written for it (name in the output directory).
     """
@@ -65,6 +67,7 @@ class ControllerRun:
     sim: object = None
     loop: object = None
     error: str | None = None
+    rejected: str | None = None
     file: str | None = None
 
 
@@ -310,7 +313,8 @@ def _section_comparison(d: ReportData) -> str:
         ["Ms", "ILC norm (max)", "params"]
     rows, cls = [], []
     for r in d.runs:
-        cells = [_e(r.label), _e(r.role)]
+        role = _e(r.role) + (f'<br><span class="div">not accepted</span>' if r.rejected else "")
+        cells = [_e(r.label), role]
         if r.error is not None:
             cells += [f'<span class="div">{_e(r.error)}</span>'] + [""] * (len(names) - 1)
         else:
@@ -335,11 +339,13 @@ def _section_comparison(d: ReportData) -> str:
         rows.append(cells)
         cls.append("tuned" if r.role == "tuned" else "")
     unit = (d.fit.plant.output_unit if d.fit is not None else "") or "µrad"
+    notes = "".join(f"<p class='muted'><b>{_e(r.label)}</b> not accepted: {_e(r.rejected)}</p>"
+                    for r in d.runs if r.rejected)
     out = ("<h2>Comparison of the controllers (Table-1 style)</h2>"
            f"<p>Simulated closed loops (exact ZOH plant, camera delay, noise"
            f"{', hysteresis' if d.hysteresis is not None else ''}); RMSE and max |error| in "
            f"{_e(unit)} over each scenario's metric window. Ms: sensitivity peak of the linear "
-           "part.</p>" + _table(head, rows, left_cols=2, row_classes=cls))
+           "part.</p>" + _table(head, rows, left_cols=2, row_classes=cls) + notes)
     if names and all(n in PAPER_TABLE1["adrc"] for n in names):
         prow = [[_e(k), "paper, hardware"] + [f"{v[n][0]:.2f} / {v[n][1]:.2f}" for n in names]
                 for k, v in PAPER_TABLE1.items()]
