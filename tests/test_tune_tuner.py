@@ -109,3 +109,20 @@ def test_bad_input_is_exit_2(tmp_path, capsys):
     assert main(["tune", "--plant", str(tmp_path / "missing.json"), "--controller", "integrator"]) == 2
     assert "missing.json" in capsys.readouterr().err
     assert main(["tune", "--plant", "paper", "--ts", "-1"]) == 2
+
+
+@pytest.mark.long
+def test_improved_adrc_ilc_tune_learns_and_converges(full_size):
+    """A real (reduced) tune of the default kind: the learning must converge (lifted norm < 1)
+    and bring the error below the feedback part's on every scenario."""
+    scs = paper_table1() if full_size else _short(1.6, 1.2)
+    r = tune(PAPER_PLANT, "improved-adrc-ilc", scs, seed=1, budget="default" if full_size else "fast",
+             on_reject="return")
+    assert r.params.option("ilc") is True
+    for s in r.predicted.scenarios:
+        assert s.ilc_convergence_norm < 1.0
+        tr = s.trial_rmse
+        assert tr[-1] < tr[0]  # learning reduced the error from the first trial to the last
+    fb = r.solver["candidates"]["feedback"]
+    assert fb and r.solver["candidates"]["learning"]
+    assert r.accepted, r.reasons

@@ -40,7 +40,7 @@ from ..controllers.base import ParamSet
 from .constraints import LinearChecks
 from .space import Space
 
-__all__ = ["Problem", "StartResult", "solve", "BAD", "RATE_WEIGHT", "ILC_NORM_MAX"]
+__all__ = ["Problem", "StartResult", "solve", "global_stage", "BAD", "RATE_WEIGHT", "ILC_NORM_MAX"]
 
 #: objective value (in log J units) of a candidate that cannot be simulated or is unstable
 BAD = 40.0
@@ -300,18 +300,39 @@ class Problem:
         return np.asarray(res.x), float(res.fun), res
 
 
-def solve(problems, starts, seed: int, *, global_stage=True, popsize=6, maxiter_global=15,
+def global_stage(problem, starts, seed: int, *, popsize=6, maxiter=15, progress=None):
+    """Differential evolution on ``problem`` (the first give start joins the Sobol population).
+
+    Returns ``(record, x_best, f_best)``; ``record`` is the ``solver.global`` entry."""
+    say = progress or (lambda s: None)
+    label = problem.space.label
+    t0 = time.perf_counter()
+    x0 = starts[0][1] if starts else None
+    xg, fg, res = problem.global_search(seed, popsize=popsize, maxiter=maxiter, x0=x0)
+    rec = {"space": label, "method": "differential_evolution", "iterations": int(res.nit),
+           "evaluations": int(res.nfev), "objective": fg if math.isfinite(fg) else None,
+           "wall_s": round(time.perf_counter() - t0, 3)}
+    say(f"[{label}] global (DE, {res.nit} gen, {res.nfev} evals): objective {fg:.4g}"
+        f" in {time.perf_counter() - t0:.1f} s")
+    return rec, xg, fg
+
+
+def solve(problems, starts, seed: int, *, run_global=True, popsize=6, maxiter_global=15,
           maxiter_polish=60, keep=2, progress=None):
-    """Global stage on the first problem, then polish every start through the stages.
+    """Global stage on the first problem, then polish the starts through the stages.
 
     Parameters
     ----------
     problems : list of Problem
         The same space at decreasing smoothing widths (the stages): the global search uses
-        ``problems[0]``; each start is polished on each problem in turn.
+        ``problems[0]``; the starts are polished on each problem in turn.
     starts : list of (name, unit point)
         Named starts (paper gains, bandwidth rule, ...); ``global`` is added from the DE.
     seed : int
+    run_global : bool
+        Run :func:`global_stage` first (``False``: the starts already hold its result).
+    maxiter_polish : int or sequence of int
+        L-BFGS-B iterations per stage.
     keep : int
         Starts carried into the stages after the first (the best by objective).
     progress : callable(str) or None
@@ -319,24 +340,20 @@ def solve(problems, starts, seed: int, *, global_stage=True, popsize=6, maxiter_
 
     Returns
     -------
-    list of StartResult, one per start (after the last stage), and the global-stage record.
+    list of StartResult, one per start (after its last stage), and the global-stage record.
     """
     say = progress or (lambda s: None)
     P0 = problems[0]
     label = P0.space.label
     starts = list(starts)
     glob = {}
-    if global_stage:
-        t0 = time.perf_counter()
-        n0 = P0.n_eval
-        x0 = starts[0][1] if starts else None
-        xg, fg, res = P0.global_search(seed, popsize=popsize, maxiter=maxiter_global, x0=x0)
-        glob = {"space": label, "method": "differential_evolution", "iterations": int(res.nit),
-                "evaluations": int(res.nfev), "objective": fg if math.isfinite(fg) else None,
-                "wall_s": round(time.perf_counter() - t0, 3)}
-        say(f"[{label}] global (DE, {res.nit} gen, {res.nfev} evals): objective {fg:.4g}"
-            f" in {time.perf_counter() - t0:.1f} s")
+    if run_global:
+        glob, xg, _ = global_stage(P0, starts, seed, popsize=popsize, maxiter=maxiter_global,
+                                   progress=progress)
         starts.append(("global", xg))
+    iters = (list(maxiter_polish) if isinstance(maxiter_polish, (list, tuple))
+             else [maxiter_polish] * len(problems))
+    iters += [iters[-1]] * (len(problems) - len(iters))
     # stage 1 polishes every start; the later (tighter) stages only the best ``keep`` of them
     runs = []
     for name, x in starts:
@@ -354,7 +371,7 @@ def solve(problems, starts, seed: int, *, global_stage=True, popsize=6, maxiter_
         for r in live:
             t0 = time.perf_counter()
             n0 = P.n_grad
-            r["x"], r["f"], res = P.polish(r["x"], maxiter=maxiter_polish)
+            r["x"], r["f"], res = P.polish(r["x"], maxiter=iters[k])
             r["iters"] += int(res.nit)
             r["evals"] += P.n_grad - n0
             r["status"] = "converged" if res.success else str(res.message)

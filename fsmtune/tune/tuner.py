@@ -50,13 +50,14 @@ _COST_VARIANTS = ("k x1.3", "delay +1 frame")
 #: fraction of metric-window samples allowed at the actuator limit
 _SAT_FRACTION_MAX = 0.01
 
-#: solver effort: DE population factor and generations, polish iterations, smoothing stages,
-#: candidates simulated exactly per space, ILC learning spaces optimised
+#: solver effort: DE population factor and generations, polish iterations per stage, smoothing
+#: stages, candidates simulated exactly per space, starts kept into the later stages, spaces
+#: polished (best by global objective), ILC learning spaces optimised and their DE effort
 BUDGETS = {
-    "default": dict(popsize=6, maxiter_global=15, maxiter_polish=60, eps=(1.0, 0.1), per_space=2,
-                    ilc_spaces=3, ilc_popsize=5, ilc_maxiter=8, jit=True),
-    "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=15, eps=(1.0,), per_space=1,
-                 ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False),
+    "default": dict(popsize=5, maxiter_global=10, maxiter_polish=(30, 20), eps=(1.0, 0.1), per_space=2,
+                    keep=1, polish_spaces=2, ilc_spaces=2, ilc_popsize=5, ilc_maxiter=6, jit=True),
+    "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=(15,), eps=(1.0,), per_space=1, keep=1,
+                 polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False),
 }
 
 
@@ -306,13 +307,27 @@ def _lin_variants(plant, D):
 
 def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sensitivity, robust,
                   rate_weight, budget, say, eps_stages, starts_fn):
-    """Screen, build and solve each space; returns (candidates, starts records, global records,
-    skipped records, iterations)."""
+    """Screen every space, run the global stage on each, then polish the starts of the best
+    ``budget['polish_spaces']`` spaces (by their global objective) through the smoothing stages.
+
+    Returns (candidates, starts records, global records, skipped records, iterations)."""
+    from .optimize import global_stage
+
     cands, starts_rec, glob_rec, skipped = [], [], [], []
     iters = 0
     lin_var = _lin_variants(plant, D) if robust else []
     ilc = any(bool(sp.options.get("ilc")) for sp in spaces)
     trial_lens = sorted({sc.trial_len for sc in scs}) if ilc else ()
+    cvars = [v for v in robustness_variants(plant, scs) if v[0] in _COST_VARIANTS] if robust else []
+
+    def build(sp, e):
+        return Problem(plant, sp, scs, ts_s=ts, delay_frames=D, u_max=u_max, hysteresis=hysteresis,
+                       eps=e, max_sensitivity=max_sensitivity, rate_weight=rate_weight, seed=seed,
+                       variants=lin_var, jit=budget.get("jit", True), cost_variants=cvars,
+                       ratio_max=RMSE_RATIO_MAX)
+
+    # phase A: screen, first stage, global search — for every space
+    stage_a = []
     for sp in spaces:
         frac, xbest, vbest = _screen(plant, sp, ts, D, max_sensitivity, lin_var, trial_lens, seed=seed)
         if frac == 0.0 and vbest > 0.5:
@@ -321,22 +336,36 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
             say(f"[{sp.label}] skipped: no point of the screen meets the linear constraints")
             continue
         t0 = time.perf_counter()
-        cvars = [v for v in robustness_variants(plant, scs) if v[0] in _COST_VARIANTS] if robust else []
-        probs = [Problem(plant, sp, scs, ts_s=ts, delay_frames=D, u_max=u_max, hysteresis=hysteresis,
-                         eps=e, max_sensitivity=max_sensitivity, rate_weight=rate_weight, seed=seed,
-                         variants=lin_var, jit=budget.get("jit", True), cost_variants=cvars,
-                         ratio_max=RMSE_RATIO_MAX) for e in eps_stages]
-        say(f"[{sp.label}] built {len(probs)} stage(s) in {time.perf_counter() - t0:.1f} s "
+        P1 = build(sp, eps_stages[0])
+        say(f"[{sp.label}] built stage 1 in {time.perf_counter() - t0:.1f} s "
             f"(screen: {100 * frac:.0f} % feasible)")
         starts = starts_fn(sp)
         if xbest is not None and frac < 0.05:
             starts.append(("screen", xbest))
-        res, glob = solve(probs, starts, seed, popsize=budget["popsize"],
-                          maxiter_global=budget["maxiter_global"],
-                          maxiter_polish=budget["maxiter_polish"], keep=budget.get("keep", 2),
-                          progress=say)
-        glob_rec.append(glob)
-        iters += glob.get("iterations", 0) + sum(r.iterations for r in res)
+        if budget.get("global", True):
+            glob, xg, fg = global_stage(P1, starts, seed, popsize=budget["popsize"],
+                                        maxiter=budget["maxiter_global"], progress=say)
+            glob_rec.append(glob)
+            iters += glob["iterations"]
+            starts.append(("global", xg))
+        else:
+            fg = min((P1.objective(x) for _, x in starts), default=BAD)
+        stage_a.append((fg, sp, P1, starts))
+    # phase B: polish the most promising spaces
+    stage_a.sort(key=lambda t: t[0])
+    for rank, (fg, sp, P1, starts) in enumerate(stage_a):
+        if rank >= budget.get("polish_spaces", len(stage_a)) or fg >= BAD:
+            skipped.append({"space": sp.label, "reason": f"not polished: global objective {fg:.4g} "
+                                                         f"ranks {rank + 1} of {len(stage_a)}"})
+            say(f"[{sp.label}] not polished (global objective {fg:.4g}, rank {rank + 1})")
+            continue
+        t0 = time.perf_counter()
+        probs = [P1] + [build(sp, e) for e in eps_stages[1:]]
+        if len(probs) > 1:
+            say(f"[{sp.label}] built stages 2..{len(probs)} in {time.perf_counter() - t0:.1f} s")
+        res, _ = solve(probs, starts, seed, run_global=False, maxiter_polish=budget["maxiter_polish"],
+                       keep=budget.get("keep", 2), progress=say)
+        iters += sum(r.iterations for r in res)
         starts_rec += [r.to_dict() for r in res]
         ok = sorted((r for r in res if r.f_end < BAD), key=lambda r: (not r.feasible, r.f_end))
         # distinct candidates only (starts often converge to the same point)
@@ -511,23 +540,34 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     if is_ilc:
         if not acc.accepted:
             say("feedback part not accepted; learning is tuned on the best candidate anyway")
-        fb_opts = {k: v for k, v in ps.options.items() if k != "ilc"}
-        lspaces = ilc_spaces(controller, dict(ps.gains), fb_opts, D)
         trial_lens = sorted({sc.trial_len for sc in scs})
-        ranked, n_ok = _ilc_screen(plant, lspaces, ts, D, trial_lens, max_sensitivity, bud["ilc_spaces"])
-        say(f"ILC screen: {n_ok} of {len(lspaces)} learning choices converge monotonically; "
-            f"optimising {', '.join(s.label for _, s, _ in ranked)}")
+        # the accepted feedback set first, then the other candidates: the first on which some
+        # learning choice converges monotonically carries the learning
+        fb_list = [ps] + [ParamSet(fb_kind, ts, D, umax, r.gains, dict(sp.options))
+                          for sp, r in fb_ps_kind if dict(r.gains) != dict(ps.gains)]
+        ranked = []
+        for fb_ps in fb_list:
+            fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
+            lspaces = ilc_spaces(controller, dict(fb_ps.gains), fb_opts, D)
+            ranked, n_ok = _ilc_screen(plant, lspaces, ts, D, trial_lens, max_sensitivity,
+                                       bud["ilc_spaces"] + 1)
+            say(f"ILC screen on feedback {fb_opts.get('eso_model')}/{fb_opts.get('eso_disc')}: {n_ok} of "
+                f"{len(lspaces)} learning choices converge monotonically")
+            if ranked:
+                break
         if not ranked:
-            skipped.append({"space": "ilc", "reason": "no learning choice has a lifted norm < 1"})
+            skipped.append({"space": "ilc", "reason": "no learning choice has a lifted norm < 1 on any "
+                                                      "feedback candidate"})
+        x0s = {s.label: x0 for _, s, x0 in ranked}
+        lbud = {**bud, "popsize": bud["ilc_popsize"], "maxiter_global": bud["ilc_maxiter"],
+                "polish_spaces": bud["ilc_spaces"], "maxiter_polish": bud["maxiter_polish"][-1:]}
         lcands = []
-        lbud = {**bud, "popsize": bud["ilc_popsize"], "maxiter_global": bud["ilc_maxiter"]}
-        for nrm, lsp, x0 in ranked:
-            c2, s2, g2, sk2, it2 = _solve_spaces(
-                plant, [lsp], scs, u_max=umax, rate_weight=rate_weight, budget=lbud, say=say,
-                eps_stages=(eps_stages[-1],),
-                starts_fn=lambda sp, x0=x0: [("norm-grid", x0)],
+        if ranked:
+            lcands, s2, g2, sk2, it2 = _solve_spaces(
+                plant, [s for _, s, _ in ranked], scs, u_max=umax, rate_weight=rate_weight, budget=lbud,
+                say=say, eps_stages=(eps_stages[-1],),
+                starts_fn=lambda sp: [("norm-grid", x0s[sp.label])],
                 **{k: v for k, v in kw.items() if k not in ("u_max",)})
-            lcands += c2
             starts_rec += s2
             glob_rec += g2
             skipped += sk2
