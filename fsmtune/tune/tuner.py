@@ -55,7 +55,8 @@ _SAT_FRACTION_MAX = 0.01
 #: polished (best by global objective), ILC learning spaces optimised and their DE effort
 BUDGETS = {
     "default": dict(popsize=5, maxiter_global=10, maxiter_polish=(30, 20), eps=(1.0, 0.1), per_space=2,
-                    keep=1, polish_spaces=2, ilc_spaces=2, ilc_popsize=5, ilc_maxiter=6, jit=True),
+                    keep=1, polish_spaces=2, polish_spaces_ilc=4, ilc_spaces=2, ilc_popsize=5, ilc_maxiter=6,
+                    jit=True),
     "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=(15,), eps=(1.0,), per_space=1, keep=1,
                  polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False),
 }
@@ -510,6 +511,8 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     kw = dict(ts=ts, D=D, u_max=umax, hysteresis=hysteresis, seed=seed,
               max_sensitivity=max_sensitivity, robust=robust)
     fb_kind = FEEDBACK_KIND.get(controller, controller)
+    if is_ilc:  # every observer choice is a candidate carrier of the learning: polish them all
+        bud["polish_spaces"] = bud.get("polish_spaces_ilc", bud["polish_spaces"])
     smooth = fb_kind in ("adrc", "improved-adrc")
     eps_stages = tuple(bud["eps"]) if smooth else (None,)
 
@@ -541,20 +544,23 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         if not acc.accepted:
             say("feedback part not accepted; learning is tuned on the best candidate anyway")
         trial_lens = sorted({sc.trial_len for sc in scs})
-        # the accepted feedback set first, then the other candidates: the first on which some
-        # learning choice converges monotonically carries the learning
+        # every feedback candidate is screened; the learning goes on the one whose best learning
+        # choice has the smallest lifted norm (fastest monotone convergence), the accepted
+        # feedback set winning ties
         fb_list = [ps] + [ParamSet(fb_kind, ts, D, umax, r.gains, dict(sp.options))
                           for sp, r in fb_ps_kind if dict(r.gains) != dict(ps.gains)]
-        ranked = []
+        best = None
         for fb_ps in fb_list:
             fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
             lspaces = ilc_spaces(controller, dict(fb_ps.gains), fb_opts, D)
-            ranked, n_ok = _ilc_screen(plant, lspaces, ts, D, trial_lens, max_sensitivity,
-                                       bud["ilc_spaces"] + 1)
+            rk, n_ok = _ilc_screen(plant, lspaces, ts, D, trial_lens, max_sensitivity,
+                                   bud["ilc_spaces"] + 1)
             say(f"ILC screen on feedback {fb_opts.get('eso_model')}/{fb_opts.get('eso_disc')}: {n_ok} of "
-                f"{len(lspaces)} learning choices converge monotonically")
-            if ranked:
-                break
+                f"{len(lspaces)} learning choices converge monotonically"
+                + (f" (best norm {rk[0][0]:.3g}, {rk[0][1].label})" if rk else ""))
+            if rk and (best is None or rk[0][0] < best[0][0][0] - 1e-3):
+                best = (rk, fb_ps)
+        ranked = best[0] if best else []
         if not ranked:
             skipped.append({"space": "ilc", "reason": "no learning choice has a lifted norm < 1 on any "
                                                       "feedback candidate"})
