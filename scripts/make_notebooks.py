@@ -8,8 +8,10 @@ def nb(cells):
     n = nbf.v4.new_notebook()
     n.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     n.metadata["language_info"] = {"name": "python"}
-    for kind, src in cells:
-        n.cells.append(nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src))
+    for i, (kind, src) in enumerate(cells):
+        cell = nbf.v4.new_markdown_cell(src) if kind == "md" else nbf.v4.new_code_cell(src)
+        cell.id = f"cell-{i:02d}"  # stable ids: regenerating gives the same files
+        n.cells.append(cell)
     return n
 
 SMALL = '''import os
