@@ -8,8 +8,10 @@ and the controller sees it one frame later; ``w = 50·sin(2π·10·t)`` µrad, 0
 of paper-table1). The controller is the exported C (``fsm_ctrl_step`` through ctypes), its ILC
 inside. The RMSE must reproduce what fsmtune predicted in the params.json within 10 %.
 
-The set (tests/data/export_ilc_handset.json) is hand-stabilised, not tuned: ``fsmtune tune``
-did not exist when it was made; see tests/data/make_export_ilc_handset.py.
+Two sets: tests/data/export_ilc_tuned.json, made by ``fsmtune tune`` (the command is in
+export_ilc_tuned.md; its ILC learns little: ``P = 0.001``, forgetting 0.2), and
+tests/data/export_ilc_handset.json, hand-stabilised (tests/data/make_export_ilc_handset.py),
+whose ILC does the work (trial RMSE 7.5 → 3.1 µrad), so the C's learning is exercised too.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from fsmtune.export import export_c
 from fsmtune.export.cbuild import CController, build_shared, find_compiler
 
 DATA = Path(__file__).parent / "data" / "export_ilc_handset.json"
+TUNED = Path(__file__).parent / "data" / "export_ilc_tuned.json"
 
 
 def _predicted_rmse(doc, name):
@@ -60,8 +63,23 @@ def _independent_ccd_run(step, *, f_hz=10.0, amp=50.0, noise_rms=0.1, ts=1e-3, d
     return float(np.sqrt(np.mean(last ** 2))), resid
 
 
-@pytest.mark.skipif(find_compiler() is None, reason="no C compiler ($CC, cc, gcc) to build the exported C")
-def test_exported_ilc_set_reproduces_predicted_rmse_in_an_independent_loop(tmp_path):
+NO_CC = pytest.mark.skipif(find_compiler() is None, reason="no C compiler ($CC, cc, gcc) to build the exported C")
+
+
+@NO_CC
+def test_exported_tuned_ilc_set_reproduces_predicted_rmse_in_an_independent_loop(tmp_path):
+    doc = json.loads(TUNED.read_text())
+    assert doc["controller"] == "improved-adrc-ilc" and doc["solver"]["acceptance"]["accepted"]
+    predicted = _predicted_rmse(doc, "ccd-10hz")
+    export_c(TUNED, tmp_path, ilc_trial_len=100)  # the set says 0 (the scenario's): ccd-10hz's
+    ctrl = CController(build_shared(tmp_path))
+    rmse, _ = _independent_ccd_run(ctrl.step, seed=int(doc["predicted"].get("seed", 0)) + 1000)
+    assert abs(rmse - predicted) <= 0.10 * predicted, f"independent {rmse:.4g} vs predicted {predicted:.4g}"
+    assert rmse < 0.2 * 50 / math.sqrt(2)
+
+
+@NO_CC
+def test_exported_hand_ilc_set_reproduces_predicted_rmse_in_an_independent_loop(tmp_path):
     doc = json.loads(DATA.read_text())
     assert doc["controller"] == "improved-adrc-ilc"
     predicted = _predicted_rmse(doc, "ccd-10hz")
