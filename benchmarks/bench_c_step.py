@@ -46,6 +46,8 @@ SETS = {
     "improved-adrc (zoh, delay comp 2)": (ParamSet("improved-adrc", 1e-3, 2, 10.0, HAND,
                                                    {"eso_model": "none", "eso_disc": "zoh",
                                                     "eso_delay_comp": True}), None),
+    "improved-adrc-ilc (tuned, tests/data, N=100)": (ROOT / "tests" / "data" / "export_ilc_tuned.json", 100),
+    "improved-adrc-ilc (tuned, tests/data, N=200)": (ROOT / "tests" / "data" / "export_ilc_tuned.json", 200),
     "improved-adrc-ilc (hand set, Q m=2, N=100)": (ROOT / "tests" / "data" / "export_ilc_handset.json", None),
     "improved-adrc-ilc (hand set, Q m=2, N=200)": (ROOT / "tests" / "data" / "export_ilc_handset.json", 200),
     "pid": (ParamSet("pid", 1e-3, 1, 20.0, {"kd": 1e-4}, {}), None),
