@@ -32,8 +32,18 @@ metric_start_s = 0.4
 noise_rms = 0.1
 seed = 1
 """
-TINY_BUDGET = dict(popsize=2, maxiter_global=1, maxiter_polish=3, eps=(1.0,), per_space=1,
-                   ilc_spaces=1, ilc_popsize=2, ilc_maxiter=1, jit=False)
+
+def _tiny_budget():
+    """The tuner's ``fast`` budget with the population and generation counts cut further (only
+    the entries the tuner has are overridden, so this follows its budget format)."""
+    from fsmtune.tune.tuner import BUDGETS
+
+    fast = dict(BUDGETS["fast"])
+    cut = {"popsize": 2, "maxiter_global": 1, "ilc_popsize": 2, "ilc_maxiter": 1}
+    return {**fast, **{k: v for k, v in cut.items() if k in fast}}
+
+
+TINY_BUDGET = _tiny_budget()
 
 
 def short_scenarios(tmp_path):
@@ -202,3 +212,19 @@ def test_summary_row_flattens_the_summary():
     assert r["fn_hz"] == pytest.approx(600.0) and r["delay_us"] == pytest.approx(1000.0)
     assert r["rmse_a"] == 1.0 and r["max_b"] == 4.0 and r["ilc_norm_max"] == 0.7
     assert r["rmse_mean_integrator"] == 3.0 and r["rmse_mean_adrc"] == "error"
+
+
+def test_firmware_trial_length_holds_every_scenario():
+    """The exported ILC trial (when the set says "the scenario's") is the least common multiple
+    of the scenarios' trials: 200 samples for paper-table1 (200, 100, 200, 50)."""
+    from fsmtune.controllers.presets import PRESETS
+    from fsmtune.pipeline import _ilc_trial_len
+    from fsmtune.tune.scenarios import get_scenarios
+
+    scs = get_scenarios("paper-table1")
+    assert [sc.trial_len for sc in scs] == [200, 100, 200, 50]
+    n = _ilc_trial_len(PRESETS["paper:improved-adrc-ilc"], scs)
+    assert n == 200 and all(n % sc.trial_len == 0 for sc in scs)
+    assert _ilc_trial_len(PRESETS["paper:improved-adrc"], scs) is None
+    fixed = PRESETS["paper:improved-adrc-ilc"].with_gains(ilc_trial_len=100.0)
+    assert _ilc_trial_len(fixed, scs) is None  # the set's own trial is kept

@@ -150,7 +150,10 @@ def build_figures(data: ReportData, dpi: int = 90) -> dict:
     if with_sim:
         windows = {sc.name: sc.metric_start_s for sc in data.scenarios}
         figs["responses"] = F.responses_figure(with_sim, unit_out, windows, dpi=dpi)
-    ilc = [(lab, s) for lab, s in with_sim if any(x.trial_rmse for x in s.scenarios)]
+    # ILC runs with a learning curve to show (a run diverged from its first trial has none)
+    ilc = [(lab, s) for lab, s in with_sim
+           if any(x.trial_rmse and sum(math.isfinite(v) for v in x.trial_rmse) >= 2
+                  for x in s.scenarios)]
     if ilc:
         figs["ilc"] = F.ilc_trials_figure(ilc, unit_out, dpi=dpi)
     loops = [(r.label, r.loop) for r in data.runs if r.loop is not None]
