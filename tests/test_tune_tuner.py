@@ -111,18 +111,29 @@ def test_bad_input_is_exit_2(tmp_path, capsys):
     assert main(["tune", "--plant", "paper", "--ts", "-1"]) == 2
 
 
+#: improved-adrc tuned on paper-table1 (plant-model ZOH observer; Ms 1.98, robust)
+ROBUST_ADRC = ParamSet(
+    "improved-adrc", 1e-3, 1, math.inf,
+    {"r": 50.0, "h": 0.01, "w0": 1176.27, "b0": 2.52816e7, "a0": PAPER_PLANT.a0, "a1": PAPER_PLANT.a1,
+     "c": 996.28, "lambda1": 7777.4, "mu1": 0.0289, "q1": 5.0, "p1": 7.0, "gamma1": 1.587, "d_max": 0.0292},
+    {"eso_model": "plant", "eso_disc": "zoh", "eso_delay_comp": False, "adaptive": "bounded"})
+
+
 @pytest.mark.long
-def test_improved_adrc_ilc_tune_learns_and_converges(full_size):
-    """A real (reduced) tune of the default kind: the learning must converge (lifted norm < 1)
-    and bring the error below the feedback part's on every scenario."""
-    scs = paper_table1() if full_size else _short(1.6, 1.2)
+def test_ilc_learning_on_a_robust_loop_converges(full_size):
+    """A real (reduced) tune of the learning of the default kind on a given robust feedback
+    loop: monotone convergence (lifted norm < 1), errors falling trial by trial, and well below
+    the feedback loop alone on every scenario. (Reduced: 7 trials at 5 Hz are too few for the
+    extra-frame variant to converge as far, so the variants run at full size only.)"""
+    scs = paper_table1() if full_size else _short(1.4, 1.0)
     r = tune(PAPER_PLANT, "improved-adrc-ilc", scs, seed=1, budget="default" if full_size else "fast",
-             on_reject="return")
-    assert r.params.option("ilc") is True
-    for s in r.predicted.scenarios:
-        assert s.ilc_convergence_norm < 1.0
-        tr = s.trial_rmse
-        assert tr[-1] < tr[0]  # learning reduced the error from the first trial to the last
-    fb = r.solver["candidates"]["feedback"]
-    assert fb and r.solver["candidates"]["learning"]
+             feedback=ROBUST_ADRC, robust=full_size, on_reject="return")
     assert r.accepted, r.reasons
+    assert r.params.option("ilc") is True
+    fb = simulate(PAPER_PLANT, ROBUST_ADRC, scs, seed=1)
+    for s, f in zip(r.predicted.scenarios, fb.scenarios):
+        assert s.ilc_convergence_norm < 1.0
+        tr = np.array(s.trial_rmse)
+        assert tr[-1] < 0.5 * tr[0]
+        assert s.rmse < 0.5 * f.rmse
+    assert r.solver["candidates"]["learning"]

@@ -265,6 +265,12 @@ class TuneResult:
         return "\n".join(lines)
 
 
+def _load_ps(spec):
+    from ..controllers.presets import load_params
+
+    return load_params(spec)
+
+
 def _primary_gains(d):
     from ..controllers.base import get_law
     from ..controllers.presets import _primary_names
@@ -448,7 +454,7 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
          ts_s: float | None = None, delay_frames: int | None = None, u_max: float | None = None,
          noise_rms: float | None = None, seed: int = 0, max_sensitivity: float = 2.0,
          robust: bool = True, rate_weight: float = RATE_WEIGHT, budget="default", progress=None,
-         on_reject: str = "raise") -> TuneResult:
+         on_reject: str = "raise", feedback=None) -> TuneResult:
     """Tune a controller kind for robust performance on a scenario set (issue 5).
 
     Parameters
@@ -473,6 +479,9 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         Solver effort (:data:`BUDGETS`); ``fast`` is for tests and quick looks.
     progress : callable(str), optional
         Receives one line per start and stage (the CLI prints them on stderr).
+    feedback : ParamSet or params.json path, optional
+        ``improved-adrc-ilc`` only: an ``improved-adrc`` set to learn on top of (steps 1–3 are
+        skipped; the whole set is still accepted or rejected on the exact simulations).
     on_reject : {'raise', 'return'}
         ``raise``: a result that is not accepted raises :class:`~fsmtune.errors.AcceptanceError`
         whose ``payload`` is :meth:`TuneResult.to_dict` (the reasons in ``solver.acceptance``);
@@ -524,24 +533,37 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         return out
 
     # -- 1-3: the feedback part -------------------------------------------------------------
-    spaces = feedback_spaces(controller, plant, ts, D)
-    fb_scs = scs
-    cands, starts_rec, glob_rec, skipped, iters = _solve_spaces(
-        plant, spaces, fb_scs, u_max=umax, rate_weight=rate_weight, budget=bud, say=say,
-        eps_stages=eps_stages, starts_fn=starts_fn,
-        **{k: v for k, v in kw.items() if k not in ("u_max",)})
     pick_kw = {k: v for k, v in kw.items() if k != "hysteresis"}
-    fb_ps_kind = [(replace(sp, kind=fb_kind) if is_ilc else sp, r) for sp, r in cands]
-    ps, acc, sp_best, r_best, records = _pick(plant, fb_ps_kind, fb_scs, hysteresis, say=say, **pick_kw)
-    if ps is None:
-        raise AcceptanceError(f"tuning {controller}: no candidate could be simulated",
-                              {"controller": controller, "solver": {"starts": starts_rec, "spaces": skipped}})
-    cost_before = r_best.cost_start
-    cost_after = r_best.cost_end
+    if feedback is not None:
+        if not is_ilc:
+            raise ValueError("feedback= applies to improved-adrc-ilc only")
+        fbp = feedback if isinstance(feedback, ParamSet) else _load_ps(feedback)
+        if fbp.controller != fb_kind:
+            raise ValueError(f"feedback= must be a {fb_kind} parameter set, got {fbp.controller}")
+        ps = ParamSet(fb_kind, ts, D, umax, fbp.gains, {k: v for k, v in fbp.options.items() if k != "ilc"})
+        say("feedback part given: learning only")
+        cands, starts_rec, glob_rec, skipped, iters = [], [], [], [], 0
+        fb_ps_kind, records = [], []
+        acc, sp_best = None, Space(fb_kind, (), ps.gains, ps.options, "given feedback")
+        r_best = None
+        cost_before = cost_after = None
+    else:
+        spaces = feedback_spaces(controller, plant, ts, D)
+        cands, starts_rec, glob_rec, skipped, iters = _solve_spaces(
+            plant, spaces, scs, u_max=umax, rate_weight=rate_weight, budget=bud, say=say,
+            eps_stages=eps_stages, starts_fn=starts_fn,
+            **{k: v for k, v in kw.items() if k not in ("u_max",)})
+        fb_ps_kind = [(replace(sp, kind=fb_kind) if is_ilc else sp, r) for sp, r in cands]
+        ps, acc, sp_best, r_best, records = _pick(plant, fb_ps_kind, scs, hysteresis, say=say, **pick_kw)
+        if ps is None:
+            raise AcceptanceError(f"tuning {controller}: no candidate could be simulated",
+                                  {"controller": controller, "solver": {"starts": starts_rec, "spaces": skipped}})
+        cost_before = r_best.cost_start
+        cost_after = r_best.cost_end
     stage_rec = {"feedback": records}
     # -- 4: learning on top ----------------------------------------------------------------
     if is_ilc:
-        if not acc.accepted:
+        if acc is not None and not acc.accepted:
             say("feedback part not accepted; learning is tuned on the best candidate anyway")
         trial_lens = sorted({sc.trial_len for sc in scs})
         # every feedback candidate is screened; the learning goes on the one whose best learning
@@ -584,6 +606,8 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
             if ps2 is not None:
                 ps, acc, sp_best, r_best = ps2, acc2, sp2, r2
                 cost_after = r2.cost_end
+                if cost_before is None:
+                    cost_before = r2.cost_start
         if not ps.option("ilc", False):
             # no learning set could be tuned: report the feedback part as an ILC set that does not learn
             raise AcceptanceError(f"tuning {controller}: no ILC learning choice converges (lifted norm >= 1 "
@@ -599,7 +623,7 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     solver = {"status": "accepted" if acc.accepted else "rejected",
               "iterations": int(iters), "wall_s": round(wall, 3),
               "cost_before": _f(cost_before), "cost_after": _f(cost_after),
-              "space": sp_best.label, "start": r_best.name, "seed": int(seed),
+              "space": sp_best.label, "start": r_best.name if r_best else None, "seed": int(seed),
               "rate_weight": rate_weight, "eps_stages": [e for e in eps_stages],
               "budget": budget if isinstance(budget, str) else "custom",
               "starts": starts_rec, "global": glob_rec, "skipped_spaces": skipped,
