@@ -98,3 +98,15 @@ def test_ilc_spaces_enumerate_architectures():
     leads = {s.fixed["ilc_lead"] for s in sps}
     assert archs == {"serial", "parallel"} and leads == {1.0, 2.0, 3.0}
     assert all(s.options["ilc"] for s in sps)
+
+
+def test_variant_ilc_norms_match_analysis_on_the_variant_plant():
+    ps = _integ("serial", p=0.3, q=2)
+    scs = paper_table1()
+    k13 = PAPER_PLANT.scaled(k=1.3)
+    lc = LinearChecks(PAPER_PLANT, ps, ("g", "g2"), trial_lens=[200, 50],
+                      variants=[(PAPER_PLANT, 1), (k13, 1)])
+    nom, var = lc.variant_ilc_norms([0.34, 0.05])
+    assert nom == pytest.approx(max(lc([0.34, 0.05]).ilc_norms), rel=1e-12)
+    ref = max(ilc_norm(k13, ps, sc) for sc in (scs[0], scs[3]))
+    assert var == pytest.approx(ref, rel=1e-9)

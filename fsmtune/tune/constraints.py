@@ -153,6 +153,19 @@ class LinearChecks:
         self._base_gains = gains
         self._variants = [(plant_ss(pv, self.ts), int(dv)) for pv, dv in variants]
 
+    def variant_ilc_norms(self, pvec, ilc_gains=None) -> tuple:
+        """The largest lifted ILC norm over the trial lengths on each variant (``inf`` where the
+        variant's linear loop is unstable; empty without ILC)."""
+        if not self.trial_lens:
+            return ()
+        ctrl = self.controller_ss(pvec)
+        out = []
+        with np.errstate(all="ignore"):
+            for i in range(len(self._variants)):
+                A, B, C, D = self.closed_loop(pvec, i, ctrl)
+                out.append(max(self.ilc_norm(pvec, n, A, B, C, D, ilc_gains) for n in self.trial_lens))
+        return tuple(out)
+
     def variant_radii(self, pvec) -> tuple:
         """Spectral radius of the linear closed loop on each variant (plant, delay) pair."""
         ctrl = self.controller_ss(pvec)

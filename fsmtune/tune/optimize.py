@@ -207,6 +207,9 @@ class Problem:
         for rho in self.checks.variant_radii(pv):
             # the linear loop must stay stable on every robustness variant
             v += 100.0 * max(0.0, rho - 0.999) ** 2 if math.isfinite(rho) else 1e6
+        for nrm in self.checks.variant_ilc_norms(pv):
+            # ... and the learning must still converge on it
+            v += max(0.0, nrm - 0.999) ** 2 if math.isfinite(nrm) else 1e6
         return v
 
     def cost(self, x) -> float:

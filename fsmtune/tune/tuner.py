@@ -426,7 +426,7 @@ def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity,
     return (*first, records)
 
 
-def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep):
+def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep, variants=()):
     """Rank ILC spaces by the best lifted norm over a grid of ``P`` (``Γ``, ``φ`` at their lower
     bounds); returns the ``keep`` best spaces with a norm < 1 and their grid starts."""
     from .constraints import LinearChecks
@@ -434,12 +434,17 @@ def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep):
     ranked = []
     for sp in spaces:
         ps = ParamSet(sp.kind, ts, D, math.inf, dict(sp.fixed), dict(sp.options))
-        lc = LinearChecks(plant, ps, (), D, ts, trial_lens)
+        lc = LinearChecks(plant, ps, (), D, ts, trial_lens, variants)
         A, B, C, Dm = lc.closed_loop(np.zeros(0))
         best = (math.inf, None)
-        for pval in np.logspace(-3, math.log10(2.0), 25):
+        for pval in np.logspace(-3, math.log10(2.0), 12):
             g = {"ilc_p": pval, "ilc_gamma": 1e-8, "ilc_forget_phi": sp.fixed.get("ilc_forget_phi", 1e-4) or 1e-4}
             nrm = max(lc.ilc_norm(np.zeros(0), n, A, B, C, Dm, g) for n in trial_lens)
+            if nrm < 0.98 and variants:
+                # the learning must also converge on every robustness variant
+                vn = max(lc.variant_ilc_norms(np.zeros(0), g), default=0.0)
+                if not vn < 0.999:
+                    continue
             # prefer the largest gain that converges monotonically: fastest learning
             if nrm < 0.98 and (best[1] is None or nrm <= best[0] + 1e-3):
                 best = (nrm, g)
@@ -447,7 +452,16 @@ def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep):
             x = sp.to_unit({k: v for k, v in best[1].items() if k in sp.names})
             ranked.append((best[0], sp, x))
     ranked.sort(key=lambda t: t[0])
-    return ranked[:keep], len(ranked)
+    n_ok = len(ranked)
+    # one entry per (architecture, lead, Q-filter): the forgetting variants screen alike
+    out, seen = [], set()
+    for t in ranked:
+        o = t[1].options
+        key = (o["ilc_arch"], t[1].fixed["ilc_lead"], t[1].fixed["ilc_q_halfwidth"])
+        if key not in seen:
+            seen.add(key)
+            out.append(t)
+    return out[:keep], n_ok
 
 
 def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1", hysteresis=None, *,
@@ -572,11 +586,11 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         fb_list = [ps] + [ParamSet(fb_kind, ts, D, umax, r.gains, dict(sp.options))
                           for sp, r in fb_ps_kind if dict(r.gains) != dict(ps.gains)]
         best = None
-        for fb_ps in fb_list:
+        for fb_ps in fb_list[:3]:
             fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
             lspaces = ilc_spaces(controller, dict(fb_ps.gains), fb_opts, D)
             rk, n_ok = _ilc_screen(plant, lspaces, ts, D, trial_lens, max_sensitivity,
-                                   bud["ilc_spaces"] + 1)
+                                   bud["ilc_spaces"] + 1, _lin_variants(plant, D) if robust else ())
             say(f"ILC screen on feedback {fb_opts.get('eso_model')}/{fb_opts.get('eso_disc')}: {n_ok} of "
                 f"{len(lspaces)} learning choices converge monotonically"
                 + (f" (best norm {rk[0][0]:.3g}, {rk[0][1].label})" if rk else ""))
