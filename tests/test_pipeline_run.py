@@ -19,16 +19,16 @@ SHORT_TOML = """
 name = "ccd-10hz"
 topology = "ccd"
 beam = [{amplitude = 50.0, freq_hz = 10.0}]
-duration_s = 0.6
-metric_start_s = 0.4
+duration_s = 0.4
+metric_start_s = 0.25
 noise_rms = 0.1
 
 [[scenario]]
 name = "ccd-20hz"
 topology = "ccd"
 beam = [{amplitude = 50.0, freq_hz = 20.0}]
-duration_s = 0.6
-metric_start_s = 0.4
+duration_s = 0.4
+metric_start_s = 0.25
 noise_rms = 0.1
 seed = 1
 """
