@@ -206,6 +206,32 @@ def _q(p) -> str:
     return shlex.quote(str(p))
 
 
+def _run_command(frf_path, hysteresis_log, out, opts: RunOptions) -> str:
+    """The ``fsmtune run`` command line of these arguments (non-default options only)."""
+    d = RunOptions()
+    cmd = f"fsmtune run {_q(frf_path)}"
+    if hysteresis_log:
+        cmd += f" --hysteresis-log {_q(hysteresis_log)}"
+    cmd += f" --out {_q(out)}"
+    flags = (("--controller", opts.kind, d.kind), ("--baselines", ",".join(opts.baselines),
+                                                    ",".join(d.baselines)),
+             ("--scenarios", opts.scenarios, d.scenarios), ("--ts", opts.ts_s, d.ts_s),
+             ("--delay-frames", opts.delay_frames, d.delay_frames), ("--u-max", opts.u_max, d.u_max),
+             ("--noise-rms", opts.noise_rms, d.noise_rms), ("--seed", opts.seed, d.seed),
+             ("--max-sensitivity", opts.max_sensitivity, d.max_sensitivity),
+             ("--hysteresis-model", opts.hysteresis_model, d.hysteresis_model),
+             ("--fmin", opts.fmin_hz, d.fmin_hz), ("--fmax", opts.fmax_hz, d.fmax_hz),
+             ("--prefix", opts.prefix, d.prefix))
+    for flag, v, dv in flags:
+        if v != dv and v is not None:
+            cmd += f" {flag} {_q(f'{v:g}' if isinstance(v, float) else v)}"
+    if not opts.robust:
+        cmd += " --no-robust"
+    if isinstance(opts.budget, str) and opts.budget != d.budget:
+        cmd += f" --budget {opts.budget}"
+    return cmd
+
+
 def _plant_doc(plant, note: str, source=None) -> dict:
     from ._io import header
 
@@ -317,10 +343,11 @@ def run_unit(frf_path, out_dir, hysteresis_log=None, options: RunOptions | None 
     st = {"frf": None, "fit": None, "ts": None, "hfit": None, "scs": (), "runs": [],
           "inputs": {}}
     writes = {}  # file name -> bytes, written only at the end
-    commands = [commands_prefix or (
-        f"fsmtune run {_q(frf_path)}"
-        + (f" --hysteresis-log {_q(hysteresis_log)}" if hysteresis_log else "")
-        + f" --out {_q(out)}"), "", "# the same, step by step:"]
+    commands = [commands_prefix or _run_command(frf_path, hysteresis_log, out, opts)]
+    if not isinstance(opts.budget, str) or opts.tune_kw or not opts.tune:
+        commands.append(f"# library options not on the command line: budget={opts.to_dict()['budget']}"
+                        f", tune_kw={dict(opts.tune_kw)}, tune={opts.tune}")
+    commands += ["", "# the same, step by step:"]
 
     try:
         # ---------------------------------------------------------------- 1. identification

@@ -103,3 +103,27 @@ def test_batch_with_a_failing_unit(tmp_path):
             assert (out / name / f).is_file()
     assert not (out / "mirror-c" / "plant.json").exists()
     assert "2/3 unit(s) ok" in r.stderr
+
+
+@pytest.mark.parametrize("kw", [{}, {"kind": "pid", "baselines": (), "budget": "fast", "ts_s": 5e-4,
+                                     "robust": False, "seed": 3, "u_max": 10.0},
+                                {"delay_frames": 2, "scenarios": "paper-sim", "fmin_hz": 10.0,
+                                 "hysteresis_model": "pi", "prefix": "fsm_x"}])
+def test_reproduce_command_parses_back_to_the_same_options(kw):
+    """The report's ``fsmtune run`` line, parsed by the CLI, gives the options of the run."""
+    import shlex
+
+    from fsmtune.cli import build_parser
+    from fsmtune.cli.run import options_from_args
+    from fsmtune.pipeline import RunOptions, _run_command
+
+    opts = RunOptions(**kw)
+    argv = shlex.split(_run_command("unit 1.csv", "loop.csv", "out dir", opts))[1:]
+    sys_argv = sys.argv
+    try:
+        sys.argv = ["fsmtune", *argv]
+        args = build_parser().parse_args(argv)
+    finally:
+        sys.argv = sys_argv
+    assert args.frf == ["unit 1.csv"] and args.out == "out dir" and args.hysteresis_log == "loop.csv"
+    assert options_from_args(args) == opts
