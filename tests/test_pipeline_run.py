@@ -228,3 +228,13 @@ def test_firmware_trial_length_holds_every_scenario():
     assert _ilc_trial_len(PRESETS["paper:improved-adrc"], scs) is None
     fixed = PRESETS["paper:improved-adrc-ilc"].with_gains(ilc_trial_len=100.0)
     assert _ilc_trial_len(fixed, scs) is None  # the set's own trial is kept
+
+
+def test_human_summary_of_a_unit(demo_like, capsys):
+    from fsmtune.cli.run import _print_unit
+
+    _, s, _ = demo_like
+    _print_unit(s)
+    err = capsys.readouterr().err
+    assert err.startswith("fsmtune run: paper_plant_frf: k = 1.59")
+    assert "ccd-10hz: rmse" in err and "report.html" in err
