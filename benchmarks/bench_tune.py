@@ -1,11 +1,12 @@
 """Tuning cost by CasADi gradients against derivative-free search, and against the horizon.
 
 One cost for every method: ``f(x) = log J`` with ``J`` the mean over the scenarios of the window
-mean square of the error (CONTROL.md ``paper-table1``: ccd, 1 ms, 1 frame, 0.1 µrad noise) of
-``improved-adrc`` with the plant-model ZOH observer, five gains free in log10 space inside the
-tuner's bounds (``w0, b0, c, λ1, μ1``; ``γ1``, ``D̂_max`` held), exact (non-smooth) ops, no
-constraints. From the same start (the paper's gains mapped into the bounds, and a second start
-from the tuner's bandwidth rule) it is minimised by
+mean square of the error (CONTROL.md ``paper-table1``: ccd, 1 ms, 1 frame, 0.1 µrad noise) of the
+``pid`` baseline, its four gains (``kp, ki, kd, tf``) free in log10 space inside the tuner's
+bounds, exact ops, no constraints (the PID's cost is finite from both starts; the ADRC kinds'
+paper and bandwidth starts are unstable at 1 frame, which would make the comparison one of
+failure handling). From the same starts (the law's defaults — its "paper" start — and the
+tuner's bandwidth rule) it is minimised by
 
 * ``lbfgsb-casadi``: scipy L-BFGS-B with the exact CasADi gradient of the JIT-compiled graph;
 * ``ipopt-casadi``: CasADi ``nlpsol('ipopt')``, exact gradients, limited-memory Hessian;
@@ -34,15 +35,11 @@ from fsmtune.tune.loop import build_closed_loop, run_numpy, scenario_data
 from fsmtune.tune.scenarios import paper_table1
 from fsmtune.tune.space import Space, Var, bandwidth_start, feedback_spaces, paper_start
 
-FREE = ("w0", "b0", "c", "lambda1", "mu1")
 SEED = 1
 
 
 def space():
-    sp = [s for s in feedback_spaces("improved-adrc", PAPER_PLANT) if s.label == "eso=plant/zoh"][0]
-    vs = tuple(v for v in sp.variables if v.name in FREE)
-    fixed = {**dict(sp.fixed), "gamma1": 1e-3, "d_max": 1.0}
-    return Space(sp.kind, vs, fixed, dict(sp.options), sp.label)
+    return feedback_spaces("pid", PAPER_PLANT)[0]
 
 
 def scenarios(horizon_s):
@@ -190,7 +187,7 @@ def main(argv=None):
               ("bandwidth", sp.to_unit(bandwidth_start(sp, PAPER_PLANT, 1e-3, 1)))]
     scs = scenarios(args.horizon)
     build_s, rows = run_methods(sp, scs, starts, args.nm_numpy_evals, args.quick)
-    print(f"## Same cost (log J, improved-adrc eso=plant/zoh, 5 gains, paper-table1 {args.horizon:g} s; "
+    print(f"## Same cost (log J, pid, 4 gains, paper-table1 {args.horizon:g} s; "
           f"graph build + JIT {build_s:.1f} s, not included)\n")
     print("| method | start | wall s | evaluations/iterations | cost J before | cost J after |")
     print("| --- | --- | --- | --- | --- | --- |")

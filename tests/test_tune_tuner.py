@@ -101,8 +101,10 @@ def test_rejected_tune_is_exit_3_with_reasons_and_no_file(tmp_path, capsys, monk
     assert code == 3 and not out.exists()
     d = json.loads(cap.out)
     acc = d["solver"]["acceptance"]
-    assert acc["accepted"] is False and any("x nominal" in r for r in acc["reasons"])
-    assert "not accepted" in cap.err
+    # either the exact check rejects the set, or the cost's ratio penalty already rules out every start
+    assert acc["accepted"] is False
+    assert any("x nominal" in r for r in acc["reasons"]) or "no candidate" in acc["reasons"][0]
+    assert "not accepted" in cap.err or "no candidate" in cap.err
 
 
 def test_bad_input_is_exit_2(tmp_path, capsys):

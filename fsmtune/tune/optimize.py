@@ -49,7 +49,7 @@ RATE_WEIGHT = 1e-4
 #: ILC norm target used inside the optimiser (acceptance is < 1)
 ILC_NORM_MAX = 0.98
 _PENALTY = 1e3
-_ROBUST = 1.0
+_ROBUST = 20.0
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,8 @@ class Problem:
     cost_variants : sequence of (name, PlantModel, scenarios)
         Variants simulated inside the cost (same surrogate): a scenario whose mean square on a
         variant exceeds ``0.8·ratio_max²`` times its nominal one is penalised,
-        ``ρ_r·Σ max(0, log(ms_v/ms_nom) − log(0.8·ratio_max²))²`` — the nonlinear terms can make a
+        ``ρ_r·Σ max(0, log(ms_v/ms_nom) − log(0.8·ratio_max²))²`` (``ρ_r = 20``: at the optimum the
+        ratio then overshoots its threshold by ~2.5 %, not the 65 % of ``ρ_r = 1``) — the nonlinear terms can make a
         loop whose linear part is robust fall into a limit cycle on a variant, which only a
         simulation shows.
     ratio_max : float

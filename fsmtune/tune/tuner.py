@@ -55,7 +55,7 @@ _SAT_FRACTION_MAX = 0.01
 #: polished (best by global objective), ILC learning spaces optimised and their DE effort
 BUDGETS = {
     "default": dict(popsize=5, maxiter_global=10, maxiter_polish=(30, 20), eps=(1.0, 0.1), per_space=2,
-                    keep=1, polish_spaces=2, polish_spaces_ilc=4, ilc_spaces=2, ilc_popsize=5, ilc_maxiter=6,
+                    keep=1, polish_spaces=2, polish_spaces_ilc=2, ilc_spaces=2, ilc_popsize=5, ilc_maxiter=6,
                     jit=True),
     "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=(15,), eps=(1.0,), per_space=1, keep=1,
                  polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False),
@@ -263,6 +263,13 @@ class TuneResult:
         for r in self.reasons:
             lines.append(f"  rejected: {r}")
         return "\n".join(lines)
+
+
+def _failure_payload(controller, msg, starts, skipped) -> dict:
+    """The JSON payload of a run that produced no candidate at all."""
+    return {"controller": controller,
+            "solver": {"status": "failed", "starts": starts, "skipped_spaces": skipped,
+                       "acceptance": {"accepted": False, "reasons": [msg]}}}
 
 
 def _load_ps(spec):
@@ -570,8 +577,8 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         fb_ps_kind = [(replace(sp, kind=fb_kind) if is_ilc else sp, r) for sp, r in cands]
         ps, acc, sp_best, r_best, records = _pick(plant, fb_ps_kind, scs, hysteresis, say=say, **pick_kw)
         if ps is None:
-            raise AcceptanceError(f"tuning {controller}: no candidate could be simulated",
-                                  {"controller": controller, "solver": {"starts": starts_rec, "spaces": skipped}})
+            msg = "no candidate could be simulated (every start unstable, diverging or infeasible)"
+            raise AcceptanceError(f"tuning {controller}: {msg}", _failure_payload(controller, msg, starts_rec, skipped))
         cost_before = r_best.cost_start
         cost_after = r_best.cost_end
     stage_rec = {"feedback": records}
@@ -624,9 +631,9 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
                     cost_before = r2.cost_start
         if not ps.option("ilc", False):
             # no learning set could be tuned: report the feedback part as an ILC set that does not learn
-            raise AcceptanceError(f"tuning {controller}: no ILC learning choice converges (lifted norm >= 1 "
-                                  "for every architecture, lead and Q-filter)",
-                                  {"controller": controller, "solver": {"starts": starts_rec, "spaces": skipped}})
+            msg = ("no ILC learning choice converges (lifted norm >= 1 for every architecture, lead and "
+                   "Q-filter)")
+            raise AcceptanceError(f"tuning {controller}: {msg}", _failure_payload(controller, msg, starts_rec, skipped))
     # -- baseline, report ------------------------------------------------------------------
     base_ps = baseline_params(controller, plant, ts, D, umax)
     try:
