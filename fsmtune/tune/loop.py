@@ -510,8 +510,30 @@ class ClosedLoop:
                 "diverged": np.array(div)}
 
 
-_JIT_OPTS = {"jit": True, "compiler": "shell",
-             "jit_options": {"compiler": "gcc", "flags": ["-O2"], "verbose": False}}
+def _jit_dir() -> str:
+    """A private temporary directory for CasADi's JIT objects, removed at interpreter exit.
+
+    CasADi's shell compiler otherwise writes ``jit_tmp*.c`` / ``*.so`` into the current working
+    directory and leaves them there, which litters the user's project folder."""
+    global _JIT_DIR
+    if _JIT_DIR is None:
+        import atexit
+        import shutil
+        import tempfile
+
+        _JIT_DIR = tempfile.mkdtemp(prefix="fsmtune-jit-")
+        atexit.register(shutil.rmtree, _JIT_DIR, True)
+    return _JIT_DIR
+
+
+_JIT_DIR = None
+
+
+def _jit_opts(flags=("-O2",)) -> dict:
+    # CasADi's own clean-up would run after our rmtree at exit and warn; the directory is ours.
+    return {"jit": True, "compiler": "shell", "jit_cleanup": False,
+            "jit_options": {"compiler": "gcc", "flags": list(flags), "verbose": False,
+                            "cleanup": False, "directory": _jit_dir() + "/"}}
 
 
 def _step_function(law, ps, plant_g, disc, topology, D, arch, hysteresis, ops, free, nz, ndata,
@@ -612,7 +634,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
         nz, ndata = len(z0), sd0.data.shape[0]
         F = _step_function(law, ps, const_g, sd0.disc, sc0.topology, D, arch, hysteresis, ops,
                            free, nz, ndata)
-        opts = dict(_JIT_OPTS) if jit else {}
+        opts = _jit_opts() if jit else {}
         if not ilc:
             H = F.mapaccum("horizon", sd0.n, [0], [0], opts)  # z accumulated; dk, c, p mapped
             S = len(idx)
