@@ -141,13 +141,23 @@ def example_inputs() -> tuple[Path, Path]:
     return frf, frf.parent / "hysteresis_loop.csv"
 
 
-def split_delay(plant, ts_s: float) -> tuple:
+def split_delay(plant, ts_s: float, tol_s: float = 0.0) -> tuple:
     """Split an identified plant delay into whole controller periods and a remainder.
 
     The FRF of a camera loop contains the camera's frame delay; the sampled loop models it as
     ``delay_frames`` (the controller knows it: the ILC lead, the delay-compensated observer).
     ``D = floor(tau/Ts)`` (with a relative tolerance of 1e-3 of a frame, so 0.9999 ms at 1 ms is
-    one frame) and the plant keeps ``max(tau − D·Ts, 0)``.
+    one frame) and the plant keeps ``tau − D·Ts``. A remainder the measurement cannot tell from
+    a whole number of frames — within ``tol_s`` of ``D·Ts`` or of ``(D+1)·Ts``, e.g. the
+    half-width of the delay's 95 % interval — is taken as whole frames (no plant delay).
+
+    Parameters
+    ----------
+    plant : PlantModel
+    ts_s : float
+        Controller period (s).
+    tol_s : float
+        Delay resolution (s), >= 0.
 
     Returns
     -------
@@ -157,6 +167,10 @@ def split_delay(plant, ts_s: float) -> tuple:
     tau = float(plant.delay_s)
     D = int(math.floor(tau / ts_s + 1e-3))
     rest = max(tau - D * ts_s, 0.0)
+    if rest <= tol_s:
+        rest = 0.0
+    elif (D + 1) * ts_s - tau <= tol_s:
+        D, rest = D + 1, 0.0
     return replace(plant, delay_s=rest), D
 
 
@@ -412,7 +426,9 @@ def run_unit(frf_path, out_dir, hysteresis_log=None, options: RunOptions | None 
         except InputError as exc:
             raise _Stop("error", 2, str(exc)) from None
         if opts.delay_frames is None:
-            plant, D = split_delay(fit.plant, opts.ts_s)
+            ci = fit.ci95.get("delay_s")
+            tol = 0.0 if ci is None else max(0.5 * (ci[1] - ci[0]), 0.0)
+            plant, D = split_delay(fit.plant, opts.ts_s, tol)
             note = (f"the identified plant with {D} whole frame(s) of {opts.ts_s:g} s taken out of "
                     f"its delay ({fit.plant.delay_s * 1e6:.2f} us): the controller models them as "
                     "delay_frames")

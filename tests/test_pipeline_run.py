@@ -96,7 +96,10 @@ def test_identified_values_are_the_examples_truth(demo_like):
     # the 1 ms is one camera frame: the loop is tuned with delay_frames = 1 and the rest
     loop = json.loads((out / "plant-loop.json").read_text())
     assert s["delay_frames"] == 1
-    assert loop["delay_s"] == pytest.approx(plant["delay_s"] - 1e-3, abs=1e-12)
+    # the identified 1.00007 ms is one frame within its interval: no plant delay is left
+    lo, hi = plant["ci95"]["delay_s"]
+    assert lo <= 1e-3 <= hi
+    assert loop["delay_s"] == 0.0
     hyst = json.loads((out / "hysteresis.json").read_text())
     assert hyst["schema"] == "fsmtune.hysteresis/1"
     assert s["hysteresis"]["max_width_pct"] == pytest.approx(hyst["metrics"]["max_width_pct"])
@@ -185,6 +188,13 @@ def test_split_delay():
     q, D = split_delay(PAPER_PLANT.scaled(delay_add_s=0.3e-3), 1e-3)
     assert D == 0 and q.delay_s == pytest.approx(0.3e-3)
     assert (q.k, q.wn_rad_s, q.zeta) == (PAPER_PLANT.k, PAPER_PLANT.wn_rad_s, PAPER_PLANT.zeta)
+    # a remainder within the delay's resolution is whole frames
+    q, D = split_delay(PAPER_PLANT.scaled(delay_add_s=1.0004e-3), 1e-3, tol_s=0.5e-6)
+    assert D == 1 and q.delay_s == 0.0
+    q, D = split_delay(PAPER_PLANT.scaled(delay_add_s=1.9996e-3), 1e-3, tol_s=0.5e-6)
+    assert D == 2 and q.delay_s == 0.0
+    q, D = split_delay(PAPER_PLANT.scaled(delay_add_s=1.0004e-3), 1e-3, tol_s=0.1e-6)
+    assert D == 1 and q.delay_s == pytest.approx(0.4e-6)
 
 
 def test_task_and_options_are_picklable():
