@@ -29,7 +29,7 @@ import numpy as np
 from ..controllers import base
 from ..controllers.base import ParamSet
 
-__all__ = ["LoopAnalysis", "analyse_loop", "sensitivity_peak", "linearize_controller",
+__all__ = ["LoopAnalysis", "assemble_closed_loop", "analyse_loop", "sensitivity_peak", "linearize_controller",
            "closed_loop_ss", "ilc_impulse", "ilc_norm"]
 
 
@@ -105,10 +105,22 @@ def closed_loop_ss(plant, ps: ParamSet, delay_frames=None, ts_s=None, gains=None
     Ac, Bc, Cc, Dc = linearize_controller(_linear_ps(ps, Dn, ts), gains)
     Ap, Bp, Cp, _ = _plant_ss(plant, ts)
     ilc = ilc_config(ps)
-    arch = ilc.arch if ilc else "serial"
+    return assemble_closed_loop((Ac, Bc, Cc, Dc), (Ap, Bp, Cp), Dn, ilc.arch if ilc else "serial")
+
+
+def assemble_closed_loop(ctrl, plant_ss, Dn: int, arch: str = "serial"):
+    """Connect controller, plant and delay line into the closed loop of :func:`closed_loop_ss`.
+
+    ``ctrl = (Ac, Bc, Cc, Dc)`` with inputs ``[r, y, u_ff]``; ``plant_ss = (Ap, Bp, Cp)``
+    (discrete, input u, output x); ``Dn`` frames of measurement delay; ``arch`` routes the ILC
+    correction ``c`` (``serial``: added to the reference, ``parallel``: to the plant input).
+    Inputs ``[w, r, c]``, outputs ``[y_true, y_seen, u]``. Pure numpy, so the tuner's fast
+    linear checks call it too."""
+    Ac, Bc, Cc, Dc = ctrl
+    Ap, Bp, Cp = plant_ss[:3]
     nc, npl = Ac.shape[0], Ap.shape[0]
     n = nc + npl + Dn
-    ic, ip, iy = slice(0, nc), slice(nc, nc + npl), slice(nc + npl, n)
+    ic, ip = slice(0, nc), slice(nc, nc + npl)
     # measurement y_meas = Cp·xp + w; delay line y_seen = buf[0] (or y_meas when Dn = 0)
     # controller input vector [r_ctrl, y_seen, u_ff]
     A = np.zeros((n, n))
