@@ -61,12 +61,18 @@ def tiny_options(tmp_path, **kw):
 
 @pytest.fixture(scope="module")
 def demo_like(tmp_path_factory):
-    """One reduced run on the bundled logs (FRF + hysteresis), shared by the checks below."""
+    """``fsmtune demo`` in reduced size (the bundled FRF + hysteresis logs through
+    ``run_unit``), shared by the checks below."""
+    from fsmtune.cli.demo import run_demo
+
     tmp = tmp_path_factory.mktemp("unit")
-    frf, log = example_inputs()
     out = tmp / "out"
-    summary = run_unit(frf, out, log, tiny_options(tmp))
-    return out, summary, tmp
+    res = run_demo(out, tiny_options(tmp))
+    assert res["schema"] == "fsmtune.demo/1" and res["input"] == example_inputs()[0].name
+    assert res["files"]["plant"] == str(out / "plant.json")
+    assert res["files"]["report"] == str(out / "report.html")
+    assert (out / "fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return out, res["summary"], tmp
 
 
 def test_files_of_a_successful_unit(demo_like):
