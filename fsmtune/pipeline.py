@@ -464,11 +464,19 @@ def run_unit(frf_path, out_dir, hysteresis_log=None, options: RunOptions | None 
                         ps, doc = _untuned(kind, opts.ts_s, D, opts)
                         sim = simulate(plant, ps, scs, hyst_model, seed=opts.seed)
                     loop = analyse_loop(plant, ps, scs)
-            except (FsmtuneError, ValueError) as exc:
+            except AcceptanceError as exc:  # the tuner found no set to judge at all
+                msg = str(exc) if str(exc).startswith(f"tuning {kind}") else f"tuning {kind}: {exc}"
+                st["runs"].append(ControllerRun(kind, kind, role, exc.payload, error=msg))
                 if kind == opts.kind:
-                    raise _Stop("error", 2, f"tuning {kind}: {exc}") from None
-                st["runs"].append(ControllerRun(kind, kind, role, None, error=str(exc)))
-                summary["baselines"][kind] = {"error": str(exc)}
+                    raise _Stop("rejected", 3, msg) from None
+                summary["baselines"][kind] = {"error": msg}
+                continue
+            except (FsmtuneError, ValueError) as exc:
+                msg = str(exc) if str(exc).startswith(f"tuning {kind}") else f"tuning {kind}: {exc}"
+                if kind == opts.kind:
+                    raise _Stop("error", 2, msg) from None
+                st["runs"].append(ControllerRun(kind, kind, role, None, error=msg))
+                summary["baselines"][kind] = {"error": msg}
                 continue
             rejected = None if res is None or res.accepted else "; ".join(res.reasons)
             label = kind if opts.tune else f"{kind} (untuned)"

@@ -254,3 +254,29 @@ def test_human_summary_of_a_unit(demo_like, capsys):
     err = capsys.readouterr().err
     assert err.startswith("fsmtune run: paper_plant_frf: k = 1.59")
     assert "ccd-10hz: rmse" in err and "report.html" in err
+
+
+def test_tuner_failures(tmp_path, monkeypatch):
+    """The delivered kind's tuner giving up is exit 3 with its reason; a baseline kind's is a row
+    of the comparison, not the end of the run."""
+    import fsmtune.pipeline as pl
+    from fsmtune.errors import AcceptanceError
+
+    real = pl._tune
+
+    def fake(plant, kind, *a, **kw):
+        if kind == "pid":
+            raise AcceptanceError(f"tuning {kind}: no candidate could be simulated", {"why": "test"})
+        return real(plant, kind, *a, **kw)
+
+    monkeypatch.setattr(pl, "_tune", fake)
+    frf, _ = example_inputs()
+    s = run_unit(frf, tmp_path / "a", None, tiny_options(tmp_path, kind="pid", baselines=()))
+    assert s["status"] == "rejected" and s["exit_code"] == 3
+    assert s["reason"] == "tuning pid: no candidate could be simulated"
+    assert not (tmp_path / "a" / "params.json").exists()
+    s = run_unit(frf, tmp_path / "b", None, tiny_options(tmp_path))  # integrator + pid baseline
+    assert s["status"] == "ok", s["reason"]
+    assert s["baselines"]["pid"] == {"error": "tuning pid: no candidate could be simulated"}
+    assert not (tmp_path / "b" / "params-pid.json").exists()
+    assert "tuning pid: no candidate could be simulated" in (tmp_path / "b" / "report.html").read_text()
