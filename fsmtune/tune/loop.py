@@ -537,14 +537,16 @@ def _jit_opts(flags=("-O2",)) -> dict:
 
 
 def _step_function(law, ps, plant_g, disc, topology, D, arch, hysteresis, ops, free, nz, ndata,
-                   name="loop_step"):
+                   name="loop_step", eps_input=False):
     """SX Function ``(z, dk, c, p) -> (z_next, out)`` of one period."""
     import casadi as ca
 
     z = ca.SX.sym("z", nz)
     dk = ca.SX.sym("dk", ndata)
     c = ca.SX.sym("c")
-    p = ca.SX.sym("p", len(free))
+    p = ca.SX.sym("p", len(free) + (1 if eps_input else 0))
+    if eps_input:  # the smoothing width is the last entry of p (one compile serves every stage)
+        ops = base.casadi_ops(eps=p[len(free)])
     gains = dict(plant_g)
     for i, nm in enumerate(free):
         gains[nm] = p[i]
@@ -554,6 +556,30 @@ def _step_function(law, ps, plant_g, disc, topology, D, arch, hysteresis, ops, f
     zn, out = step(ops, law, ps, g, disc, topology, D, zl, dl, c, arch, hysteresis)
     return ca.Function(name, [z, dk, c, p], [ca.vertcat(*zn), ca.vertcat(*out)],
                        ["z", "dk", "c", "p"], ["z_next", "out"])
+
+
+#: compiled horizon/trial functions by (step function, length, options): a JIT compile is
+#: the dominant cost of building a problem, and structurally identical loops recur (the ILC
+#: learning choices differ only in the trial update, not in the step; smoothing stages)
+_MAPACCUM_CACHE: dict = {}
+
+
+def _mapaccum(F, name, n, opts):
+    """``F.mapaccum(name, n, [0], [0], opts)``, cached when compiled (``opts`` non-empty).
+
+    The key is the serialised step function (its whole expression graph, constants included),
+    so a hit is the very same computation; the cache holds at most 32 functions."""
+    if not opts:
+        return F.mapaccum(name, n, [0], [0], opts)
+    import hashlib
+
+    key = (hashlib.sha256(F.serialize().encode()).hexdigest(), name, int(n), repr(sorted(opts["jit_options"].items())))
+    fn = _MAPACCUM_CACHE.get(key)
+    if fn is None:
+        if len(_MAPACCUM_CACHE) >= 32:
+            _MAPACCUM_CACHE.pop(next(iter(_MAPACCUM_CACHE)))
+        fn = _MAPACCUM_CACHE[key] = F.mapaccum(name, n, [0], [0], opts)
+    return fn
 
 
 def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, eps=None,
@@ -573,8 +599,10 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     ops : ops namespace, optional
         Default ``casadi_ops(eps)``: exact CasADi math when ``eps is None``; smooth surrogates of
         ``sgn``/``|·|``/``sig`` with width ``eps`` for gradient-based optimisation.
-    eps : float, optional
-        See ``ops``.
+    eps : float, ``'input'`` or None, optional
+        See ``ops``. ``'input'``: the smooth surrogates' width is not a constant of the graph but
+        an extra last entry of the function's input ``p`` (length ``len(free) + 1``; :attr:`p0`
+        still holds the free gains only), so one JIT compile serves every smoothing stage.
     jit : bool
         Compile the per-scenario horizon functions with gcc (``compiler: 'shell'``). Costs a few
         seconds once; evaluation is then several times faster.
@@ -601,8 +629,11 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
 
     scs = get_scenarios(scenarios)
     law = ps.law
+    eps_input = isinstance(eps, str)
+    if eps_input and eps != "input":
+        raise ValueError(f"eps must be a number, None or 'input', not {eps!r}")
     if ops is None:
-        ops = base.casadi_ops(eps=eps)
+        ops = base.casadi_ops(eps=None if eps_input else eps)
     free = tuple(free)
     base_g = dict(getattr(law, "defaults", {}))
     base_g.update(ps.gains)
@@ -613,7 +644,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     sds = [scenario_data(plant, sc, seed) for sc in scs]
     nc = law.state_size(ps)
     n_out = len(OUTPUTS) + nc
-    p = ca.MX.sym("p", len(free))
+    p = ca.MX.sym("p", len(free) + (1 if eps_input else 0))
     # group scenarios by structure
     groups = {}
     for i, (sc, sd) in enumerate(zip(scs, sds)):
@@ -625,7 +656,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
         groups.setdefault(key, []).append(i)
     results = [None] * len(scs)
     update = _ilc_update_fn() if ilc else None
-    mx_ops = base.casadi_ops(eps=eps)
+    mx_ops = base.casadi_ops(eps=p[len(free)] if eps_input else eps)
     for key, idx in groups.items():
         sd0 = sds[idx[0]]
         sc0 = sd0.scenario
@@ -633,10 +664,10 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
         z0 = init_state(law, ps, sd0.disc, D, hysteresis)
         nz, ndata = len(z0), sd0.data.shape[0]
         F = _step_function(law, ps, const_g, sd0.disc, sc0.topology, D, arch, hysteresis, ops,
-                           free, nz, ndata)
+                           free, nz, ndata, eps_input=eps_input)
         opts = _jit_opts() if jit else {}
         if not ilc:
-            H = F.mapaccum("horizon", sd0.n, [0], [0], opts)  # z accumulated; dk, c, p mapped
+            H = _mapaccum(F, "horizon", sd0.n, opts)  # z accumulated; dk, c, p mapped
             S = len(idx)
             Hm = H.map(S) if S > 1 else H
             Z0 = ca.DM(np.tile(z0[:, None], (1, S)))
@@ -646,7 +677,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
                 results[i] = OUT[:, s * sd0.n:(s + 1) * sd0.n]
         else:
             N = key[5]
-            T = F.mapaccum("trial", N, [0], [0], opts)
+            T = _mapaccum(F, "trial", N, opts)
             g_num = law.derive(mx_ops, ps, {**const_g, **{nm: p[j] for j, nm in enumerate(free)}})
             g_num = _ilc_gains(mx_ops, ps, g_num)
             for i in idx:

@@ -138,11 +138,21 @@ class Problem:
         simulation shows.
     ratio_max : float
         The acceptance test's RMSE ratio (3).
+    shared : Problem, optional
+        A problem on the same space, scenarios and variants (another smoothing stage): its
+        compiled closed loops are reused (the width ``eps`` is an input of the graph), so a
+        stage costs no compile.
+    variant_radius_max : float
+        Bound on the spectral radius of the linear closed loop on each robustness variant
+        (default 0.999: just stable). A tighter bound (the ILC kind's feedback uses 0.98) keeps
+        a margin: a variant loop with a pole at radius 0.999 rings for seconds (e.g. at Nyquist
+        with one extra frame of delay), an aperiodic error no learning can remove.
     """
 
     def __init__(self, plant, space: Space, scenarios, *, ts_s, delay_frames, u_max=math.inf,
                  hysteresis=None, eps=None, max_sensitivity=2.0, rate_weight=RATE_WEIGHT, seed=0,
-                 jit=True, variants=(), cost_variants=(), ratio_max=3.0):
+                 jit=True, variants=(), cost_variants=(), ratio_max=3.0, variant_radius_max=0.999,
+                 shared=None):
         import casadi as ca
 
         from .loop import build_closed_loop, ilc_config
@@ -154,11 +164,20 @@ class Problem:
         self.scenarios = tuple(scenarios)
         self.ilc = ilc_config(self.ps) is not None
         t0 = time.perf_counter()
-        cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
-                               eps=eps, jit=jit, seed=seed)
+        # smooth stages share one compiled graph with the width as an input (see ``shared``)
+        eps_arg = None if eps is None else "input"
+        if shared is not None and (shared.eps is None) == (eps is None):
+            cl, loops_v = shared.closed_loop, shared._variant_loops
+        else:
+            cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
+                                   eps=eps_arg, jit=jit, seed=seed)
+            loops_v = [build_closed_loop(pv, self.ps, scv, hysteresis, free=space.names, eps=eps_arg,
+                                         jit=jit, seed=seed) for _, pv, scv in cost_variants]
         self.closed_loop = cl
+        self._variant_loops = loops_v
         p = ca.MX.sym("p", space.dim)
-        e, u = cl(p)
+        pe = p if eps is None else ca.vertcat(p, float(eps))
+        e, u = cl(pe)
         terms = []
         for w, ei, ui, m in zip(cl.weights, e, u, cl.masks):
             ms = ca.dot(w, ei * ei)
@@ -171,10 +190,8 @@ class Problem:
         R = 0 * J
         self.cost_variants = tuple(name for name, _, _ in cost_variants)
         thr = math.log(0.8 * ratio_max ** 2)
-        for name, pv, scv in cost_variants:
-            clv = build_closed_loop(pv, self.ps, scv, hysteresis, free=space.names, eps=eps, jit=jit,
-                                    seed=seed)
-            ev, _ = clv(p)
+        for clv in loops_v:
+            ev, _ = clv(pe)
             for w, ei, mn in zip(clv.weights, ev, ms_nom):
                 r = ca.log(ca.dot(w, ei * ei) + 1e-12) - ca.log(mn + 1e-12) - thr
                 R = R + ca.fmax(r, 0) ** 2
@@ -189,6 +206,7 @@ class Problem:
         trial_lens = sorted({sc.trial_len for sc in self.scenarios}) if self.ilc else ()
         D = self.scenarios[0].delay_frames if self.scenarios else delay_frames
         self.checks = LinearChecks(plant, self.ps, space.names, D, ts_s, trial_lens, variants)
+        self.variant_radius_max = float(variant_radius_max)
         self.n_eval = 0
         self.n_grad = 0
 
@@ -207,7 +225,15 @@ class Problem:
             v += max(0.0, nrm / ILC_NORM_MAX - 1.0) ** 2
         for rho in self.checks.variant_radii(pv):
             # the linear loop must stay stable on every robustness variant
-            v += 100.0 * max(0.0, rho - 0.999) ** 2 if math.isfinite(rho) else 1e6
+            if not math.isfinite(rho):
+                v += 1e6
+                continue
+            v += 100.0 * max(0.0, rho - 0.999) ** 2
+            # the margin (when tighter): a milder weight, ~4 in objective units at the edge of
+            # stability for a 0.98 bound, so that it trades against log J instead of swamping it
+            # (a penalty beyond BAD would make an unstable point look like an improvement)
+            if self.variant_radius_max < 0.999:
+                v += 10.0 * max(0.0, rho - self.variant_radius_max) ** 2
         for nrm in self.checks.variant_ilc_norms(pv):
             # ... and the learning must still converge on it
             v += max(0.0, nrm - 0.999) ** 2 if math.isfinite(nrm) else 1e6
@@ -271,6 +297,11 @@ class Problem:
         if not np.all(np.isfinite(grad)):
             return BAD, np.zeros_like(x)
         return f, grad
+
+    def simulable(self, x) -> bool:
+        """The linear loop is stable and the (surrogate) cost is finite at ``x`` — the objective
+        is then a real value, however large its penalty."""
+        return math.isfinite(self.violation(x)) and math.isfinite(self._cost2(x)[1])
 
     def feasible(self, x, tol=1e-4) -> bool:
         """No constraint violated beyond ``tol`` (squared normalised violation; the optimiser's
@@ -363,13 +394,14 @@ def solve(problems, starts, seed: int, *, run_global=True, popsize=6, maxiter_gl
     for name, x in starts:
         x = np.asarray(x, dtype=float)
         rec = {"name": name, "x": x, "f_start": P0.objective(x), "c_start": P0.cost(x), "iters": 0,
-               "evals": 0, "status": "not started", "wall": 0.0, "f": math.inf}
-        if rec["f_start"] >= BAD:
+               "evals": 0, "status": "not started", "wall": 0.0, "f": math.inf,
+               "ok": P0.simulable(x)}
+        if not rec["ok"]:
             rec.update(f=rec["f_start"], status="start not simulable (unstable or diverging)")
             say(f"[{label}] start {name}: not simulable, skipped")
         runs.append(rec)
     for k, P in enumerate(problems):
-        live = [r for r in runs if r["f_start"] < BAD]
+        live = [r for r in runs if r["ok"]]
         if k > 0:
             live = sorted(live, key=lambda r: r["f"])[:keep]
         for r in live:

@@ -21,7 +21,7 @@ Bounds and why (paper plant units: µrad, V, s; ``Ts`` the controller period):
   ``kd·k`` in ``[10⁻⁸, 10⁻²]`` s, ``tf`` in ``[Ts/10, 100·Ts]``.
 * integrator ``g`` in ``[10⁻³, 2]``, ``g2`` in ``[10⁻⁶, 1]`` (normalised by ``k``).
 * ILC ``P`` in ``[10⁻³, 2]``, ``Γ`` in ``[10⁻⁸, 10⁻²]`` s, constant forgetting ``φ`` in
-  ``[10⁻⁴, 0.2]``; lead ``D + {0, 1, 2}``; ``serial`` and ``parallel``; Q half-width 0, 2 or 5.
+  ``[10⁻⁴, 0.2]``; lead ``D + {0, 1, 2}``; ``serial`` and ``parallel``; Q half-width 0, 2, 5, 7 or 10.
 """
 from __future__ import annotations
 
@@ -148,6 +148,13 @@ def feedback_spaces(kind: str, plant, ts_s: float = 1e-3, delay_frames: int = 1)
     return out
 
 
+#: Q-filter half-widths enumerated (samples). The wide ones (7, 10: Hann low-passes with their
+#: first null at ~125 and ~90 Hz for Ts = 1 ms) let the learning gain stay high with a frame of
+#: extra delay — the phase error grows with frequency, and only the passband must converge —
+#: at a residual of 1 − Q(f) at the disturbance (a few % at 20 Hz; 20 was tried: 11 %, too much).
+ILC_Q_HALFWIDTHS = (0, 2, 5, 7, 10)
+
+
 def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, delay_frames: int = 1
                ) -> list:
     """ILC sub-problems on top of tuned feedback gains: one per architecture, lead, Q-filter and
@@ -157,7 +164,7 @@ def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, de
     base_opts = {**dict(feedback_options), "ilc": True}
     for arch in ("serial", "parallel"):
         for lead in (delay_frames, delay_frames + 1, delay_frames + 2):
-            for q in (0, 2, 5):
+            for q in ILC_Q_HALFWIDTHS:
                 for forget in ("none", "const"):
                     vs = [Var("ilc_p", 1e-3, 2.0), Var("ilc_gamma", 1e-8, 1e-2)]
                     if forget == "const":

@@ -52,13 +52,16 @@ _SAT_FRACTION_MAX = 0.01
 
 #: solver effort: DE population factor and generations, polish iterations per stage, smoothing
 #: stages, candidates simulated exactly per space, starts kept into the later stages, spaces
-#: polished (best by global objective), ILC learning spaces optimised and their DE effort
+#: polished (best by global objective), ILC learning spaces optimised and their DE effort, the
+#: bound on the linear loop's spectral radius on every robustness variant for the ILC kind's
+#: feedback part
 BUDGETS = {
     "default": dict(popsize=5, maxiter_global=10, maxiter_polish=(30, 20), eps=(1.0, 0.1), per_space=2,
                     keep=1, polish_spaces=2, polish_spaces_ilc=2, ilc_spaces=2, ilc_popsize=5, ilc_maxiter=6,
-                    jit=True),
+                    jit=True, variant_radius_ilc=0.98),
     "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=(15,), eps=(1.0,), per_space=1, keep=1,
-                 polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False),
+                 polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False,
+                 variant_radius_ilc=0.98),
 }
 
 
@@ -288,7 +291,8 @@ def _primary_gains(d):
     return {k: v for k, v in d.get("gains", {}).items() if k in names}
 
 
-def _screen(plant, space, ts, D, max_sensitivity, variants, trial_lens=(), n=64, seed=0):
+def _screen(plant, space, ts, D, max_sensitivity, variants, trial_lens=(), n=64, seed=0,
+            radius_max=0.999):
     """Sobol screen of the linear checks: the fraction of feasible points and the best point
     (by the violation), so that hopeless spaces are skipped before anything is compiled."""
     from scipy.stats import qmc
@@ -307,7 +311,7 @@ def _screen(plant, space, ts, D, max_sensitivity, variants, trial_lens=(), n=64,
         v = max(0.0, c.ms / (0.99 * max_sensitivity) - 1.0)
         if not math.isnan(c.eso_rho):
             v += max(0.0, c.eso_rho - 0.999) * 10
-        v += sum(max(0.0, r - 0.999) for r in lc.variant_radii(pv))
+        v += sum(max(0.0, r - radius_max) for r in lc.variant_radii(pv))
         v += sum(max(0.0, nrm / 0.98 - 1.0) for nrm in c.ilc_norms)
         n_ok += v == 0
         if v < best_v:
@@ -333,12 +337,13 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
     ilc = any(bool(sp.options.get("ilc")) for sp in spaces)
     trial_lens = sorted({sc.trial_len for sc in scs}) if ilc else ()
     cvars = [v for v in robustness_variants(plant, scs) if v[0] in _COST_VARIANTS] if robust else []
+    radius_max = float(budget.get("variant_radius", 0.999))
 
-    def build(sp, e):
+    def build(sp, e, shared=None, radius=0.999):
         return Problem(plant, sp, scs, ts_s=ts, delay_frames=D, u_max=u_max, hysteresis=hysteresis,
                        eps=e, max_sensitivity=max_sensitivity, rate_weight=rate_weight, seed=seed,
                        variants=lin_var, jit=budget.get("jit", True), cost_variants=cvars,
-                       ratio_max=RMSE_RATIO_MAX)
+                       ratio_max=RMSE_RATIO_MAX, variant_radius_max=radius, shared=shared)
 
     # phase A: screen, first stage, global search — for every space
     stage_a = []
@@ -374,14 +379,19 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
             say(f"[{sp.label}] not polished (global objective {fg:.4g}, rank {rank + 1})")
             continue
         t0 = time.perf_counter()
-        probs = [P1] + [build(sp, e) for e in eps_stages[1:]]
+        # the screen and the global stage look for the stable region (variant radius < 0.999);
+        # the polish then enforces the run's margin ``radius_max`` (the tight set is too small
+        # for a population to find, but a gradient walks into it from the edge)
+        probs = ([P1] if radius_max >= 0.999 else [build(sp, eps_stages[0], shared=P1, radius=radius_max)])
+        probs += [build(sp, e, shared=P1, radius=radius_max) for e in eps_stages[1:]]
         if len(probs) > 1:
             say(f"[{sp.label}] built stages 2..{len(probs)} in {time.perf_counter() - t0:.1f} s")
         res, _ = solve(probs, starts, seed, run_global=False, maxiter_polish=budget["maxiter_polish"],
                        keep=budget.get("keep", 2), progress=say)
         iters += sum(r.iterations for r in res)
         starts_rec += [r.to_dict() for r in res]
-        ok = sorted((r for r in res if r.f_end < BAD), key=lambda r: (not r.feasible, r.f_end))
+        ok = sorted((r for r in res if math.isfinite(r.f_end) and r.f_end != BAD and r.f_end != BAD + 1.0),
+                    key=lambda r: (not r.feasible, r.f_end))
         # distinct candidates only (starts often converge to the same point)
         seen = []
         for r in ok:
@@ -543,6 +553,10 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     fb_kind = FEEDBACK_KIND.get(controller, controller)
     if is_ilc:  # every observer choice is a candidate carrier of the learning: polish them all
         bud["polish_spaces"] = bud.get("polish_spaces_ilc", bud["polish_spaces"])
+        # the feedback under learning keeps a stability margin on every robustness variant: a
+        # variant pole near the unit circle rings (aperiodically) for seconds and the learning
+        # cannot remove it, so the variant's RMSE stays far above 3x the learned nominal
+        bud["variant_radius"] = bud.get("variant_radius_ilc", bud.get("variant_radius", 0.999))
     smooth = fb_kind in ("adrc", "improved-adrc")
     eps_stages = tuple(bud["eps"]) if smooth else (None,)
 
@@ -609,7 +623,8 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
                                                       "feedback candidate"})
         x0s = {s.label: x0 for _, s, x0 in ranked}
         lbud = {**bud, "popsize": bud["ilc_popsize"], "maxiter_global": bud["ilc_maxiter"],
-                "polish_spaces": bud["ilc_spaces"], "maxiter_polish": bud["maxiter_polish"][-1:]}
+                "polish_spaces": bud["ilc_spaces"], "maxiter_polish": bud["maxiter_polish"][-1:],
+                "variant_radius": 0.999}
         lcands = []
         if ranked:
             lcands, s2, g2, sk2, it2 = _solve_spaces(

@@ -1,0 +1,86 @@
+"""The tuner's cost problem: smoothing stages sharing one graph, the compile cache, the
+robustness-margin penalty."""
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fsmtune.plant import PAPER_PLANT
+from fsmtune.tune import loop
+from fsmtune.tune.optimize import Problem
+from fsmtune.tune.scenarios import paper_table1
+from fsmtune.tune.space import feedback_spaces
+from fsmtune.tune.tuner import _lin_variants
+
+#: an improved-adrc set tuned on the paper plant (eso=plant/zoh): its linear loop with one
+#: extra frame of delay has a pole at radius 0.99917 (Nyquist) — stable, with no margin
+EDGE = {"w0": 1301.48135, "b0": 24196380.058, "c": 8946.42536, "lambda1": 662.4202, "mu1": 1.97136,
+        "gamma1": 141.09927, "d_max": 87907.8593}
+
+
+def _short():
+    sc = paper_table1()
+    return tuple(replace(s, duration_s=0.3, metric_start_s=0.2) for s in (sc[0], sc[3]))
+
+
+def _space():
+    return [s for s in feedback_spaces("improved-adrc", PAPER_PLANT, 1e-3, 1) if s.label == "eso=plant/zoh"][0]
+
+
+def _problem(eps, **kw):
+    return Problem(PAPER_PLANT, _space(), _short(), ts_s=1e-3, delay_frames=1, eps=eps, jit=False, **kw)
+
+
+@pytest.fixture(scope="module")
+def stage1():
+    return _problem(1.0, variants=_lin_variants(PAPER_PLANT, 1))
+
+
+def test_shared_stage_is_the_same_cost_as_a_fresh_build(stage1):
+    # the width is an input of the shared graph: the second stage must equal a graph built
+    # with that width as a constant, and another width must give another cost
+    sp = _space()
+    x = sp.to_unit(EDGE)
+    P2 = _problem(0.1, shared=stage1)
+    assert P2.closed_loop is stage1.closed_loop
+    fresh = _problem(0.1)
+    assert P2.cost(x) == pytest.approx(fresh.cost(x), rel=1e-9)
+    wide = _problem(1e3, shared=stage1)  # a width that visibly changes the surrogate
+    assert abs(wide.cost(x) - P2.cost(x)) > 1e-5 * P2.cost(x)  # (round-off: ~1e-15)
+    # gradients of the shared graph too (exact CasADi derivative through the width input)
+    f2, g2 = P2.objective_grad(x)
+    ff, gf = fresh.objective_grad(x)
+    assert f2 == pytest.approx(ff, rel=1e-9)
+    np.testing.assert_allclose(g2, gf, rtol=1e-7, atol=1e-12)
+
+
+def test_variant_margin_penalises_the_edge_of_stability(stage1):
+    sp = _space()
+    x = sp.to_unit(EDGE)
+    radii = stage1.checks.variant_radii(sp.from_unit(x))
+    assert 0.99 < max(radii) < 1.0
+    tight = _problem(1.0, variants=_lin_variants(PAPER_PLANT, 1), shared=stage1, variant_radius_max=0.98)
+    loose = stage1.violation(x)
+    v = tight.violation(x)
+    # the margin term is exactly 10·(ρ − 0.98)² per variant above the bound
+    extra = sum(10.0 * max(0.0, r - 0.98) ** 2 for r in radii)
+    assert extra > 0 and v == pytest.approx(loose + extra, rel=1e-9)
+    # and still a usable objective (below the unsimulable value), so a polish can walk inwards
+    assert tight.simulable(x)
+
+
+def test_compiled_horizon_is_cached_by_structure():
+    import casadi as ca
+
+    z = ca.SX.sym("z")
+    dk = ca.SX.sym("dk")
+    F = ca.Function("f", [z, dk], [0.5 * z + dk, z])
+    G = ca.Function("f", [z, dk], [0.5 * z + dk, z])  # built again: the same graph
+    H = ca.Function("f", [z, dk], [0.25 * z + dk, z])  # another constant: another graph
+    opts = loop._jit_opts()
+    a = loop._mapaccum(F, "h", 5, opts)
+    assert loop._mapaccum(G, "h", 5, opts) is a
+    assert loop._mapaccum(H, "h", 5, opts) is not a
+    assert loop._mapaccum(F, "h", 6, opts) is not a
+    zs, _ = a(1.0, ca.DM.zeros(1, 5))
+    np.testing.assert_allclose(np.asarray(zs).ravel(), 0.5 ** np.arange(1, 6))
