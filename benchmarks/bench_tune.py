@@ -31,6 +31,7 @@ import numpy as np
 
 from fsmtune.controllers.base import ParamSet
 from fsmtune.plant import PAPER_PLANT
+from fsmtune.tune import loop as _loop
 from fsmtune.tune.loop import build_closed_loop, run_numpy, scenario_data
 from fsmtune.tune.scenarios import paper_table1
 from fsmtune.tune.space import Space, Var, bandwidth_start, feedback_spaces, paper_start
@@ -55,6 +56,8 @@ class CompiledCost:
 
         t0 = time.perf_counter()
         ps = ParamSet(sp.kind, 1e-3, 1, math.inf, dict(sp.fixed), dict(sp.options))
+        # the tuner caches compiled horizons by structure; a benchmark times every compile
+        _loop._MAPACCUM_CACHE.clear()
         cl = build_closed_loop(PAPER_PLANT, ps, scs, free=sp.names, jit=jit, seed=SEED)
         p = ca.MX.sym("p", sp.dim)
         J = sum(cl.mean_squares(p)) / len(scs)

@@ -14,7 +14,11 @@ Procedure (one call of :func:`tune`):
    the actuator limit, and on each robustness variant (CONTROL.md: ``k ×0.7``, ``×1.3``,
    ``wn ×0.8``, ``×1.2``, one extra frame of delay) no divergence and RMSE at most 3× nominal on
    every scenario. The best accepted candidate (by exact nominal mean square) is the result.
-4. ``improved-adrc-ilc``: steps 1–3 tune the feedback part (``improved-adrc`` gains); then the
+4. ``improved-adrc-ilc``: steps 1–3 tune the feedback part (``improved-adrc`` gains), its polish
+   with a stability margin on every robustness variant (linear spectral radius ≤ 0.98, budget key
+   ``variant_radius_ilc``: a variant pole at 0.999 — typically at Nyquist with one extra frame —
+   rings for seconds, an aperiodic error the learning cannot remove, so that variant's RMSE stays
+   far above 3× the learned nominal); then the
    learning — architecture (``serial``/``parallel``), lead, Q-filter and forgetting enumerated,
    screened by the lifted ILC norm, ``P``, ``Γ`` (and ``φ``) optimised on the unrolled trials —
    and steps 3 again on the whole set.
