@@ -363,7 +363,7 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
         say(f"[{sp.label}] built stage 1 in {time.perf_counter() - t0:.1f} s "
             f"(screen: {100 * frac:.0f} % feasible)")
         starts = starts_fn(sp)
-        if xbest is not None and frac < 0.05:
+        if xbest is not None and frac < 0.05 and budget.get("screen_start", True):
             starts.append(("screen", xbest))
         if budget.get("global", True):
             glob, xg, fg = global_stage(P1, starts, seed, popsize=budget["popsize"],
@@ -605,11 +605,14 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         if acc is not None and not acc.accepted:
             say("feedback part not accepted; learning is tuned on the best candidate anyway")
         trial_lens = sorted({sc.trial_len for sc in scs})
-        # every feedback candidate is screened; the learning goes on the one whose best learning
-        # choice has the smallest lifted norm (fastest monotone convergence), the accepted
-        # feedback set winning ties
+        # the feedback candidates close to the chosen one (surrogate cost at most 2x) are
+        # screened — a far worse loop leaves a larger residual for the learning and its screen
+        # costs ~10 s; the learning goes on the one whose best learning choice has the smallest
+        # lifted norm (fastest monotone convergence), the accepted feedback set winning ties
+        c_ref = r_best.cost_end if r_best is not None and math.isfinite(r_best.cost_end) else math.inf
         fb_list = [ps] + [ParamSet(fb_kind, ts, D, umax, r.gains, dict(sp.options))
-                          for sp, r in fb_ps_kind if dict(r.gains) != dict(ps.gains)]
+                          for sp, r in fb_ps_kind if dict(r.gains) != dict(ps.gains)
+                          and not r.cost_end > 2.0 * c_ref]
         best = None
         for fb_ps in fb_list[:3]:
             fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
@@ -628,9 +631,11 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         x0s = {s.label: x0 for _, s, x0 in ranked}
         lbud = {**bud, "popsize": bud["ilc_popsize"], "maxiter_global": bud["ilc_maxiter"],
                 "polish_spaces": bud["ilc_spaces"], "maxiter_polish": bud["maxiter_polish"][-1:],
-                "variant_radius": 0.999}
+                "variant_radius": 0.999, "screen_start": False}
         lcands = []
         if ranked:
+            # starts of the learning: the norm-grid point and the DE point (a Sobol screen point
+            # of the linear checks adds nothing there: the lifted norm is what the grid ranks)
             lcands, s2, g2, sk2, it2 = _solve_spaces(
                 plant, [s for _, s, _ in ranked], scs, u_max=umax, rate_weight=rate_weight, budget=lbud,
                 say=say, eps_stages=(eps_stages[-1],),
