@@ -522,20 +522,29 @@ def run_unit(frf_path, out_dir, hysteresis_log=None, options: RunOptions | None 
 
                 from .export.firmware import render_c_files
 
+                import tempfile
+
+                from .export.params_io import load_params_document
+
                 src = writes["params.json"]
-                try:
-                    files, _layout = render_c_files(
-                        main_ps, opts.prefix, ilc_trial_len=_ilc_trial_len(main_ps, scs),
-                        source_name="params.json", source_sha256=hashlib.sha256(src).hexdigest(),
-                        units=(plant.output_unit, plant.input_unit))
-                except ValueError as exc:
-                    raise _Stop("error", 2, f"export: {exc}") from None
+                # the set as `fsmtune export params.json` reads it back, so the files here are
+                # byte for byte what the reproduce command writes
+                with tempfile.TemporaryDirectory(prefix="fsmtune-export-") as tmp:
+                    (Path(tmp) / "params.json").write_bytes(src)
+                    try:
+                        exp_ps, _doc, _p = load_params_document(Path(tmp) / "params.json")
+                        files, _layout = render_c_files(
+                            exp_ps, opts.prefix, ilc_trial_len=_ilc_trial_len(main_ps, scs),
+                            source_name="params.json",
+                            source_sha256=hashlib.sha256(src).hexdigest())
+                    except (FsmtuneError, ValueError) as exc:
+                        raise _Stop("error", 2, f"export: {exc}") from None
                 for name, text in files.items():
                     writes[name] = text.encode()
                 tl = _ilc_trial_len(main_ps, scs)
                 commands.append(f"fsmtune export {_q(out / 'params.json')} --c-dir {_q(out)} "
                                 f"--prefix {opts.prefix}"
-                                + (f"  # ILC trial length {tl} samples" if tl else ""))
+                                + (f" --ilc-trial-len {tl}" if tl else ""))
                 commands.append(f"fsmtune simulate --plant {_q(out / 'plant-loop.json')} --params "
                                 f"{_q(out / 'params.json')}{hyst_arg}{scen_arg}")
     except _Stop as stop:

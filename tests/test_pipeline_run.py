@@ -280,3 +280,13 @@ def test_tuner_failures(tmp_path, monkeypatch):
     assert s["baselines"]["pid"] == {"error": "tuning pid: no candidate could be simulated"}
     assert not (tmp_path / "b" / "params-pid.json").exists()
     assert "tuning pid: no candidate could be simulated" in (tmp_path / "b" / "report.html").read_text()
+
+
+def test_c_files_are_what_the_reproduce_command_writes(demo_like, tmp_path):
+    """`fsmtune export params.json --c-dir D` (the report's command) writes the same bytes."""
+    from fsmtune.cli import main
+
+    out, _, _ = demo_like
+    assert main(["export", str(out / "params.json"), "--c-dir", str(tmp_path), "--prefix", "fsm"]) == 0
+    for name in ("fsm_gains.h", "fsm_ctrl.h", "fsm_ctrl.c"):
+        assert (tmp_path / name).read_bytes() == (out / name).read_bytes(), name
