@@ -618,7 +618,7 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
             fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
             lspaces = ilc_spaces(controller, dict(fb_ps.gains), fb_opts, D)
             rk, n_ok = _ilc_screen(plant, lspaces, ts, D, trial_lens, max_sensitivity,
-                                   bud["ilc_spaces"] + 1, _lin_variants(plant, D) if robust else ())
+                                   bud["ilc_spaces"], _lin_variants(plant, D) if robust else ())
             say(f"ILC screen on feedback {fb_opts.get('eso_model')}/{fb_opts.get('eso_disc')}: {n_ok} of "
                 f"{len(lspaces)} learning choices converge monotonically"
                 + (f" (best norm {rk[0][0]:.3g}, {rk[0][1].label})" if rk else ""))
