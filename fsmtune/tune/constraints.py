@@ -192,42 +192,9 @@ class LinearChecks:
         Ac, Bc, Cc, Dc = self.controller_ss(pvec) if ctrl is None else ctrl
         Ap, Bp, Cp = self._plant if variant is None else self._variants[variant][0]
         Dn = self.D if variant is None else self._variants[variant][1]
-        arch = self.arch or "serial"
-        nc, npl = Ac.shape[0], Ap.shape[0]
-        n = nc + npl + Dn
-        ic, ip = slice(0, nc), slice(nc, nc + npl)
-        A = np.zeros((n, n))
-        B = np.zeros((n, 3))
-        ys_x, ys_u = np.zeros(n), np.zeros(3)
-        if Dn:
-            ys_x[nc + npl] = 1.0
-        else:
-            ys_x[ip] = Cp[0]
-            ys_u[0] = 1.0
-        rc_u = np.array([0.0, 1.0, 1.0 if arch == "serial" else 0.0])
-        ff_u = np.array([0.0, 0.0, 1.0 if arch == "parallel" else 0.0])
-        u_x = np.zeros(n)
-        u_x[ic] = Cc[0]
-        u_x += Dc[0, 1] * ys_x
-        u_u = Dc[0, 0] * rc_u + Dc[0, 1] * ys_u + Dc[0, 2] * ff_u
-        A[ic, ic] += Ac
-        A[ic, :] += np.outer(Bc[:, 1], ys_x)
-        B[ic, :] += np.outer(Bc[:, 0], rc_u) + np.outer(Bc[:, 1], ys_u) + np.outer(Bc[:, 2], ff_u)
-        A[ip, ip] += Ap
-        A[ip, :] += np.outer(Bp[:, 0], u_x)
-        B[ip, :] += np.outer(Bp[:, 0], u_u)
-        if Dn:
-            for i in range(Dn - 1):
-                A[nc + npl + i, nc + npl + i + 1] = 1.0
-            A[n - 1, ip] = Cp[0]
-            B[n - 1, 0] = 1.0
-        C = np.zeros((3, n))
-        D = np.zeros((3, 3))
-        C[0, ip] = Cp[0]
-        D[0, 0] = 1.0
-        C[1], D[1] = ys_x, ys_u
-        C[2], D[2] = u_x, u_u
-        return A, B, C, D
+        from .analysis import assemble_closed_loop
+
+        return assemble_closed_loop((Ac, Bc, Cc, Dc), (Ap, Bp, Cp), Dn, self.arch or "serial")
 
     @staticmethod
     def _freqresp(A, b, c, d, z):
