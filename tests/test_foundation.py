@@ -98,3 +98,14 @@ def test_integrator_law_same_on_numpy_and_casadi():
         x_ca = np.array(xc).ravel()
         assert abs(float(uc) - float(u_np)) <= 1e-12
         assert abs(float(u_np)) <= 2.0  # saturated command, and the stored one (anti-windup)
+
+
+def test_atomic_write_uses_normal_file_permissions(tmp_path):
+    import os
+
+    umask = os.umask(0o022)
+    try:
+        f = atomic_write_text(tmp_path / "r.html", "x")
+    finally:
+        os.umask(umask)
+    assert (f.stat().st_mode & 0o777) == 0o644  # not mkstemp's private 0600
