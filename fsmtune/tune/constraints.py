@@ -37,27 +37,9 @@ def plant_ss(plant, ts_s):
     """Discrete plant ``v → x(t_k)`` (exact ZOH; a plant delay as input-buffer states).
 
     Same realisation as :mod:`fsmtune.tune.analysis` uses; returns ``(A, B, C)``."""
-    from .loop import discretise_plant
+    from .analysis import _plant_ss
 
-    disc = discretise_plant(plant, ts_s)
-    nvb = disc.n_vbuf
-    n = 2 + nvb
-    A = np.zeros((n, n))
-    B = np.zeros((n, 1))
-    A[:2, :2] = disc.Ad
-    if nvb:
-        for i, G in ((disc.m, disc.G0), (disc.m + 1, disc.G1)):
-            if i == 0:
-                B[:2, 0] += G
-            else:
-                A[:2, 2 + i - 1] += G
-        B[2, 0] = 1.0
-        for i in range(1, nvb):
-            A[2 + i, 2 + i - 1] = 1.0
-    else:
-        B[:2, 0] = disc.G0
-    C = np.zeros((1, n))
-    C[0, 0] = 1.0
+    A, B, C, _ = _plant_ss(plant, ts_s)
     return A, B, C
 
 
