@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..controllers import base
+from ..controllers.ilc import ilc_update
 
 __all__ = ["PlantDiscretisation", "discretise_plant", "ScenarioData", "scenario_data", "IlcConfig",
            "ilc_config", "step", "run_numpy", "ClosedLoop", "build_closed_loop", "OUTPUTS",
@@ -201,53 +202,9 @@ def ilc_config(ps) -> IlcConfig | None:
 
 def _ilc_gains(ops, ps, g):
     """``g`` completed with the resolved ILC constants (``ilc_derive`` of the controllers)."""
-    import importlib.util
+    from ..controllers.ilc import ilc_derive
 
-    if importlib.util.find_spec("fsmtune.controllers.ilc") is not None:
-        from ..controllers.ilc import ilc_derive
-
-        return {**g, **ilc_derive(ops, ps, g)}
-    out = dict(g)
-    out.setdefault("ilc_p", 1.0)
-    out.setdefault("ilc_gamma", 0.5)
-    out.setdefault("ilc_lead", float(ps.delay_frames + 1))
-    return out
-
-
-def _ilc_update_fn():
-    """The controllers' ILC update (``fsmtune.controllers.ilc.ilc_update``); until that module
-    exists, :func:`_ilc_update_eq29`, the same update written from CONTROL.md eq. 29."""
-    import importlib.util
-
-    if importlib.util.find_spec("fsmtune.controllers.ilc") is not None:
-        from ..controllers.ilc import ilc_update
-
-        return ilc_update
-    return _ilc_update_eq29
-
-
-def circshift(x, l: int):
-    """``out[t] = x[(t + l) mod N]`` for a numpy vector or a CasADi column vector."""
-    N = x.shape[0]
-    l = int(l) % N
-    if l == 0:
-        return x
-    if isinstance(x, np.ndarray):
-        return np.roll(x, -l)
-    import casadi as ca
-
-    return ca.vertcat(x[l:], x[:l])
-
-
-def _ilc_update_eq29(ops, ps, g, c_j, c_1, e_j, j):
-    """CONTROL.md eq. 29 on whole trials (column vectors of length N), indices modulo N:
-    ``c_{j+1}[t] = (1−φ)·c_j[t] + φ·c_1[t] + P·e_j[t+l] + Γ·(e_j[t+l] − e_j[t+l−1])/Ts`` with
-    ``φ(j) = 1/j³`` when option ``ilc_forget == 'paper'`` (the default), else 0. Gains ``ilc_p``,
-    ``ilc_gamma`` (default 0.5), ``ilc_lead`` (default ``delay_frames + 1``). No Q-filter."""
-    P, Gm, lead = g["ilc_p"], g["ilc_gamma"], int(float(g["ilc_lead"]))
-    phi = 1.0 / j ** 3 if ps.option("ilc_forget", "paper") == "paper" else 0.0
-    e1, e0 = circshift(e_j, lead), circshift(e_j, lead - 1)
-    return (1 - phi) * c_j + phi * c_1 + P * e1 + Gm * (e1 - e0) / ps.ts_s
+    return {**g, **ilc_derive(ops, ps, g)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -391,7 +348,7 @@ def run_numpy(plant, ps, sd: ScenarioData, hysteresis=None) -> RawRun:
         raise ValueError(f"scenario {sc.name!r} has no ILC trial length (not periodic in samples)")
     c = np.zeros(N) if ilc else None
     c1 = c.copy() if ilc else None
-    update = _ilc_update_fn() if ilc else None
+    update = ilc_update if ilc else None
     if ilc:
         g = _ilc_gains(base.NUMPY, ps, g)
     c_trials = []
@@ -655,7 +612,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
                sd.disc.Ad.tobytes(), sd.disc.G0.tobytes(), sd.disc.G1.tobytes(), sd.disc.Phi.tobytes())
         groups.setdefault(key, []).append(i)
     results = [None] * len(scs)
-    update = _ilc_update_fn() if ilc else None
+    update = ilc_update if ilc else None
     mx_ops = base.casadi_ops(eps=p[len(free)] if eps_input else eps)
     for key, idx in groups.items():
         sd0 = sds[idx[0]]
@@ -687,7 +644,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
                 c1 = ca.MX(N, 1)
                 cols = []
                 for j, (s0, L) in enumerate(_trial_plan(sd.n, N), start=1):
-                    cseq = circshift(c, 1).T
+                    cseq = mx_ops.circshift(c, 1).T
                     dtr = sd.data[:, s0:s0 + L]
                     if L < N:  # a last partial trial: pad, run, keep the first L samples
                         dtr = np.hstack([dtr, np.zeros((ndata, N - L))])
