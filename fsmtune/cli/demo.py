@@ -82,20 +82,9 @@ def run_demo(out_dir, options=None, progress: bool = False, plot: bool = True) -
 
 
 def run(args) -> int:
-    from .._io import dumps_json
-    from ..errors import FsmtuneError
     from ..pipeline import RunOptions
-    from .run import _print_unit
+    from .run import finish_unit
 
     res = run_demo(args.out, RunOptions(budget=args.budget, seed=args.seed), progress=True)
-    s = res["summary"]
-    _print_unit(s)
-    if "fit_plot" in res["files"]:
-        print(f"  and {res['files']['fit_plot']}", file=sys.stderr)
-    if args.json:
-        sys.stdout.write(dumps_json(res))
-    if s["exit_code"]:
-        exc = FsmtuneError(s["reason"])
-        exc.exit_code = s["exit_code"]
-        raise exc
-    return 0
+    extra = [f"  and {res['files']['fit_plot']}"] if "fit_plot" in res["files"] else []
+    return finish_unit(res["summary"], res if args.json else None, extra)

@@ -233,6 +233,24 @@ def write_summary_csv(path, summaries) -> Path:
     return atomic_write_text(path, buf.getvalue())
 
 
+def finish_unit(summary, doc=None, extra_lines=()) -> int:
+    """Print a unit's summary (and ``extra_lines``) on stderr, ``doc`` as JSON on stdout, and
+    turn a failed unit into the exit status it carries (2 bad input, 3 failed acceptance)."""
+    from .._io import dumps_json
+    from ..errors import FsmtuneError
+
+    _print_unit(summary)
+    for line in extra_lines:
+        print(line, file=sys.stderr)
+    if doc is not None:
+        sys.stdout.write(dumps_json(doc))
+    if summary["exit_code"]:
+        exc = FsmtuneError(summary["reason"])
+        exc.exit_code = summary["exit_code"]
+        raise exc
+    return 0
+
+
 def _print_unit(s) -> None:
     if s["status"] != "ok":
         return
@@ -263,14 +281,7 @@ def run(args) -> int:
         if args.hysteresis_log is not None and Path(args.hysteresis_log).is_dir():
             raise InputError(args.hysteresis_log, "a folder of logs needs a batch of FRF logs")
         s = run_unit(files[0], out, args.hysteresis_log, opts, progress=True)
-        _print_unit(s)
-        if args.json:
-            sys.stdout.write(dumps_json(s))
-        if s["exit_code"]:
-            exc = FsmtuneError(s["reason"])
-            exc.exit_code = s["exit_code"]
-            raise exc
-        return 0
+        return finish_unit(s, s if args.json else None)
     summaries = run_batch(files, out, args.hysteresis_log, opts, args.workers)
     csv_path = write_summary_csv(out / "summary.csv", summaries)
     n_ok = sum(s["status"] == "ok" for s in summaries)
