@@ -18,8 +18,8 @@ import numpy as np
 
 from fsmtune.controllers.base import ParamSet
 from fsmtune.plant import PAPER_PLANT
-from fsmtune.tune.loop import build_closed_loop, run_numpy, scenario_data
-from fsmtune.tune.scenarios import paper_table1
+from fsmtune.sim import build_closed_loop, run_numpy, scenario_data
+from fsmtune.sim.scenarios import paper_table1
 
 
 def param_sets():

@@ -31,9 +31,9 @@ import numpy as np
 
 from fsmtune.controllers.base import ParamSet
 from fsmtune.plant import PAPER_PLANT
-from fsmtune.tune import loop as _loop
-from fsmtune.tune.loop import build_closed_loop, run_numpy, scenario_data
-from fsmtune.tune.scenarios import paper_table1
+from fsmtune.sim import graph as _loop
+from fsmtune.sim import build_closed_loop, run_numpy, scenario_data
+from fsmtune.sim.scenarios import paper_table1
 from fsmtune.tune.space import Space, Var, bandwidth_start, feedback_spaces, paper_start
 
 SEED = 1

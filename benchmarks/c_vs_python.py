@@ -23,7 +23,7 @@ from fsmtune.export import export_c  # noqa: E402
 from fsmtune.export.cbuild import CController, build_shared, run_c_closed_loop  # noqa: E402
 from fsmtune.export.header import effective_params  # noqa: E402
 from fsmtune.plant import PAPER_PLANT  # noqa: E402
-from fsmtune.tune import loop  # noqa: E402
+from fsmtune import sim as loop  # noqa: E402
 
 
 def main():

@@ -419,7 +419,7 @@ def run_unit(frf_path, out_dir, hysteresis_log=None, options: RunOptions | None 
                                 f"{opts.hysteresis_model} --out {_q(out / 'hysteresis.json')}")
 
         # ---------------------------------------------------------------- 3. the loop
-        from .tune.scenarios import get_scenarios
+        from .sim.scenarios import get_scenarios
 
         try:
             scs = get_scenarios(opts.scenarios, ts_s=opts.ts_s, noise_rms=opts.noise_rms)
@@ -444,8 +444,8 @@ def run_unit(frf_path, out_dir, hysteresis_log=None, options: RunOptions | None 
         scen_arg = f" --scenarios {_q(opts.scenarios)}"
 
         # ---------------------------------------------------------------- 4. tune every kind
-        from .tune.analysis import analyse_loop
-        from .tune.simulate import simulate
+        from .sim.analysis import analyse_loop
+        from .sim.simulate import simulate
 
         kinds = (opts.kind, *opts.baselines)
         budget_arg = f" --budget {opts.budget}" if isinstance(opts.budget, str) else ""

@@ -202,7 +202,7 @@ hfit = identify_hysteresis(ts.slice(0, ts.n // 2) if SMALL else ts)
 hyst = None if SMALL else hfit.simulator()     # the small size tunes without hysteresis (speed)
 print(f"hysteresis: max width {hfit.max_width_pct:.1f} %, Bouc-Wen NRMSE {hfit.bw_nrmse_pct:.2f} %")"""),
 ("code", """from dataclasses import replace
-from fsmtune.tune.scenarios import Scenario, Sine, get_scenarios
+from fsmtune.sim.scenarios import Scenario, Sine, get_scenarios
 from fsmtune.tune.tuner import BUDGETS, tune
 
 if SMALL:
@@ -233,7 +233,7 @@ windows = {sc.name: sc.metric_start_s for sc in scenarios}
 Image(responses_figure([("improved-adrc-ilc (tuned)", result.predicted),
                         ("paper gains", result.baseline)], "µrad", windows))"""),
 ("code", """Image(ilc_trials_figure([("improved-adrc-ilc (tuned)", result.predicted)]))"""),
-("code", """from fsmtune.tune.analysis import analyse_loop
+("code", """from fsmtune.sim.analysis import analyse_loop
 from fsmtune.tune.tuner import baseline_params
 
 la = analyse_loop(plant, ps, scenarios)
@@ -266,7 +266,7 @@ c_dir = Path(tempfile.mkdtemp(prefix="fsmtune-nb03-"))
 files = export_c(ps, c_dir, ilc_trial_len=trial)
 print([f.name for f in files])
 print("\\n".join(files[0].read_text().splitlines()[:30]))"""),
-("code", """from fsmtune.tune.loop import run_numpy, scenario_data
+("code", """from fsmtune.sim import run_numpy, scenario_data
 
 sc = replace(scenarios[0], ilc_trial_len=trial)
 if find_compiler() is None:

@@ -118,7 +118,7 @@ def test_linearised_integrator_is_its_transfer_function():
     for z in ZS:
         q = 1.0 / (1.0 - 1.0 / z)
         want = 0.34 / 1.59 * q + 0.05 / 1.59 * q * q
-        hr, hy = _freq(A, B, C, D, z)
+        hr, hy = _freq(A, B, C, D, z)[:2]
         assert hr == pytest.approx(want, rel=1e-9) and hy == pytest.approx(-want, rel=1e-9)
 
 
@@ -128,7 +128,7 @@ def test_linearised_pid_is_its_transfer_function():
     A, B, C, D = linearize_law(ps)  # saturation treated as inactive
     for z in ZS:
         want = kp + ki * TS / (z - 1) + kd * (z - 1) / ((tf + TS) * z - tf)
-        hr, hy = _freq(A, B, C, D, z)
+        hr, hy = _freq(A, B, C, D, z)[:2]
         assert hr == pytest.approx(want, rel=1e-9) and hy == pytest.approx(-want, rel=1e-9)
 
 

@@ -27,8 +27,8 @@ from fsmtune.export import export_c
 from fsmtune.export.cbuild import CController, build_shared, compile_check, find_compiler, run_c_closed_loop
 from fsmtune.export.header import effective_params
 from fsmtune.plant import PAPER_PLANT
-from fsmtune.tune import loop
-from fsmtune.tune.scenarios import Scenario, Sine, paper_table1
+from fsmtune import sim as loop
+from fsmtune.sim.scenarios import Scenario, Sine, paper_table1
 
 CC = find_compiler()
 pytestmark = pytest.mark.skipif(CC is None, reason="no C compiler on this machine ($CC, cc, gcc): "

@@ -3,6 +3,7 @@ intervals that cover the truth, band/delay/weighting/mode options, PlantFit roun
 import itertools
 import json
 import math
+import zlib
 import time
 
 import numpy as np
@@ -44,7 +45,7 @@ def check_recovery(zeta, fn, tau, noise, grid, seed):
 
 @pytest.mark.parametrize("zeta,fn,tau,noise,grid", REDUCED_GRID)
 def test_parameter_recovery_reduced_grid(zeta, fn, tau, noise, grid):
-    ok, errs = check_recovery(zeta, fn, tau, noise, grid, seed=hash((zeta, fn, tau, grid)) % 2**32)
+    ok, errs = check_recovery(zeta, fn, tau, noise, grid, seed=zlib.crc32(repr((zeta, fn, tau, grid)).encode()))
     assert ok, errs
 
 

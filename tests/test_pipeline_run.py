@@ -117,7 +117,7 @@ def test_params_reproduce_the_reported_figures(demo_like):
     from fsmtune.controllers.presets import load_params
     from fsmtune.identify.hysteresis import load_hysteresis
     from fsmtune.plant import load_plant
-    from fsmtune.tune.simulate import simulate
+    from fsmtune.sim.simulate import simulate
 
     out, s, tmp = demo_like
     ps = load_params(out / "params.json")
@@ -235,7 +235,7 @@ def test_firmware_trial_length_holds_every_scenario():
     of the scenarios' trials: 200 samples for paper-table1 (200, 100, 200, 50)."""
     from fsmtune.controllers.presets import PRESETS
     from fsmtune.pipeline import _ilc_trial_len
-    from fsmtune.tune.scenarios import get_scenarios
+    from fsmtune.sim.scenarios import get_scenarios
 
     scs = get_scenarios("paper-table1")
     assert [sc.trial_len for sc in scs] == [200, 100, 200, 50]

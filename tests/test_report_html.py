@@ -20,9 +20,9 @@ from fsmtune.identify.plant_fit import fit_plant
 from fsmtune.plant import PAPER_PLANT
 from fsmtune.report import ControllerRun, ReportData, build_figures, render_report
 from fsmtune.report.figures import model_band, sensitivity_curve
-from fsmtune.tune.analysis import analyse_loop
-from fsmtune.tune.scenarios import Scenario, Sine
-from fsmtune.tune.simulate import simulate
+from fsmtune.sim.analysis import analyse_loop
+from fsmtune.sim.scenarios import Scenario, Sine
+from fsmtune.sim.simulate import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"

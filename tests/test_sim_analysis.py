@@ -8,10 +8,10 @@ from scipy import signal
 from fsmtune.controllers import base
 from fsmtune.controllers.base import ParamSet
 from fsmtune.plant import PAPER_PLANT, PlantModel
-from fsmtune.tune.analysis import (analyse_loop, closed_loop_ss, ilc_impulse, ilc_norm,
-                                   linearize_controller, sensitivity_peak)
-from fsmtune.tune.loop import build_closed_loop, run_numpy, scenario_data
-from fsmtune.tune.scenarios import Scenario, Sine, paper_table1
+from fsmtune.sim.analysis import (analyse_loop, closed_loop_ss, ilc_impulse, ilc_norm,
+                                   sensitivity_peak)
+from fsmtune.sim import build_closed_loop, run_numpy, scenario_data
+from fsmtune.sim.scenarios import Scenario, Sine, paper_table1
 
 K = PAPER_PLANT.k
 
@@ -64,13 +64,16 @@ def test_unstable_loop_reports_inf():
     assert a.gain_margin < 1
 
 
-def test_linearize_controller_agrees_with_base():
-    if not hasattr(base, "linearize_law"):
-        pytest.skip("base.linearize_law not available")
+def test_linear_part_with_free_gains_equals_the_constant_one():
+    # the tuner's path (gains as symbols of the linear-part Function) and the analysis' path
+    # (gains as constants) are one function evaluated two ways
     ps = integ(0.34)
-    A, B, C, D = linearize_controller(ps)
-    A2, B2, C2, D2 = base.linearize_law(ps)
-    assert np.allclose(A, A2) and np.allclose(B[:, :2], B2) and np.allclose(C, C2) and np.allclose(D[:, :2], D2)
+    lin = base.linear_part_function(ps.with_gains(g=0.1), free=("g",))
+    got = base.linear_part_matrices(lin, ps.law.state_size(ps), [0.34])
+    want = base.linearize_law(ps)
+    for a, b in zip(got, want):
+        np.testing.assert_allclose(a, b, rtol=1e-14, atol=0)
+    assert want[1].shape[1] == 3  # inputs [r, y, u_ff]
 
 
 def test_closed_loop_ss_impulse_matches_simulator():
@@ -87,7 +90,7 @@ def test_closed_loop_ss_impulse_matches_simulator():
             x = A @ x + B[:, 2] * c
         # same through the nonlinear-capable step with numpy: drive c via a one-trial "ILC" of
         # length n whose correction is zero except at index 6 (applied at call 5)
-        from fsmtune.tune import loop as L
+        from fsmtune.sim import loop as L
 
         sc = Scenario(name="i", topology="ccd", duration_s=n * 1e-3, ilc_trial_len=n)
         sd = scenario_data(PAPER_PLANT, sc)
@@ -125,3 +128,48 @@ def test_plant_delay_enters_sensitivity():
     a = analyse_loop(p1, integ(0.34), delay_frames=1)
     b = analyse_loop(PAPER_PLANT, integ(0.34), delay_frames=2)
     assert a.ms == pytest.approx(b.ms, rel=1e-9)
+
+
+def _ms_python_control(controller_tf, delay_frames=1, ts=1e-3):
+    """Ms of the sampled loop built from transfer functions alone (python-control): exact ZOH
+    of the plant, ``delay_frames`` of measurement delay, the controller's transfer function."""
+    import control
+
+    p = PAPER_PLANT
+    P = control.c2d(control.tf([p.b], [1.0, p.a1, p.a0]), ts, method="zoh")
+    z = control.tf([1.0, 0.0], [1.0], ts)
+    L = controller_tf(z) * P * (1 / z) ** delay_frames
+    S = control.feedback(1, L)
+    assert np.all(np.abs(control.poles(S)) < 1.0)
+    w = np.linspace(1e-3, np.pi / ts, 200001)
+    return float(np.max(np.abs(S(np.exp(1j * w * ts)))))
+
+
+@pytest.mark.parametrize("kind, gains, want", [
+    ("integrator", {"g": 0.5, "g2": 0.0}, 2.2117),
+    ("integrator", {"g": 0.34, "g2": 0.0}, 1.6362),
+    ("pid", {"kp": 0.3, "ki": 0.0, "kd": 0.0}, 1.8880),
+])
+def test_a_state_that_nothing_feeds_is_not_an_instability(kind, gains, want):
+    # g2 = 0 (ki = 0) leaves a controller state at z = 1 that no input reaches: the loop is the
+    # single integrator (P-only controller) and must be analysed as one
+    k = PAPER_PLANT.k
+    ps = ParamSet(kind, gains={**gains, "k": k} if kind == "integrator" else gains)
+    if kind == "integrator":
+        ref = _ms_python_control(lambda z: gains["g"] / k * z / (z - 1))
+    else:
+        ref = _ms_python_control(lambda z: gains["kp"] + 0 * z)
+    assert ref == pytest.approx(want, abs=6e-5)
+    a = analyse_loop(PAPER_PLANT, ps)
+    assert a.stable and a.ms == pytest.approx(ref, rel=1e-6)
+    assert sensitivity_peak(PAPER_PLANT, ps) == pytest.approx(ref, rel=1e-6)
+    from fsmtune.tune.constraints import LinearChecks
+
+    assert LinearChecks(PAPER_PLANT, ps)(np.zeros(0)).ms == pytest.approx(ref, rel=1e-6)
+
+
+def test_an_unfed_state_does_not_hide_a_real_instability():
+    # the same unfed z = 1 state beside a loop gain that destabilises the loop
+    ps = ParamSet("integrator", gains={"g": 3.0, "g2": 0.0, "k": PAPER_PLANT.k})
+    a = analyse_loop(PAPER_PLANT, ps)
+    assert not a.stable and a.ms == np.inf

@@ -10,8 +10,8 @@ from scipy.integrate import solve_ivp
 
 from fsmtune.controllers.base import ParamSet
 from fsmtune.plant import PAPER_PLANT, PlantModel
-from fsmtune.tune.loop import build_closed_loop, discretise_plant, run_numpy, scenario_data
-from fsmtune.tune.scenarios import Scenario, Sine, paper_table1
+from fsmtune.sim import build_closed_loop, discretise_plant, run_numpy, scenario_data
+from fsmtune.sim.scenarios import Scenario, Sine, paper_table1
 
 K = PAPER_PLANT.k
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fsmtune.errors import InputError
-from fsmtune.tune.scenarios import (Scenario, Sine, get_scenarios, load_scenarios, paper_sim,
+from fsmtune.sim.scenarios import (Scenario, Sine, get_scenarios, load_scenarios, paper_sim,
                                     paper_table1, whole_period_samples)
 
 

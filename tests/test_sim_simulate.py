@@ -9,9 +9,9 @@ import pytest
 
 from fsmtune.controllers.base import KINDS, ParamSet, get_law
 from fsmtune.plant import PAPER_PLANT
-from fsmtune.tune.loop import build_closed_loop, run_numpy, scenario_data
-from fsmtune.tune.scenarios import paper_sim, paper_table1
-from fsmtune.tune.simulate import SimResult, simulate
+from fsmtune.sim import build_closed_loop, run_numpy, scenario_data
+from fsmtune.sim.scenarios import paper_sim, paper_table1
+from fsmtune.sim.simulate import SimResult, simulate
 
 K = PAPER_PLANT.k
 SHORT_SIM = dataclasses.replace(paper_sim()[0], duration_s=2.0, metric_start_s=1.0)

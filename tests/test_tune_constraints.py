@@ -6,9 +6,9 @@ import pytest
 
 from fsmtune.controllers.base import ParamSet
 from fsmtune.plant import PAPER_PLANT
-from fsmtune.tune.analysis import closed_loop_ss, ilc_norm, sensitivity_peak
+from fsmtune.sim.analysis import closed_loop_ss, ilc_norm, sensitivity_peak
 from fsmtune.tune.constraints import LinearChecks
-from fsmtune.tune.scenarios import paper_table1
+from fsmtune.sim.scenarios import paper_table1
 from fsmtune.tune.space import Var, bandwidth_start, feedback_spaces, ilc_spaces, paper_start
 
 K = PAPER_PLANT.k

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from fsmtune.plant import PAPER_PLANT
-from fsmtune.tune import loop
+from fsmtune.sim import graph as loop
 from fsmtune.tune.optimize import Problem
-from fsmtune.tune.scenarios import paper_table1
+from fsmtune.sim.scenarios import paper_table1
 from fsmtune.tune.space import feedback_spaces
 from fsmtune.tune.tuner import _lin_variants
 

@@ -10,9 +10,9 @@ from fsmtune.cli import main
 from fsmtune.controllers.base import ParamSet
 from fsmtune.errors import AcceptanceError
 from fsmtune.plant import PAPER_PLANT
-from fsmtune.tune.analysis import sensitivity_peak
-from fsmtune.tune.scenarios import paper_table1
-from fsmtune.tune.simulate import simulate
+from fsmtune.sim.analysis import sensitivity_peak
+from fsmtune.sim.scenarios import paper_table1
+from fsmtune.sim.simulate import simulate
 from fsmtune.tune.tuner import VARIANT_NAMES, TuneResult, acceptance, tune
 
 K = PAPER_PLANT.k

@@ -1,9 +1,9 @@
 """``fsmtune simulate``: closed-loop metrics of a parameter set (SPEC.md).
 
 Reads the plant, parameter set, optional hysteresis model and scenarios, makes one library call
-(:func:`fsmtune.tune.simulate.simulate`), prints a summary to stderr and, with ``--json``, the
+(:func:`fsmtune.sim.simulate.simulate`), prints a summary to stderr and, with ``--json``, the
 simulation document (``fsmtune.simulation/1``) to stdout. ``--plot DIR`` writes the figures of
-:func:`fsmtune.tune.plots.plot_simulation` after the simulation succeeded.
+:func:`fsmtune.sim.plots.plot_simulation` after the simulation succeeded.
 """
 from __future__ import annotations
 
@@ -32,8 +32,8 @@ def run(args) -> int:
     from ..controllers.presets import load_params
     from ..errors import InputError
     from ..plant import load_plant
-    from ..tune.scenarios import get_scenarios
-    from ..tune.simulate import simulate
+    from ..sim.scenarios import get_scenarios
+    from ..sim.simulate import simulate
 
     plant = load_plant(args.plant)
     ps = load_params(args.params)
@@ -48,7 +48,7 @@ def run(args) -> int:
     except ValueError as exc:  # e.g. ILC on a scenario that is not periodic in samples
         raise InputError(args.scenarios, str(exc)) from None
     if args.plot:
-        from ..tune.plots import plot_simulation
+        from ..sim.plots import plot_simulation
 
         plot_simulation(result, args.plot, ps, (plant.input_unit, plant.output_unit))
     print(f"fsmtune simulate: {ps.controller} on {args.scenarios}"

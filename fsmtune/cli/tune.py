@@ -48,7 +48,7 @@ def run(args) -> int:
     from .._io import dumps_json, write_json
     from ..errors import AcceptanceError, InputError
     from ..plant import load_plant
-    from ..tune.scenarios import get_scenarios
+    from ..sim.scenarios import get_scenarios
     from ..tune.tuner import tune
 
     if args.ts is not None and not (args.ts > 0 and math.isfinite(args.ts)):

@@ -42,6 +42,7 @@ import numpy as np
 
 from . import eso as _eso
 from . import ilc as _ilc
+from .registry import GAINS
 from .nlsef import NLSEF_DEFAULTS, NLSEF_GAINS, nlsef_u0
 from .smc import SMC_DEFAULTS, SMC_GAINS, adaptive_option, smc_adapt, smc_u0
 from .td import td_update
@@ -49,9 +50,9 @@ from .td import td_update
 __all__ = ["AdrcLaw", "ADRC", "IMPROVED_ADRC", "IMPROVED_ADRC_ILC", "TD_DEFAULTS", "ESO_DEFAULTS"]
 
 #: The paper's TD (r = 50 /s², h = 0.01 s).
-TD_DEFAULTS = {"r": 50.0, "h": 0.01}
+TD_DEFAULTS = {n: GAINS[n].default for n in ("r", "h")}
 #: The paper's ESO bandwidth and plant (b0 = b, a0, a1 of CONTROL.md).
-ESO_DEFAULTS = {"w0": 10.0, "b0": 2.26e7, "a0": 1.42e7, "a1": 6.03e3}
+ESO_DEFAULTS = {n: GAINS[n].default for n in ("w0", "b0", "a0", "a1")}
 
 
 class AdrcLaw:

@@ -40,7 +40,7 @@ from typing import Mapping
 import numpy as np
 
 __all__ = ["NumpyOps", "NUMPY", "casadi_ops", "ParamSet", "KINDS", "get_law", "caveats",
-           "linearize_law"]
+           "linear_part_function", "linear_part_matrices", "linearize_law"]
 
 
 class NumpyOps:
@@ -273,28 +273,50 @@ def caveats(ps, gains=None) -> list:
     return list(fn(ps, ps.gains if gains is None else gains)) if fn else []
 
 
-def linearize_law(ps, gains=None):
-    """The linear part of a law as a discrete state space ``(A, B, C, D)`` (numpy arrays).
+def linear_part_function(ps, free=()):
+    """The law's linear part as a CasADi ``Function`` of the free gains: ``lin(p) -> (A, B, C, D)``.
 
-    ``x[k+1] = A·x[k] + B·[r, y]``, ``u = C·x[k] + D·[r, y]``: the Jacobians of ``law.step`` at
-    the initial state and ``r = y = u_ff = 0``, evaluated with ``casadi_ops(linear_part=True)``
-    (the switching and fractional terms of the sliding-mode law dropped, CONTROL.md
-    "Robustness") and with ``u_max`` treated as inactive. ``B`` and ``D`` have two columns,
-    ``r`` then ``y``. ``gains`` default to ``ps.gains`` (numbers).
+    ``x[k+1] = A·x[k] + B·[r, y, u_ff]``, ``u = C·x[k] + D·[r, y, u_ff]``: the Jacobians of
+    ``law.step`` at the initial state and zero inputs, with ``casadi_ops(linear_part=True)`` (the
+    switching and fractional terms of the sliding-mode law dropped, docs/model.md#the-linear-part)
+    and ``u_max`` treated as inactive. ``p`` holds the gains named in ``free`` (in that order);
+    every other gain is ``ps``'s value or the law's default. This is the one linearisation of a
+    law: the loop analysis, the tuner's linear checks and the ILC norm all use it.
     """
     import casadi as ca
 
     law = ps.law
     ps_lin = ParamSet(ps.controller, ps.ts_s, ps.delay_frames, math.inf, ps.gains, ps.options)
     ops = casadi_ops(linear_part=True)
-    g = law.derive(ops, ps_lin, ps.gains if gains is None else gains)
+    free = tuple(free)
+    p = ca.SX.sym("p", len(free))
+    gains = {**getattr(law, "defaults", {}), **dict(ps.gains)}
+    for i, nm in enumerate(free):
+        gains[nm] = p[i]
+    g = law.derive(ops, ps_lin, gains)
     n = law.state_size(ps_lin)
     x = ca.SX.sym("x", n)
-    w = ca.SX.sym("w", 2)
-    xn, u = law.step(ops, ps_lin, g, [x[i] for i in range(n)], w[0], w[1], 0.0)
+    w = ca.SX.sym("w", 3)
+    xn, u = law.step(ops, ps_lin, g, [x[i] for i in range(n)], w[0], w[1], w[2])
     xn = ca.vertcat(*xn)
-    f = ca.Function("lin", [x, w], [ca.jacobian(xn, x), ca.jacobian(xn, w),
-                                    ca.jacobian(u, x), ca.jacobian(u, w)])
     x0 = np.asarray(law.init_state(ps_lin), dtype=float)
-    A, B, C, D = (np.array(m, dtype=float) for m in f(x0, np.zeros(2)))
-    return A, B.reshape(n, 2), C.reshape(1, n), D.reshape(1, 2)
+    jac = [ca.jacobian(xn, x), ca.jacobian(xn, w), ca.jacobian(u, x), ca.jacobian(u, w)]
+    at0 = ca.DM(np.concatenate([x0, np.zeros(3)]))
+    jac = [ca.substitute(J, ca.vertcat(x, w), at0) for J in jac]
+    return ca.Function("linear_part", [p], jac, ["p"], ["A", "B", "C", "D"])
+
+
+def linear_part_matrices(lin, n, pvec=()):
+    """Evaluate :func:`linear_part_function` ``lin`` of a law with ``n`` states at ``pvec``:
+    numpy ``(A (n×n), B (n×3), C (1×n), D (1×3))``."""
+    A, B, C, D = (np.array(m, dtype=float) for m in lin(np.asarray(pvec, dtype=float)))
+    return A.reshape(n, n), B.reshape(n, 3), C.reshape(1, n), D.reshape(1, 3)
+
+
+def linearize_law(ps, gains=None):
+    """The linear part of a law at ``ps``'s gains (or ``gains``), as numpy ``(A, B, C, D)`` with
+    inputs ``[r, y, u_ff]`` (:func:`linear_part_function` with no free gain)."""
+    if gains is not None:
+        ps = ParamSet(ps.controller, ps.ts_s, ps.delay_frames, ps.u_max,
+                      {k: float(v) for k, v in dict(gains).items()}, ps.options)
+    return linear_part_matrices(linear_part_function(ps), ps.law.state_size(ps))

@@ -46,12 +46,14 @@ import math
 
 import numpy as np
 
+from .registry import OPTIONS
+
 __all__ = ["ESO_MODELS", "ESO_DISCS", "ESO_FORMS", "eso_options", "eso_form", "eso_continuous_matrices", "eso_derive",
            "eso_update", "eso_predict", "eso_cancellation", "eso_error_matrix", "eso_spectral_radius", "eso_caveats", "eso_f0"]
 
-ESO_MODELS = ("plant", "none")
-ESO_DISCS = ("euler", "zoh")
-ESO_FORMS = ("han", "current")
+ESO_MODELS = OPTIONS["eso_model"].values
+ESO_DISCS = OPTIONS["eso_disc"].values
+ESO_FORMS = OPTIONS["eso_form"].values
 
 
 def _choice(ps, name, valid, default):

@@ -33,18 +33,19 @@ import math
 
 import numpy as np
 
+from .registry import GAINS, OPTIONS
+
 __all__ = ["ILC_GAINS", "ILC_DEFAULTS", "ILC_ARCHS", "ILC_FORGETS", "ilc_enabled", "ilc_arch",
-           "ilc_derive", "ilc_phi", "ilc_update", "ilc_index", "q_taps", "learning_matrix",
+           "learning_arch", "ilc_derive", "ilc_gains", "ilc_norm_from_response", "ilc_phi", "ilc_update", "ilc_index", "q_taps", "learning_matrix",
            "q_matrix", "impulse_matrix", "iteration_matrix", "ilc_convergence_spectrum",
            "ilc_convergence_norm"]
 
 ILC_GAINS = ("ilc_p", "ilc_gamma", "ilc_lead", "ilc_trial_len", "ilc_forget_phi", "ilc_q_halfwidth")
 #: The paper's P = 1, Γ = 0.5. ``ilc_lead`` defaults to ``delay_frames + 1`` (see ilc_derive);
 #: ``ilc_trial_len = 0`` means "the scenario's trial" (the simulator sets it per scenario).
-ILC_DEFAULTS = {"ilc_p": 1.0, "ilc_gamma": 0.5, "ilc_trial_len": 0.0, "ilc_forget_phi": 0.0,
-                "ilc_q_halfwidth": 0.0}
-ILC_ARCHS = ("parallel", "serial")
-ILC_FORGETS = ("paper", "const", "none")
+ILC_DEFAULTS = {n: GAINS[n].default for n in ILC_GAINS if n != "ilc_lead"}
+ILC_ARCHS = OPTIONS["ilc_arch"].values
+ILC_FORGETS = OPTIONS["ilc_forget"].values
 
 
 def _choice(ps, name, valid, default):
@@ -62,6 +63,12 @@ def ilc_enabled(ps) -> bool:
 def ilc_arch(ps) -> str:
     """``'parallel'`` (learned signal → ``u_ff``) or ``'serial'`` (→ added to ``r``)."""
     return _choice(ps, "ilc_arch", ILC_ARCHS, "parallel")
+
+
+def learning_arch(ps):
+    """``None`` when the set does not learn, else where it applies the learned signal
+    (:func:`ilc_arch`). The one rule the simulator, the analysis and the tuner use."""
+    return ilc_arch(ps) if ilc_enabled(ps) else None
 
 
 def _int_gain(x, name):
@@ -98,6 +105,11 @@ def ilc_derive(ops, ps, g) -> dict:
     for i, q in enumerate(q_taps(out["ilc_q_halfwidth"])):
         out[f"ilc_q_{i}"] = float(q)
     return out
+
+
+def ilc_gains(ops, ps, g) -> dict:
+    """``g`` completed with the resolved ILC constants of :func:`ilc_derive`."""
+    return {**g, **ilc_derive(ops, ps, g)}
 
 
 def ilc_phi(ps, g, j):
@@ -209,6 +221,31 @@ def ilc_convergence_spectrum(ps, g, g_impulse):
     M = iteration_matrix(ps, g, g_impulse)
     n = M.shape[0]
     return np.fft.fftfreq(n, ps.ts_s), np.abs(np.fft.fft(M[:, 0]))
+
+
+def ilc_norm_from_response(ps, g, G_k) -> float:
+    """``‖Q·((1 − φ∞)·I − L·G)‖₂`` from the loop's frequency response at the trial's DFT bins.
+
+    ``G_k = H(e^{jω_k})``, ``ω_k = 2πk/N``, ``k = 0..N−1``, with ``H`` the map from the applied
+    learned value to the measurement the controller sees: for a stable loop these are exactly
+    the eigenvalues of the folded impulse matrix of :func:`impulse_matrix`, so the norm is
+    ``max_k |Q_k·((1 − φ∞) − L_k·G_k)|`` with ``L_k = (P + Γ/Ts)·e^{jω_k(1+l)} − (Γ/Ts)·e^{jω_k l}``
+    and ``Q_k = q_0 + 2·Σ q_m·cos(m·ω_k)``. O(N) instead of the O(N²) lifted matrix;
+    :func:`ilc_convergence_norm` is the dense computation (the test oracle).
+    ``g`` are derived gains (numbers, :func:`ilc_gains`).
+    """
+    G_k = np.asarray(G_k, dtype=complex).ravel()
+    n = G_k.size
+    P = float(g["ilc_p"])
+    gam = float(g["ilc_gamma"]) / ps.ts_s
+    lead = int(float(g["ilc_lead"]))
+    taps = [float(q) for q in _taps(g)]
+    mode = _choice(ps, "ilc_forget", ILC_FORGETS, "paper")
+    phi = float(g["ilc_forget_phi"]) if mode == "const" else 0.0
+    wk = 2.0 * np.pi * np.arange(n) / n
+    L_k = (P + gam) * np.exp(1j * wk * (1 + lead)) - gam * np.exp(1j * wk * lead)
+    Q_k = taps[0] + 2.0 * sum(taps[m] * np.cos(m * wk) for m in range(1, len(taps)))
+    return float(np.max(np.abs(Q_k * ((1.0 - phi) - L_k * G_k)))) if n else math.nan
 
 
 def ilc_convergence_norm(ps, g, g_impulse) -> float:

@@ -16,11 +16,13 @@ Gains: ``beta1`` (1/s²·units of b0·u per unit of e ... i.e. an acceleration g
 """
 from __future__ import annotations
 
+from .registry import GAINS
+
 __all__ = ["fal", "nlsef_u0", "NLSEF_GAINS", "NLSEF_DEFAULTS"]
 
 NLSEF_GAINS = ("beta1", "beta2", "alpha1", "alpha2", "delta")
 #: Linear part equal to the paper's SMC linear part (λ1·c = 2e4, c + λ1 = 300) at δ-scale 1.
-NLSEF_DEFAULTS = {"beta1": 2.0e4, "beta2": 300.0, "alpha1": 0.75, "alpha2": 1.25, "delta": 0.01}
+NLSEF_DEFAULTS = {n: GAINS[n].default for n in NLSEF_GAINS}
 
 
 def fal(ops, x, alpha, delta):

@@ -21,13 +21,14 @@ part of the law: ``(c·ė + fh − f0 + λ1·s − z3)/b0``.
 """
 from __future__ import annotations
 
+from .registry import GAINS, OPTIONS
+
 __all__ = ["ADAPTIVE", "SMC_GAINS", "SMC_DEFAULTS", "smc_u0", "smc_adapt", "adaptive_option"]
 
-ADAPTIVE = ("bounded", "eq20")
+ADAPTIVE = OPTIONS["adaptive"].values
 SMC_GAINS = ("c", "lambda1", "mu1", "q1", "p1", "gamma1", "d_max")
 #: The paper's gains (gamma1 not given there: 1, as in the presets); d_max in units of b0·u.
-SMC_DEFAULTS = {"c": 100.0, "lambda1": 200.0, "mu1": 300.0, "q1": 5.0, "p1": 7.0,
-                "gamma1": 1.0, "d_max": 1.0e5}
+SMC_DEFAULTS = {n: GAINS[n].default for n in SMC_GAINS}
 
 
 def adaptive_option(ps):

@@ -164,13 +164,13 @@ class _CLaw:
 
 
 def run_c_closed_loop(plant, ctrl: CController, sd, hysteresis=None):
-    """Run the exported controller in fsmtune's own sampled loop (:func:`fsmtune.tune.loop.run_numpy`).
+    """Run the exported controller in fsmtune's own sampled loop (:func:`fsmtune.sim.run_numpy`).
 
     The plant, delay line, noise and metrics are the simulator's; the controller (and its ILC,
     trial counter included) is the C. ``ctrl`` is reset first. Returns the loop's ``RawRun``.
     """
     from ..controllers.base import ParamSet
-    from ..tune.loop import run_numpy
+    from ..sim import run_numpy
 
     class _CParams(ParamSet):
         @property

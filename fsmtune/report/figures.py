@@ -267,7 +267,7 @@ def ilc_trials_figure(runs, unit: str = "µrad", dpi: int = 100) -> bytes:
 
 
 def sensitivity_curve(loop, n: int = 1500):
-    """``(f_hz, |S|)`` of a :class:`~fsmtune.tune.analysis.LoopAnalysis` on a log grid up to
+    """``(f_hz, |S|)`` of a :class:`~fsmtune.sim.analysis.LoopAnalysis` on a log grid up to
     Nyquist (``S = 1/(1 + L)``, ``L`` the linear open loop in the simulator's convention)."""
     ts = loop.ts_s
     w = np.geomspace(2 * math.pi * 0.1, math.pi / ts, n)

@@ -7,7 +7,7 @@ cost
     ``J(p) = mean_i [ mean_{window_i} e_i² + ρ_u · mean_{window_i} (Δu_i)² ]`` — the mean square
     of the true error over each scenario's metric window (CONTROL.md), plus a small control-rate
     penalty ``ρ_u`` (µrad²/V², default 1e-4) that discourages chattering without competing with
-    the error. Built by :func:`fsmtune.tune.loop.build_closed_loop` from the same controller
+    the error. Built by :func:`fsmtune.sim.build_closed_loop` from the same controller
     definitions as the simulator: one SX step rolled with ``mapaccum``, ILC trials unrolled,
     smooth surrogates of ``sgn``/``|·|``/``sig`` with width ``eps`` (CasADi gives ``sign`` a
     zero derivative), JIT-compiled with gcc. The solvers see ``log J`` (the cost spans six
@@ -155,14 +155,15 @@ class Problem:
                  shared=None):
         import casadi as ca
 
-        from .loop import build_closed_loop, ilc_config
+        from ..sim.graph import build_closed_loop
+        from ..controllers.ilc import learning_arch
 
         self.space = space
         self.eps = eps
         self.ps = ParamSet(space.kind, ts_s, delay_frames, u_max, dict(space.fixed), dict(space.options))
         self.ms_target = 0.99 * float(max_sensitivity)
         self.scenarios = tuple(scenarios)
-        self.ilc = ilc_config(self.ps) is not None
+        self.ilc = learning_arch(self.ps) is not None
         t0 = time.perf_counter()
         # smooth stages share one compiled graph with the width as an input (see ``shared``)
         eps_arg = None if eps is None else "input"

@@ -8,7 +8,7 @@ Procedure (one call of :func:`tune`):
 2. Each space is solved by :func:`fsmtune.tune.optimize.solve`: differential evolution on the
    smoothed cost, then L-BFGS-B polish of the DE point, the paper's gains and a bandwidth-rule
    start, through the smoothing stages (``eps`` tightened).
-3. The best candidates are simulated *exactly* (non-smooth :func:`~fsmtune.tune.simulate.simulate`)
+3. The best candidates are simulated *exactly* (non-smooth :func:`~fsmtune.sim.simulate.simulate`)
    and accepted or rejected (:func:`acceptance`): no divergence, ``Ms ≤ max_sensitivity`` of the
    linear part, ESO spectral radius < 1, ILC norm < 1 on every trial, steady state not riding
    the actuator limit, and on each robustness variant (CONTROL.md: ``k ×0.7``, ``×1.3``,
@@ -119,7 +119,7 @@ class Acceptance:
     nominal : SimResult
         Exact simulation on the nominal plant (``predicted``).
     sensitivity_peak : float
-        ``Ms`` of the linear part (:func:`fsmtune.tune.analysis.sensitivity_peak`).
+        ``Ms`` of the linear part (:func:`fsmtune.sim.analysis.sensitivity_peak`).
     eso_spectral_radius : float or None
     variants : tuple of (name, SimResult)
         Empty with ``robust=False``.
@@ -153,8 +153,8 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
     """Simulate ``ps`` exactly on the nominal plant and (``robust``) every robustness variant,
     and say whether it may be written as a success (see the module docstring)."""
     from ..controllers.eso import eso_form, eso_spectral_radius
-    from .analysis import sensitivity_peak
-    from .simulate import simulate
+    from ..sim.analysis import sensitivity_peak
+    from ..sim.simulate import simulate
 
     reasons = []
     nominal = simulate(plant, ps, scenarios, hysteresis, seed=seed)
@@ -243,7 +243,7 @@ class TuneResult:
     @classmethod
     def from_dict(cls, d) -> "TuneResult":
         """Rebuild from a ``params.json`` document written by :meth:`to_dict`."""
-        from .simulate import SimResult
+        from ..sim.simulate import SimResult
 
         ps = ParamSet.from_dict({**d, "gains": _primary_gains(d)})
         pred = SimResult.from_dict({k: v for k, v in d["predicted"].items() if k != "seed"})
@@ -411,7 +411,7 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
 def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity, robust, say):
     """Exact nominal simulation of each candidate, then acceptance in order of exact cost until
     one is accepted. Returns (best_ps, Acceptance, space, StartResult, records)."""
-    from .simulate import simulate
+    from ..sim.simulate import simulate
 
     scored = []
     for sp, r in cands:
@@ -527,8 +527,8 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     TuneResult
     """
     from ..plant import load_plant
-    from .scenarios import get_scenarios
-    from .simulate import simulate
+    from ..sim.scenarios import get_scenarios
+    from ..sim.simulate import simulate
 
     if controller not in KIND_NAMES:
         raise ValueError(f"unknown controller kind {controller!r}; valid: {', '.join(KIND_NAMES)}")

@@ -15,7 +15,7 @@ from pathlib import Path
 from fsmtune._io import write_json
 from fsmtune.controllers.base import ParamSet
 from fsmtune.controllers.presets import params_document
-from fsmtune.tune.simulate import simulate
+from fsmtune.sim.simulate import simulate
 
 PS = ParamSet("improved-adrc-ilc", 1e-3, 1, float("inf"),
               dict(r=50.0, h=0.01, w0=20.0, b0=100.0, c=2.0, lambda1=7.0, mu1=0.5, q1=5.0, p1=7.0,

@@ -1,4 +1,4 @@
-"""Plots of a :class:`~fsmtune.tune.simulate.SimResult` (matplotlib, Agg, imported lazily).
+"""Plots of a :class:`~fsmtune.sim.simulate.SimResult` (matplotlib, Agg, imported lazily).
 
 Per scenario ``<name>.png``: the measurement the controller saw and the true error, the
 saturated command, and the controller's internal estimates (TD and ESO states for the ADRC
@@ -29,7 +29,7 @@ def plot_simulation(result, out_dir, ps=None, units=("V", "µrad")) -> list:
     Parameters
     ----------
     result : SimResult
-        With its time series (as returned by :func:`~fsmtune.tune.simulate.simulate`).
+        With its time series (as returned by :func:`~fsmtune.sim.simulate.simulate`).
     out_dir : path
         Created if missing. Each figure is written atomically.
     ps : ParamSet, optional

@@ -12,7 +12,10 @@ from typing import Literal
 import numpy as np
 
 from ..controllers.base import ParamSet
-from . import loop as _loop
+from ..controllers.ilc import learning_arch
+from .graph import build_closed_loop
+from .oracle import run_numpy
+from .loop import DIVERGENCE_FACTOR, OUTPUTS, scenario_data
 from .scenarios import get_scenarios
 
 __all__ = ["SIM_SCHEMA", "ScenarioResult", "SimResult", "simulate"]
@@ -128,7 +131,7 @@ class SimResult:
 def _metrics(sc, out, diverged, scale, ilc, c_norm):
     e = out[0]
     mask = sc.metric_mask
-    bad = diverged or not np.all(np.abs(e) <= _loop.DIVERGENCE_FACTOR * scale)
+    bad = diverged or not np.all(np.abs(e) <= DIVERGENCE_FACTOR * scale)
     rmse = math.inf if bad else float(np.sqrt(np.mean(e[mask] ** 2)))
     mx = math.inf if bad else float(np.max(np.abs(e[mask])))
     trial = None
@@ -137,9 +140,9 @@ def _metrics(sc, out, diverged, scale, ilc, c_norm):
         nt = len(e) // N
         with np.errstate(all="ignore"):
             tr = np.sqrt(np.mean(e[:nt * N].reshape(nt, N) ** 2, axis=1))
-        trial = tuple(float(v) if np.isfinite(v) and v <= _loop.DIVERGENCE_FACTOR * scale
+        trial = tuple(float(v) if np.isfinite(v) and v <= DIVERGENCE_FACTOR * scale
                       else math.inf for v in tr)
-    nl = len(_loop.OUTPUTS)
+    nl = len(OUTPUTS)
     return ScenarioResult(sc.name, rmse, mx, bool(bad), trial, c_norm, t=sc.time, e=out[0].copy(),
                           u=out[2].copy(), y_seen=out[3].copy(), x_ctrl=out[nl:].copy())
 
@@ -177,7 +180,7 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
     plant = load_plant(plant)
     ps = params if isinstance(params, ParamSet) else _load_params(params)
     scs = get_scenarios(scenarios, ts_s=ts_s, delay_frames=delay_frames, noise_rms=noise_rms)
-    ilc = _loop.ilc_config(ps)
+    ilc = learning_arch(ps) is not None
     if ilc:
         bad = [sc.name for sc in scs if sc.trial_len <= 0]
         if bad:
@@ -199,11 +202,11 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
     results = []
     if eng == "numpy":
         for sc, nrm in zip(scs, norms):
-            sd = _loop.scenario_data(plant, sc, seed)
-            run = _loop.run_numpy(plant, ps, sd, hysteresis)
+            sd = scenario_data(plant, sc, seed)
+            run = run_numpy(plant, ps, sd, hysteresis)
             results.append(_metrics(sc, run.out, run.diverged, sd.scale, ilc, nrm))
     else:
-        cl = _loop.build_closed_loop(plant, ps, scs, hysteresis=hysteresis, free=(), jit=jit,
+        cl = build_closed_loop(plant, ps, scs, hysteresis=hysteresis, free=(), jit=jit,
                                      seed=seed, outputs="all")
         with np.errstate(all="ignore"):
             res = cl.function(np.zeros(0))

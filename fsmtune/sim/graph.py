@@ -1,0 +1,307 @@
+"""The closed loop as a CasADi graph of the free gains (the tuner's fast path).
+
+One SX ``Function`` of a loop period (:func:`fsmtune.sim.loop.step` on CasADi ops), rolled over
+the horizon or one ILC trial with ``mapaccum``, mapped over structurally identical scenarios,
+ILC trials unrolled with the learning update between them; optionally JIT-compiled with gcc.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..controllers import base
+from ..controllers.ilc import ilc_gains, ilc_update, learning_arch
+from .oracle import trial_plan
+from .loop import DIVERGENCE_FACTOR, OUTPUTS, init_state, scenario_data, step
+
+__all__ = ["ClosedLoop", "build_closed_loop"]
+
+
+@dataclass(frozen=True)
+class _Group:
+    """Scenarios sharing one step structure (same plant discretisation, delay, length, ...)."""
+
+    indices: tuple
+    key: tuple
+
+
+class ClosedLoop:
+    """The closed loop over a scenario set as a CasADi function of the free gains.
+
+    Attributes
+    ----------
+    function : casadi.Function
+        ``function(p) -> (e_0, …, e_{S−1}, u_0, …, u_{S−1})``: ``p`` is the column vector of the
+        free gains in the order of :attr:`free`; ``e_i`` (1×n_i) the true error of scenario ``i``
+        at every sample (``r − x`` or ``−(x + w)``, no noise), ``u_i`` the saturated command.
+        Everything else (the other gains, plant, scenario data, noise) is a numeric constant.
+    free : tuple of str
+        Names of the free gains.
+    p0 : numpy.ndarray
+        The ParamSet's values of the free gains (a starting point).
+    scenarios : tuple of Scenario
+    masks : list of numpy.ndarray (bool)
+        Metric window of each scenario (``t >= metric_start_s``).
+    weights : list of casadi.DM
+        ``mask / mask.sum()`` as row vectors, so ``ca.dot(w_i, e_i**2)`` is a mean square.
+    scales : list of float
+        Signal scale of each scenario (for divergence checks: |e| > DIVERGENCE_FACTOR·scale).
+    trial_len : list of int
+        ILC trial length per scenario (0 without ILC).
+
+    Examples
+    --------
+    A cost is one line on top::
+
+        cl = build_closed_loop(plant, ps, paper_table1(), free=("g", "g2"))
+        p = ca.MX.sym("p", 2)
+        ms = cl.mean_squares(p)               # list of MX, one per scenario
+        cost = sum(ms)                        # sum of window mean squares (µrad²)
+        # numeric: cl.evaluate(np.array([0.34, 0.05])) -> dict of numpy arrays
+    """
+
+    def __init__(self, function, free, p0, scenarios, masks, scales, trial_len, n_out):
+        import casadi as ca
+
+        self.function = function
+        self.free = tuple(free)
+        self.p0 = np.asarray(p0, dtype=float)
+        self.scenarios = tuple(scenarios)
+        self.masks = list(masks)
+        self.weights = [ca.DM(m.astype(float) / max(1, m.sum())).T for m in masks]
+        self.scales = list(scales)
+        self.trial_len = list(trial_len)
+        self._n = n_out
+
+    def __call__(self, p):
+        """``(e_list, u_list)`` for a symbolic or numeric gain vector ``p``."""
+        res = self.function(p)
+        if not isinstance(res, (list, tuple)):
+            res = [res]
+        S = len(self.scenarios)
+        return list(res[:S]), list(res[S:2 * S])
+
+    def mean_squares(self, p):
+        """Mean square of ``e`` over each scenario's metric window (list, one per scenario)."""
+        import casadi as ca
+
+        e, _ = self(p)
+        return [ca.dot(w, ei * ei) for w, ei in zip(self.weights, e)]
+
+    def evaluate(self, p=None) -> dict:
+        """Numeric run at ``p`` (default :attr:`p0`): ``{'e': [...], 'u': [...], 'rmse': array,
+        'max_abs': array, 'diverged': array}`` with numpy arrays."""
+        p = self.p0 if p is None else np.asarray(p, dtype=float)
+        e, u = self(p)
+        e = [np.asarray(x).ravel() for x in e]
+        u = [np.asarray(x).ravel() for x in u]
+        rmse, mx, div = [], [], []
+        for ei, m, s in zip(e, self.masks, self.scales):
+            bad = not np.all(np.abs(ei) <= DIVERGENCE_FACTOR * s)
+            div.append(bad)
+            rmse.append(math.inf if bad else float(np.sqrt(np.mean(ei[m] ** 2))))
+            mx.append(math.inf if bad else float(np.max(np.abs(ei[m]))))
+        return {"e": e, "u": u, "rmse": np.array(rmse), "max_abs": np.array(mx),
+                "diverged": np.array(div)}
+
+
+def _jit_dir() -> str:
+    """A private temporary directory for CasADi's JIT objects, removed at interpreter exit.
+
+    CasADi's shell compiler otherwise writes ``jit_tmp*.c`` / ``*.so`` into the current working
+    directory and leaves them there, which litters the user's project folder."""
+    global _JIT_DIR
+    if _JIT_DIR is None:
+        import atexit
+        import shutil
+        import tempfile
+
+        _JIT_DIR = tempfile.mkdtemp(prefix="fsmtune-jit-")
+        atexit.register(shutil.rmtree, _JIT_DIR, True)
+    return _JIT_DIR
+
+
+_JIT_DIR = None
+
+
+def _jit_opts(flags=("-O2",)) -> dict:
+    # CasADi's own clean-up would run after our rmtree at exit and warn; the directory is ours.
+    return {"jit": True, "compiler": "shell", "jit_cleanup": False,
+            "jit_options": {"compiler": "gcc", "flags": list(flags), "verbose": False,
+                            "cleanup": False, "directory": _jit_dir() + "/"}}
+
+
+def _step_function(law, ps, plant_g, disc, topology, D, arch, hysteresis, ops, free, nz, ndata,
+                   name="loop_step", eps_input=False):
+    """SX Function ``(z, dk, c, p) -> (z_next, out)`` of one period."""
+    import casadi as ca
+
+    z = ca.SX.sym("z", nz)
+    dk = ca.SX.sym("dk", ndata)
+    c = ca.SX.sym("c")
+    p = ca.SX.sym("p", len(free) + (1 if eps_input else 0))
+    if eps_input:  # the smoothing width is the last entry of p (one compile serves every stage)
+        ops = base.casadi_ops(eps=p[len(free)])
+    gains = dict(plant_g)
+    for i, nm in enumerate(free):
+        gains[nm] = p[i]
+    g = law.derive(ops, ps, gains)
+    zl = [z[i] for i in range(nz)]
+    dl = [dk[i] for i in range(ndata)]
+    zn, out = step(ops, law, ps, g, disc, topology, D, zl, dl, c, arch, hysteresis)
+    return ca.Function(name, [z, dk, c, p], [ca.vertcat(*zn), ca.vertcat(*out)],
+                       ["z", "dk", "c", "p"], ["z_next", "out"])
+
+
+#: compiled horizon/trial functions by (step function, length, options): a JIT compile is
+#: the dominant cost of building a problem, and structurally identical loops recur (the ILC
+#: learning choices differ only in the trial update, not in the step; smoothing stages)
+_MAPACCUM_CACHE: dict = {}
+
+
+def _mapaccum(F, name, n, opts):
+    """``F.mapaccum(name, n, [0], [0], opts)``, cached when compiled (``opts`` non-empty).
+
+    The key is the serialised step function (its whole expression graph, constants included),
+    so a hit is the very same computation; the cache holds at most 32 functions."""
+    if not opts:
+        return F.mapaccum(name, n, [0], [0], opts)
+    import hashlib
+
+    key = (hashlib.sha256(F.serialize().encode()).hexdigest(), name, int(n), repr(sorted(opts["jit_options"].items())))
+    fn = _MAPACCUM_CACHE.get(key)
+    if fn is None:
+        if len(_MAPACCUM_CACHE) >= 32:
+            _MAPACCUM_CACHE.pop(next(iter(_MAPACCUM_CACHE)))
+        fn = _MAPACCUM_CACHE[key] = F.mapaccum(name, n, [0], [0], opts)
+    return fn
+
+
+def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, eps=None,
+                      jit=False, seed=0, outputs="eu"):
+    """The closed loop over ``scenarios`` as one CasADi function of the free gains.
+
+    Parameters
+    ----------
+    plant : PlantModel
+    ps : ParamSet
+        Controller kind, options and the values of all gains (the non-free ones are constants).
+    scenarios : sequence of Scenario, or a set name / file (see :func:`~.scenarios.get_scenarios`)
+    hysteresis : optional hysteresis model (protocol in the module docstring of ``loop``)
+    free : sequence of str
+        Names of the gains that become the entries of the symbolic vector ``p``. Gains named here
+        but absent from ``ps.gains`` take the law's default or 0.
+    ops : ops namespace, optional
+        Default ``casadi_ops(eps)``: exact CasADi math when ``eps is None``; smooth surrogates of
+        ``sgn``/``|·|``/``sig`` with width ``eps`` for gradient-based optimisation.
+    eps : float, ``'input'`` or None, optional
+        See ``ops``. ``'input'``: the smooth surrogates' width is not a constant of the graph but
+        an extra last entry of the function's input ``p`` (length ``len(free) + 1``; :attr:`p0`
+        still holds the free gains only), so one JIT compile serves every smoothing stage.
+    jit : bool
+        Compile the per-scenario horizon functions with gcc (``compiler: 'shell'``). Costs a few
+        seconds once; evaluation is then several times faster.
+    seed : int
+        Run seed combined with each scenario's seed for the noise.
+    outputs : {'eu', 'all'}
+        ``'all'`` additionally returns, per scenario, the whole output matrix
+        (:data:`OUTPUTS` rows then the controller state) as extra outputs after the ``u_i``.
+
+    Returns
+    -------
+    ClosedLoop
+
+    Notes
+    -----
+    Structure: one SX step Function per group of structurally identical scenarios; rolled over
+    the horizon (or over one ILC trial) with ``mapaccum``; a group of scenarios without ILC is
+    evaluated with ``map`` over the scenarios; ILC trials are unrolled in an MX graph with the
+    kind's ``ilc_update`` between trials as a vector operation. The scenario data are embedded
+    as ``DM`` constants once, so a call converts nothing.
+    """
+    import casadi as ca
+    from .scenarios import get_scenarios
+
+    scs = get_scenarios(scenarios)
+    law = ps.law
+    eps_input = isinstance(eps, str)
+    if eps_input and eps != "input":
+        raise ValueError(f"eps must be a number, None or 'input', not {eps!r}")
+    if ops is None:
+        ops = base.casadi_ops(eps=None if eps_input else eps)
+    free = tuple(free)
+    base_g = dict(getattr(law, "defaults", {}))
+    base_g.update(ps.gains)
+    p0 = np.array([base_g.get(nm, 0.0) for nm in free], dtype=float)
+    const_g = {k: v for k, v in base_g.items() if k not in free}
+    arch = learning_arch(ps)
+    ilc = arch is not None
+    sds = [scenario_data(plant, sc, seed) for sc in scs]
+    nc = law.state_size(ps)
+    n_out = len(OUTPUTS) + nc
+    p = ca.MX.sym("p", len(free) + (1 if eps_input else 0))
+    # group scenarios by structure
+    groups = {}
+    for i, (sc, sd) in enumerate(zip(scs, sds)):
+        N = sc.trial_len if ilc else 0
+        if ilc and N <= 0:
+            raise ValueError(f"scenario {sc.name!r} has no ILC trial length (not periodic in samples)")
+        key = (sc.ts_s, sc.delay_frames, sc.topology, sd.disc.substeps, sd.n, N,
+               sd.disc.Ad.tobytes(), sd.disc.G0.tobytes(), sd.disc.G1.tobytes(), sd.disc.Phi.tobytes())
+        groups.setdefault(key, []).append(i)
+    results = [None] * len(scs)
+    update = ilc_update
+    mx_ops = base.casadi_ops(eps=p[len(free)] if eps_input else eps)
+    for key, idx in groups.items():
+        sd0 = sds[idx[0]]
+        sc0 = sd0.scenario
+        D = sc0.delay_frames
+        z0 = init_state(law, ps, sd0.disc, D, hysteresis)
+        nz, ndata = len(z0), sd0.data.shape[0]
+        F = _step_function(law, ps, const_g, sd0.disc, sc0.topology, D, arch, hysteresis, ops,
+                           free, nz, ndata, eps_input=eps_input)
+        opts = _jit_opts() if jit else {}
+        if not ilc:
+            H = _mapaccum(F, "horizon", sd0.n, opts)  # z accumulated; dk, c, p mapped
+            S = len(idx)
+            Hm = H.map(S) if S > 1 else H
+            Z0 = ca.DM(np.tile(z0[:, None], (1, S)))
+            Dall = ca.DM(np.hstack([sds[i].data for i in idx]))
+            _, OUT = Hm(Z0, Dall, 0, p)
+            for s, i in enumerate(idx):
+                results[i] = OUT[:, s * sd0.n:(s + 1) * sd0.n]
+        else:
+            N = key[5]
+            T = _mapaccum(F, "trial", N, opts)
+            g_num = law.derive(mx_ops, ps, {**const_g, **{nm: p[j] for j, nm in enumerate(free)}})
+            g_num = ilc_gains(mx_ops, ps, g_num)
+            for i in idx:
+                sd = sds[i]
+                z = ca.DM(z0)
+                c = ca.MX(N, 1)
+                c1 = ca.MX(N, 1)
+                cols = []
+                for j, (s0, L) in enumerate(trial_plan(sd.n, N), start=1):
+                    cseq = mx_ops.circshift(c, 1).T
+                    dtr = sd.data[:, s0:s0 + L]
+                    if L < N:  # a last partial trial: pad, run, keep the first L samples
+                        dtr = np.hstack([dtr, np.zeros((ndata, N - L))])
+                    Zs, OUT = T(z, ca.DM(dtr), cseq, p)
+                    z = Zs[:, -1]
+                    cols.append(OUT[:, :L])
+                    if L == N:
+                        e_seen = OUT[1, :]
+                        c = update(mx_ops, ps, g_num, c, c1, e_seen.T, j)
+                results[i] = ca.horzcat(*cols)
+    e_out = [results[i][0, :] for i in range(len(scs))]
+    u_out = [results[i][2, :] for i in range(len(scs))]
+    outs = e_out + u_out
+    names = [f"e_{i}" for i in range(len(scs))] + [f"u_{i}" for i in range(len(scs))]
+    if outputs == "all":
+        outs += [results[i] for i in range(len(scs))]
+        names += [f"out_{i}" for i in range(len(scs))]
+    fun = ca.Function("closed_loop", [p], outs, ["p"], names)
+    return ClosedLoop(fun, free, p0, scs, [sd.mask for sd in sds], [sd.scale for sd in sds],
+                      [sc.trial_len if ilc else 0 for sc in scs], n_out)

@@ -1,0 +1,205 @@
+"""The sampled closed loop, written once as an ops-generic step (docs/model.md#the-sampled-loop).
+
+Sampling convention (the one the reference figures of CONTROL.md were reproduced with)
+--------------------------------------------------------------------------------------
+At each sample instant ``t_k = k·Ts``:
+
+1. the sensor samples the plant *at* ``t_k``: ``y_k = x(t_k)`` (``tracking``) or
+   ``y_k = x(t_k) + w(t_k)`` (``ccd``), plus noise ``n_k`` (data, seeded);
+2. the measurement goes through a delay line of ``delay_frames`` periods: the controller called
+   at ``t_k`` sees ``y_{k−D}`` (zeros before the first frame arrives);
+3. the controller computes the saturated command ``u_k`` from ``r_k`` and ``y_{k−D}``
+   (serial ILC adds its correction to ``r_k``; parallel ILC passes it as ``u_ff``);
+4. the hysteresis model (if any) maps ``u_k`` to the plant input ``v_k``;
+5. ``v_k`` is held over ``[t_k, t_{k+1})`` and the plant is integrated *exactly* (matrix
+   exponential), the input disturbance ``d`` with ``substeps`` piecewise-constant sub-steps
+   (midpoint values) inside the period. A plant delay ``delay_s`` (from identification) is
+   discretised exactly as a fractional input delay.
+
+So a command computed at ``t_k`` first shows in ``x(t_{k+1})`` and reaches the controller at
+``t_{k+1+D}``: with ``delay_frames = 1`` the loop has two periods of delay from command to
+measurement (ZOH + camera frame). The metric error is the true error at the sample instants,
+``e_k = r_k − x(t_k)`` (``tracking``) or ``e_k = −(x(t_k) + w(t_k))`` (``ccd``), without noise.
+
+Implementations
+---------------
+* :func:`step` — the loop of one period, for any ``ops`` (numpy or CasADi).
+* :func:`fsmtune.sim.oracle.run_numpy` — a plain Python loop over :func:`step` with numpy
+  floats: the oracle.
+* :func:`fsmtune.sim.graph.build_closed_loop` — the fast path: a CasADi ``Function`` of one
+  step, rolled with ``mapaccum``, mapped over scenarios, ILC trials unrolled; optionally
+  JIT-compiled with gcc.
+
+ILC (CONTROL.md eq. 29 and item 4 of "Measured")
+------------------------------------------------
+Trials of ``N = scenario.trial_len`` samples run back to back from ``t = 0``. The controller call
+at in-trial sample ``t`` uses the correction ``c[(t+1) mod N]`` (the correction is indexed by the
+sample at which its effect on the plant starts). Between trials ``c`` is updated as one vector
+operation with the kind's ``ilc_update(ops, ps, g, c_j, c_1, e_j, j)`` from the error the
+controller saw, ``e_seen = r − y_{k−D}``. ILC is active when the ParamSet option ``ilc_arch`` is
+``serial`` or ``parallel`` (``improved-adrc-ilc`` defaults to ``parallel``).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .discretise import PlantDiscretisation, discretise_plant
+
+__all__ = ["OUTPUTS", "DIVERGENCE_FACTOR", "ScenarioData", "scenario_data", "state_layout",
+           "init_state", "step"]
+
+#: Rows of the per-sample output of :func:`step`, in order (the controller state follows).
+OUTPUTS = ("e", "e_seen", "u", "y_seen", "v")
+
+#: A run is *diverged* when any |e| exceeds this factor times the scenario's signal scale.
+DIVERGENCE_FACTOR = 1e4
+
+
+# --------------------------------------------------------------------------------------------
+# scenario data (everything time-varying, supplied to the step as data)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ScenarioData:
+    """Per-sample inputs of one scenario: rows ``r, w, n, d_0..d_{M−1}`` (``data``, shape
+    ``(3 + M, n)``), the metric mask, the plant discretisation and the signal scale."""
+
+    scenario: object
+    data: np.ndarray
+    mask: np.ndarray
+    disc: PlantDiscretisation
+    scale: float
+
+    @property
+    def n(self) -> int:
+        return self.data.shape[1]
+
+
+def scenario_data(plant, sc, seed: int = 0) -> ScenarioData:
+    """Generate the seeded data of scenario ``sc`` for ``plant`` (noise drawn here, once)."""
+    n, ts, M = sc.n_samples, sc.ts_s, sc.n_substeps
+    t = np.arange(n) * ts
+    r = sc.reference_at(t)
+    w = sc.beam_at(t)
+    rng_meas = np.random.default_rng(np.random.SeedSequence([int(seed), int(sc.seed), 1]))
+    rng_dist = np.random.default_rng(np.random.SeedSequence([int(seed), int(sc.seed), 2]))
+    noise = rng_meas.normal(0.0, sc.noise_rms, n) if sc.noise_rms > 0 else np.zeros(n)
+    # input disturbance at the sub-step midpoints
+    tm = (t[:, None] + (np.arange(M)[None, :] + 0.5) * (ts / M))
+    d = np.zeros((n, M))
+    for s in sc.disturbance:
+        d += s(tm)
+    if sc.disturbance_noise > 0:
+        nh = int(math.ceil(sc.duration_s / sc.disturbance_noise_hold_s)) + 2
+        held = rng_dist.uniform(-sc.disturbance_noise, sc.disturbance_noise, nh)
+        d += held[np.floor(tm / sc.disturbance_noise_hold_s + 1e-9).astype(int)]
+    data = np.vstack([r, w, noise, d.T])
+    disc = discretise_plant(plant, ts, M, sc.disturbance_x1, sc.disturbance_x2)
+    scale = max(float(np.max(np.abs(r), initial=0.0)), float(np.max(np.abs(w), initial=0.0)),
+                sc.noise_rms, 1e-6)
+    return ScenarioData(sc, data, sc.metric_mask.copy(), disc, scale)
+
+
+# --------------------------------------------------------------------------------------------
+# the step
+# --------------------------------------------------------------------------------------------
+def state_layout(law, ps, disc: PlantDiscretisation, delay_frames: int, hysteresis=None):
+    """Sizes of the loop state ``[plant(2), controller, hysteresis, y delay line, v buffer]``."""
+    nc = law.state_size(ps)
+    nh = 0 if hysteresis is None else len(np.asarray(hysteresis.init_state()))
+    return 2, nc, nh, int(delay_frames), disc.n_vbuf
+
+
+def init_state(law, ps, disc, delay_frames, hysteresis=None) -> np.ndarray:
+    parts = [np.zeros(2), np.asarray(law.init_state(ps), dtype=float)]
+    if hysteresis is not None:
+        parts.append(np.asarray(hysteresis.init_state(), dtype=float))
+    parts += [np.zeros(int(delay_frames)), np.zeros(disc.n_vbuf)]
+    return np.concatenate(parts)
+
+
+def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames: int,
+         z, dk, c=0.0, arch=None, hysteresis=None):
+    """One controller period of the closed loop (see the module docstring for the convention).
+
+    Parameters
+    ----------
+    ops : base ops namespace (numpy or CasADi)
+    law, ps, g : the controller law, its ParamSet and derived gains (``law.derive``)
+    disc : PlantDiscretisation
+    topology : {'tracking', 'ccd'}
+    delay_frames : int
+    z : sequence
+        Loop state (see :func:`state_layout`).
+    dk : sequence
+        This sample's data ``[r, w, n, d_0..d_{M−1}]``.
+    c : scalar
+        ILC correction for this call (0 without ILC).
+    arch : {None, 'serial', 'parallel'}
+    hysteresis : object with ``init_state()`` and ``step(ops, state, u_new) -> (state, v)``
+
+    Returns
+    -------
+    z_next : list of scalars
+    out : list of scalars
+        ``[e, e_seen, u, y_seen, v, *controller_state]`` (:data:`OUTPUTS`).
+    """
+    n2, nc, nh, D, nvb = state_layout(law, ps, disc, delay_frames, hysteresis)
+    i = 0
+    xp = [z[0], z[1]]
+    i = 2
+    xc = [z[i + j] for j in range(nc)]
+    i += nc
+    xh = [z[i + j] for j in range(nh)]
+    i += nh
+    ybuf = [z[i + j] for j in range(D)]
+    i += D
+    vbuf = [z[i + j] for j in range(nvb)]
+    r, w, noise = dk[0], dk[1], dk[2]
+    M = disc.substeps
+    d = [dk[3 + j] for j in range(M)]
+
+    y_true = xp[0] + w if topology == "ccd" else xp[0]
+    y_meas = y_true + noise
+    if D > 0:
+        y_seen = ybuf[0]
+        ybuf_next = ybuf[1:] + [y_meas]
+    else:
+        y_seen = y_meas
+        ybuf_next = []
+    if arch == "serial":
+        xc_next, u = law.step(ops, ps, g, xc, r + c, y_seen, 0.0)
+    elif arch == "parallel":
+        xc_next, u = law.step(ops, ps, g, xc, r, y_seen, c)
+    else:
+        xc_next, u = law.step(ops, ps, g, xc, r, y_seen, 0.0)
+    if hysteresis is not None:
+        xh_next, v = hysteresis.step(ops, xh, u)
+        xh_next = list(xh_next)
+    else:
+        xh_next, v = [], u
+    # plant input after the plant's own delay: v_{k-m} and v_{k-m-1}
+    if nvb:
+        hist = [v] + vbuf  # hist[i] = v_{k-i}
+        v0, v1 = hist[disc.m], hist[disc.m + 1]
+        vbuf_next = hist[:nvb]
+    else:
+        v0, v1 = v, 0.0
+        vbuf_next = []
+    Ad, G0, G1, Phi = disc.Ad, disc.G0, disc.G1, disc.Phi
+    xp_next = []
+    for row in range(2):
+        acc = float(Ad[row, 0]) * xp[0] + float(Ad[row, 1]) * xp[1] + float(G0[row]) * v0
+        if nvb and G1[row] != 0.0:
+            acc = acc + float(G1[row]) * v1
+        for j in range(M):
+            if Phi[row, j] != 0.0:
+                acc = acc + float(Phi[row, j]) * d[j]
+        xp_next.append(acc)
+    z_next = xp_next + list(xc_next) + xh_next + ybuf_next + vbuf_next
+    out = [r - y_true, r - y_seen, u, y_seen, v] + list(xc_next)
+    return z_next, out
+
+
