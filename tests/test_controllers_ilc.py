@@ -160,6 +160,8 @@ def test_integrator_feed_forward_is_not_integrated():
 
 
 def test_structural_ilc_gains_must_be_integers():
-    ps = _ps("none", ilc_lead=1.5)
-    with pytest.raises(ValueError, match="ilc_lead"):
-        ilc_derive(NUMPY, ps, dict(ps.gains))
+    with pytest.raises(ValueError, match="ilc_lead"):  # refused when the set is made
+        _ps("none", ilc_lead=1.5)
+    ps = _ps("none")
+    with pytest.raises(ValueError, match="ilc_lead"):  # and by the law, for gains given to it
+        ilc_derive(NUMPY, ps, {**ps.gains, "ilc_lead": 1.5})

@@ -71,8 +71,10 @@ def test_json_refuses_nothing_but_maps_nonfinite_to_null():
 
 
 def test_param_set_round_trip_and_unknown_kind():
-    ps = ParamSet("integrator", 1e-3, 1, 5.0, {"g": 0.9, "g2": 0.05}, {"x": "y"})
+    ps = ParamSet("integrator", 1e-3, 1, 5.0, {"g": 0.9, "g2": 0.05}, {"ilc_arch": "serial"})
     assert ParamSet.from_dict(json.loads(dumps_json(ps))) == ps
+    with pytest.raises(ValueError, match="unknown option 'x' for integrator; valid: ilc, "):
+        ParamSet("integrator", options={"x": "y"})
     with pytest.raises(ValueError, match="valid:"):
         get_law("nope")
 

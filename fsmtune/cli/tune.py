@@ -14,7 +14,7 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser) -> None:
-    from ..tune.space import KIND_NAMES
+    from ..controllers.registry import KIND_NAMES
 
     parser.add_argument("--plant", required=True, metavar="plant.json",
                         help="plant file, or 'paper' for the paper's identified plant")

@@ -182,8 +182,8 @@ class ParamSet:
     Parameters
     ----------
     controller : str
-        The kind (SPEC.md): ``adrc``, ``improved-adrc``, ``improved-adrc-ilc``, ``pid``,
-        ``integrator``.
+        The kind: ``adrc``, ``improved-adrc``, ``improved-adrc-ilc``, ``pid``, ``integrator``
+        (:data:`fsmtune.controllers.registry.KINDS`).
     ts_s : float
         Controller period in seconds.
     delay_frames : int
@@ -191,9 +191,12 @@ class ParamSet:
     u_max : float
         Actuator limit, ``|u| <= u_max`` (``inf``: none).
     gains : mapping of str to float
-        Named gains as in CONTROL.md (``w0``, ``c``, ``lambda1``, ...).
-    options : mapping of str to str/int/bool
-        Discrete design choices of the kind (``eso_model``, ``eso_disc``, ``ilc_arch``, ...).
+        Named gains (``w0``, ``c``, ``lambda1``, ...; docs/controllers.md). A name the kind does
+        not use, or a value outside the gain's admissible range, is a ``ValueError`` that lists
+        the valid names (:mod:`fsmtune.controllers.registry`).
+    options : mapping of str to str/bool
+        Discrete design choices of the kind (``eso_model``, ``eso_disc``, ``ilc_arch``, ...),
+        checked against the registry in the same way.
     """
 
     controller: str
@@ -204,6 +207,13 @@ class ParamSet:
     options: Mapping[str, object] = field(default_factory=dict)
 
     def __post_init__(self):
+        from . import registry
+
+        for why in (registry.check_kind(self.controller),
+                    registry.check_options(self.controller, self.options) if self.controller in registry.KINDS else None,
+                    registry.check_gains(self.controller, self.gains) if self.controller in registry.KINDS else None):
+            if why:
+                raise ValueError(why)
         object.__setattr__(self, "gains", _frozen({k: float(v) for k, v in self.gains.items()}))
         object.__setattr__(self, "options", _frozen(self.options))
         if not (self.ts_s > 0 and math.isfinite(self.ts_s)):
@@ -243,14 +253,14 @@ class ParamSet:
                    gains=dict(d.get("gains", {})), options=dict(d.get("options", {})))
 
 
-#: kind name -> "module:object" of its law; resolved lazily by :func:`get_law`.
-KINDS = {
-    "adrc": "fsmtune.controllers.adrc:ADRC",
-    "improved-adrc": "fsmtune.controllers.adrc:IMPROVED_ADRC",
-    "improved-adrc-ilc": "fsmtune.controllers.adrc:IMPROVED_ADRC_ILC",
-    "pid": "fsmtune.controllers.pid:LAW",
-    "integrator": "fsmtune.controllers.integrator:LAW",
-}
+def _kinds():
+    from .registry import KINDS as specs
+
+    return {name: spec.law for name, spec in specs.items()}
+
+
+#: kind name -> "module:object" of its law (from :mod:`.registry`); resolved by :func:`get_law`.
+KINDS = _kinds()
 
 
 def get_law(kind: str):

@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from .registry import GAINS
+
 __all__ = ["LAW", "IntegratorLaw"]
 
 
 class IntegratorLaw:
     name = "integrator"
     gain_names = ("g", "g2", "leak", "k")
-    defaults = {"g": 0.34, "g2": 0.05, "leak": 1.0, "k": 1.0}
+    defaults = {n: GAINS[n].default for n in gain_names}
     default_options = {}
 
     def state_size(self, ps) -> int:

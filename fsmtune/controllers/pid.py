@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import ilc as _ilc
+from .registry import GAINS
 
 __all__ = ["LAW", "PidLaw"]
 
@@ -29,7 +30,7 @@ __all__ = ["LAW", "PidLaw"]
 class PidLaw:
     name = "pid"
     gain_names = ("kp", "ki", "kd", "tf_s", "kaw")
-    defaults = {"kp": 0.05, "ki": 214.0, "kd": 0.0, "tf_s": 1.0e-3, "kaw": 200.0}
+    defaults = {n: GAINS[n].default for n in gain_names}
     default_options = {}
 
     def state_size(self, ps) -> int:

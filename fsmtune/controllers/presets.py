@@ -22,17 +22,15 @@ import math
 from pathlib import Path
 
 from .base import KINDS, NUMPY, ParamSet, get_law
+from .registry import OPTIONS, PAPER_GAINS
 
 __all__ = ["PRESETS", "PARAMS_SCHEMA", "OPTION_NAMES", "preset", "load_params", "params_document"]
 
 PARAMS_SCHEMA = "fsmtune.params/1"
 #: every option any kind understands; a params.json with another key is rejected.
-OPTION_NAMES = ("eso_model", "eso_disc", "eso_form", "eso_delay_comp", "adaptive", "ilc", "ilc_arch",
-                "ilc_forget")
+OPTION_NAMES = tuple(OPTIONS)
 
-_PAPER_GAINS = {"r": 50.0, "h": 0.01, "w0": 10.0, "b0": 2.26e7, "a0": 1.42e7, "a1": 6.03e3,
-                "c": 100.0, "lambda1": 200.0, "mu1": 300.0, "q1": 5.0, "p1": 7.0, "gamma1": 1.0,
-                "d_max": 1.0e5}
+_PAPER_GAINS = dict(PAPER_GAINS)
 _PAPER_OPTIONS = {"eso_model": "plant", "eso_disc": "euler", "eso_delay_comp": False,
                   "adaptive": "bounded"}
 

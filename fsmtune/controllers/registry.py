@@ -83,8 +83,8 @@ _NONNEG = dict(lo=0.0)
 #: every gain any law uses; defaults of the TD, ESO and SMC gains are the paper's
 GAINS = _g(
     # tracking differentiator (docs/controllers.md#tracking-differentiator)
-    GainSpec("r", 50.0, unit="1/s²", doc="TD speed factor", **_POS),
-    GainSpec("h", 0.01, unit="s", doc="TD filter factor", **_POS),
+    GainSpec("r", 50.0, unit="1/s²", doc="TD speed factor (0: the TD holds still)", **_NONNEG),
+    GainSpec("h", 0.01, unit="s", doc="TD filter factor (0: the bang-bang limit)", **_NONNEG),
     # extended state observer (docs/controllers.md#extended-state-observer)
     GainSpec("w0", 10.0, unit="rad/s", doc="observer bandwidth", **_POS),
     GainSpec("b0", 2.26e7, unit="output/(input·s²)", doc="input gain of the model", nonzero=True),
@@ -165,6 +165,12 @@ class KindSpec:
         learn = self.learns if learning is None else learning
         return self.gains + (_ILC if learn else ())
 
+    @property
+    def accepted_gains(self) -> tuple:
+        """Every gain a set of this kind may carry: its own and, since any kind can learn
+        (option ``ilc``), the ILC gains."""
+        return self.gains + _ILC
+
 
 KINDS = MappingProxyType({k.name: k for k in (
     KindSpec("adrc", "fsmtune.controllers.adrc:ADRC", _TD + _ESO + _NLSEF, _ESO_OPTS + _ILC_OPTS,
@@ -224,9 +230,9 @@ def check_options(kind, options) -> str | None:
     return None
 
 
-def check_gains(kind, gains, options=None) -> str | None:
-    """``None`` when every gain is known to ``kind`` (with ``options``) and admissible."""
-    names = gain_names(kind, options)
+def check_gains(kind, gains) -> str | None:
+    """``None`` when every gain is one ``kind`` accepts and is admissible, else the reason."""
+    names = kind_spec(kind).accepted_gains
     for name, value in dict(gains).items():
         if name not in names:
             return f"unknown gain {name!r} for {kind}; valid: {', '.join(names)}"

@@ -31,12 +31,13 @@ import numpy as np
 
 from .. import __version__
 from ..controllers.base import NUMPY, ParamSet
+from ..controllers.registry import KINDS as _KIND_SPECS
 
 __all__ = ["KIND_IDS", "NonFiniteGain", "CField", "GainsLayout", "c_float", "effective_params", "gains_layout",
            "render_gains_header"]
 
 #: ``FSM_KIND_*`` values (stable: firmware may test them).
-KIND_IDS = {"adrc": 1, "improved-adrc": 2, "improved-adrc-ilc": 3, "pid": 4, "integrator": 5}
+KIND_IDS = {name: spec.c_id for name, spec in _KIND_SPECS.items()}
 _FORGET_IDS = {"none": 0, "paper": 1, "const": 2}
 _FLT_MAX = float(np.finfo(np.float32).max)
 

@@ -32,10 +32,11 @@ from typing import Mapping
 
 import numpy as np
 
+from ..controllers.registry import KIND_NAMES, PAPER_GAINS
+
 __all__ = ["Var", "Space", "feedback_spaces", "ilc_spaces", "bandwidth_start", "paper_start",
            "FEEDBACK_KIND", "KIND_NAMES"]
 
-KIND_NAMES = ("adrc", "improved-adrc", "improved-adrc-ilc", "pid", "integrator")
 #: the feedback kind an ILC kind learns on top of
 FEEDBACK_KIND = {"improved-adrc-ilc": "improved-adrc"}
 
@@ -106,7 +107,7 @@ class Space:
 def _adrc_common(plant, ts_s, model):
     w0 = Var("w0", 1.0, 1.9 / ts_s)
     b0 = Var("b0", plant.b * 1e-2, plant.b * 1e2) if model == "plant" else Var("b0", 1.0, 1e8)
-    fixed = {"r": 50.0, "h": 0.01}
+    fixed = {"r": PAPER_GAINS["r"], "h": PAPER_GAINS["h"]}
     if model == "plant":
         fixed.update(a0=plant.a0, a1=plant.a1)
     return [w0, b0], fixed
@@ -140,7 +141,7 @@ def feedback_spaces(kind: str, plant, ts_s: float = 1e-3, delay_frames: int = 1)
         else:
             vs = common + [Var("c", 0.1, 1e5), Var("lambda1", 0.1, 1e5), Var("mu1", 1e-3, 1e5),
                            Var("gamma1", 1e-4, 1e3), Var("d_max", 1e-2, 1e5)]
-            fixed.update(q1=5.0, p1=7.0)
+            fixed.update(q1=PAPER_GAINS["q1"], p1=PAPER_GAINS["p1"])
             opts["adaptive"] = "bounded"
         if kind == "improved-adrc-ilc":
             opts["ilc"] = False  # feedback part first; learning is added by ilc_spaces

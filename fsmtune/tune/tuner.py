@@ -34,6 +34,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..controllers.base import ParamSet
+from ..controllers.registry import check_names
 from ..errors import AcceptanceError
 from .optimize import BAD, RATE_WEIGHT, Problem, StartResult, solve
 from .space import (FEEDBACK_KIND, KIND_NAMES, Space, bandwidth_start, feedback_spaces, ilc_spaces,
@@ -62,7 +63,8 @@ _SAT_FRACTION_MAX = 0.01
 BUDGETS = {
     "default": dict(popsize=5, maxiter_global=10, maxiter_polish=(30, 20), eps=(1.0, 0.1), per_space=2,
                     keep=1, polish_spaces=2, polish_spaces_ilc=2, ilc_spaces=2, ilc_popsize=5, ilc_maxiter=6,
-                    jit=True, variant_radius_ilc=0.98),
+                    jit=True, variant_radius_ilc=0.98, variant_radius=0.999, screen_start=True,
+                    **{"global": True}),
     "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=(15,), eps=(1.0,), per_space=1, keep=1,
                  polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False,
                  variant_radius_ilc=0.98),
@@ -534,7 +536,12 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         raise ValueError(f"unknown controller kind {controller!r}; valid: {', '.join(KIND_NAMES)}")
     if on_reject not in ("raise", "return"):
         raise ValueError("on_reject must be 'raise' or 'return'")
-    bud = dict(BUDGETS[budget]) if isinstance(budget, str) else {**BUDGETS["default"], **dict(budget)}
+    if isinstance(budget, str):
+        check_names("budget", [budget], tuple(BUDGETS))
+        bud = dict(BUDGETS[budget])
+    else:
+        check_names("budget key", dict(budget), tuple(BUDGETS["default"]))
+        bud = {**BUDGETS["default"], **dict(budget)}
     say = progress or (lambda s: None)
     t_start = time.perf_counter()
     plant = load_plant(plant)
