@@ -33,7 +33,7 @@ def run(args) -> int:
     from ..errors import InputError
     from ..plant import load_plant
     from ..sim.scenarios import get_scenarios
-    from ..sim.simulate import simulate
+    from ..sim.simulate import check_trials, simulate
 
     plant = load_plant(args.plant)
     ps = load_params(args.params)
@@ -44,9 +44,10 @@ def run(args) -> int:
 
         hyst = load_hysteresis(args.hysteresis)
     try:
-        result = simulate(plant, ps, scs, hyst, seed=args.seed)
-    except ValueError as exc:  # e.g. ILC on a scenario that is not periodic in samples
-        raise InputError(args.scenarios, str(exc)) from None
+        check_trials(ps, scs)
+    except ValueError as exc:
+        raise InputError(args.params, str(exc)) from None
+    result = simulate(plant, ps, scs, hyst, seed=args.seed)
     if args.plot:
         from ..sim.plots import plot_simulation
 

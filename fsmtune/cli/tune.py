@@ -38,6 +38,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-robust", action="store_true", help="skip the robustness variants")
     parser.add_argument("--budget", default="default", choices=("default", "fast"),
                         help="solver effort (default: default)")
+    parser.add_argument("--ilc-trial-len", type=int, default=None, metavar="N",
+                        help="ILC kinds: trial length in samples (default: the least common multiple of "
+                             "the scenarios' periods in samples, when at most 2000)")
     parser.add_argument("--out", default=None, metavar="params.json", help="write the tuned parameter set")
     parser.add_argument("--json", action="store_true", help="print the params document to stdout")
 
@@ -49,7 +52,7 @@ def run(args) -> int:
     from ..errors import AcceptanceError, InputError
     from ..plant import load_plant
     from ..sim.scenarios import get_scenarios
-    from ..tune.tuner import tune
+    from ..tune.tuner import ilc_trial_for, tune
 
     if args.ts is not None and not (args.ts > 0 and math.isfinite(args.ts)):
         raise InputError(None, f"--ts must be a positive number of seconds, got {args.ts}")
@@ -76,12 +79,15 @@ def run(args) -> int:
     def progress(line):
         print(f"fsmtune tune: {line}", file=sys.stderr, flush=True)
 
-    try:
-        result = tune(plant, args.controller, scs, hyst, u_max=args.u_max, seed=args.seed,
-                      max_sensitivity=args.max_sensitivity, robust=not args.no_robust,
-                      budget=args.budget, progress=progress, on_reject="return")
-    except ValueError as exc:  # e.g. ILC on scenarios that are not periodic in samples
-        raise InputError(args.scenarios, str(exc)) from None
+    n_trial = None
+    if args.controller == "improved-adrc-ilc":
+        try:
+            n_trial = ilc_trial_for(scs, args.ilc_trial_len)
+        except ValueError as exc:
+            raise InputError(args.scenarios, str(exc)) from None
+    result = tune(plant, args.controller, scs, hyst, u_max=args.u_max, seed=args.seed,
+                  max_sensitivity=args.max_sensitivity, robust=not args.no_robust,
+                  budget=args.budget, progress=progress, on_reject="return", ilc_trial_len=n_trial)
     doc = result.to_dict()
     print(result.summary(), file=sys.stderr)
     if not result.accepted:

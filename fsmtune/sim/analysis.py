@@ -321,11 +321,13 @@ def ilc_norm_of_loop(A, B, C, D, ps: ParamSet, g, n: int) -> float:
 
 def ilc_norm(plant, ps: ParamSet, scenario, trial_len=None) -> float:
     """The lifted convergence norm ``‖Q·((1 − φ∞)·I − L·G)‖₂`` of ``ps`` on ``scenario`` (its
-    delay and period) over a trial of ``trial_len`` samples (default the scenario's trial);
-    ``inf`` when the feedback loop itself is unstable."""
+    delay and period) over a trial of ``trial_len`` samples (default: the set's trial on that
+    scenario, :func:`fsmtune.sim.loop.trial_length`); ``inf`` when the feedback loop itself is
+    unstable."""
     from ..controllers import base
+    from .loop import trial_length
 
-    n = int(scenario.trial_len if trial_len is None else trial_len)
+    n = int(trial_length(ps, scenario) if trial_len is None else trial_len)
     if n <= 0:
         raise ValueError(f"ILC trial length must be positive, got {n}")
     A, B, C, D = closed_loop_ss(plant, ps, scenario.delay_frames, scenario.ts_s)

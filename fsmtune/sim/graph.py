@@ -14,7 +14,7 @@ import numpy as np
 from ..controllers import base
 from ..controllers.ilc import ilc_gains, ilc_update, learning_arch
 from .oracle import trial_plan
-from .loop import DIVERGENCE_FACTOR, OUTPUTS, init_state, scenario_data, step
+from .loop import DIVERGENCE_FACTOR, OUTPUTS, init_state, scenario_data, step, trial_length
 
 __all__ = ["ClosedLoop", "build_closed_loop"]
 
@@ -245,7 +245,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     # group scenarios by structure
     groups = {}
     for i, (sc, sd) in enumerate(zip(scs, sds)):
-        N = sc.trial_len if ilc else 0
+        N = trial_length(ps, sc) if ilc else 0
         if ilc and N <= 0:
             raise ValueError(f"scenario {sc.name!r} has no ILC trial length (not periodic in samples)")
         key = (sc.ts_s, sc.delay_frames, sc.topology, sd.disc.substeps, sd.n, N,
@@ -304,4 +304,4 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
         names += [f"out_{i}" for i in range(len(scs))]
     fun = ca.Function("closed_loop", [p], outs, ["p"], names)
     return ClosedLoop(fun, free, p0, scs, [sd.mask for sd in sds], [sd.scale for sd in sds],
-                      [sc.trial_len if ilc else 0 for sc in scs], n_out)
+                      [trial_length(ps, sc) if ilc else 0 for sc in scs], n_out)

@@ -49,7 +49,21 @@ import numpy as np
 from .discretise import PlantDiscretisation, discretise_plant
 
 __all__ = ["OUTPUTS", "DIVERGENCE_FACTOR", "ScenarioData", "scenario_data", "state_layout",
-           "init_state", "step"]
+           "init_state", "step", "trial_length", "MAX_TRIAL_LEN"]
+
+#: longest ILC trial (samples) derived from a scenario set when the set gives none: beyond,
+#: the firmware's learning buffers stop being small; a longer trial must be asked for explicitly
+MAX_TRIAL_LEN = 2000
+
+
+def trial_length(ps, sc) -> int:
+    """The ILC trial (samples) of parameter set ``ps`` on scenario ``sc``.
+
+    The set's own ``ilc_trial_len`` when it has one (what its firmware runs, so the simulation
+    and the prediction use exactly that trial), else the scenario's shortest whole number of
+    periods (``sc.trial_len``, 0 when there is none)."""
+    n = int(float(ps.gains.get("ilc_trial_len", 0.0) or 0.0))
+    return n if n > 0 else int(sc.trial_len)
 
 #: Rows of the per-sample output of :func:`step`, in order (the controller state follows).
 OUTPUTS = ("e", "e_seen", "u", "y_seen", "v")

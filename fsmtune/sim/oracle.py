@@ -11,7 +11,7 @@ import numpy as np
 
 from ..controllers import base
 from ..controllers.ilc import ilc_gains, ilc_update, learning_arch
-from .loop import DIVERGENCE_FACTOR, OUTPUTS, ScenarioData, init_state, step
+from .loop import DIVERGENCE_FACTOR, OUTPUTS, ScenarioData, init_state, step, trial_length
 
 __all__ = ["RawRun", "trial_plan", "run_numpy"]
 
@@ -48,7 +48,7 @@ def run_numpy(plant, ps, sd: ScenarioData, hysteresis=None) -> RawRun:
     n = sd.n
     out = np.full((len(OUTPUTS) + nc, n), np.nan)
     limit = DIVERGENCE_FACTOR * sd.scale
-    N = sc.trial_len if ilc else 0
+    N = trial_length(ps, sc) if ilc else 0
     if ilc and N <= 0:
         raise ValueError(f"scenario {sc.name!r} has no ILC trial length (not periodic in samples)")
     c = np.zeros(N) if ilc else None

@@ -15,10 +15,10 @@ from ..controllers.base import ParamSet
 from ..controllers.ilc import learning_arch
 from .graph import build_closed_loop
 from .oracle import run_numpy
-from .loop import DIVERGENCE_FACTOR, OUTPUTS, scenario_data
+from .loop import DIVERGENCE_FACTOR, OUTPUTS, scenario_data, trial_length
 from .scenarios import get_scenarios
 
-__all__ = ["SIM_SCHEMA", "ScenarioResult", "SimResult", "simulate"]
+__all__ = ["SIM_SCHEMA", "ScenarioResult", "SimResult", "simulate", "check_trials"]
 
 SIM_SCHEMA = "fsmtune.simulation/1"
 
@@ -92,6 +92,9 @@ class SimResult:
     scenarios: tuple
     controller: str = field(default="", compare=False)
     engine: str = field(default="", compare=False)
+    #: the linear analysis of the loop (``stable``, ``sensitivity_peak``, ``gain_margin``,
+    #: ``phase_margin_deg``; :meth:`fsmtune.sim.analysis.LoopAnalysis.summary`), or ``None``
+    analysis: dict | None = None
 
     def __getitem__(self, name) -> ScenarioResult:
         for s in self.scenarios:
@@ -104,13 +107,17 @@ class SimResult:
         return any(s.diverged for s in self.scenarios)
 
     def to_dict(self) -> dict:
-        return {"schema": SIM_SCHEMA, "scenarios": [s.to_dict() for s in self.scenarios]}
+        d = {"schema": SIM_SCHEMA, "scenarios": [s.to_dict() for s in self.scenarios]}
+        if self.analysis is not None:
+            d["analysis"] = dict(self.analysis)
+        return d
 
     @classmethod
     def from_dict(cls, d) -> "SimResult":
         if d.get("schema") != SIM_SCHEMA:
             raise ValueError(f"not a simulation result (schema {d.get('schema')!r})")
-        return cls(tuple(ScenarioResult.from_dict(s) for s in d["scenarios"]))
+        return cls(tuple(ScenarioResult.from_dict(s) for s in d["scenarios"]),
+                   analysis=dict(d["analysis"]) if d.get("analysis") is not None else None)
 
     def summary(self) -> str:
         """A short human table (one line per scenario)."""
@@ -128,15 +135,14 @@ class SimResult:
         return "\n".join(lines)
 
 
-def _metrics(sc, out, diverged, scale, ilc, c_norm):
+def _metrics(sc, out, diverged, scale, N, c_norm):
     e = out[0]
     mask = sc.metric_mask
     bad = diverged or not np.all(np.abs(e) <= DIVERGENCE_FACTOR * scale)
     rmse = math.inf if bad else float(np.sqrt(np.mean(e[mask] ** 2)))
     mx = math.inf if bad else float(np.max(np.abs(e[mask])))
     trial = None
-    if ilc:
-        N = sc.trial_len
+    if N:
         nt = len(e) // N
         with np.errstate(all="ignore"):
             tr = np.sqrt(np.mean(e[:nt * N].reshape(nt, N) ** 2, axis=1))
@@ -150,7 +156,7 @@ def _metrics(sc, out, diverged, scale, ilc, c_norm):
 def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: int = 0,
              engine: Literal["auto", "numpy", "casadi"] = "auto", trials: int | None = None,
              ts_s: float | None = None, delay_frames: int | None = None,
-             noise_rms: float | None = None, jit: bool = False) -> SimResult:
+             noise_rms: float | None = None, jit: bool = False, analysis: bool = True) -> SimResult:
     """Simulate the sampled closed loop of CONTROL.md for a parameter set.
 
     Parameters
@@ -170,6 +176,9 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
     ts_s, delay_frames, noise_rms : optional overrides applied to every scenario.
     jit : bool
         Compile the CasADi path with gcc (worth it for repeated calls, not for one).
+    analysis : bool
+        Add the linear analysis of the loop (stability, ``Ms``, margins) to the result
+        (:attr:`SimResult.analysis`); the tuner, which checks them itself, turns it off.
 
     Returns
     -------
@@ -181,19 +190,18 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
     ps = params if isinstance(params, ParamSet) else _load_params(params)
     scs = get_scenarios(scenarios, ts_s=ts_s, delay_frames=delay_frames, noise_rms=noise_rms)
     ilc = learning_arch(ps) is not None
-    if ilc:
-        bad = [sc.name for sc in scs if sc.trial_len <= 0]
-        if bad:
-            raise ValueError(f"ILC needs a trial length: scenario(s) {', '.join(bad)} are not periodic "
-                             "in samples; give ilc_trial_len in the scenario file")
+    check_trials(ps, scs)
     if trials is not None:
         if not ilc:
             raise ValueError("trials= applies to ILC parameter sets only")
-        scs = tuple(replace(sc, duration_s=trials * sc.trial_len * sc.ts_s,
-                            metric_start_s=(trials - 1) * sc.trial_len * sc.ts_s) for sc in scs)
+        scs = tuple(replace(sc, duration_s=trials * trial_length(ps, sc) * sc.ts_s,
+                            metric_start_s=(trials - 1) * trial_length(ps, sc) * sc.ts_s) for sc in scs)
     if engine not in ("auto", "numpy", "casadi"):
         raise ValueError(f"engine must be 'auto', 'numpy' or 'casadi', got {engine!r}")
     eng = "casadi" if engine == "auto" else engine
+    def trials_of(sc):
+        return trial_length(ps, sc) if ilc else 0
+
     norms = [None] * len(scs)
     if ilc:
         from .analysis import ilc_norm
@@ -204,7 +212,7 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
         for sc, nrm in zip(scs, norms):
             sd = scenario_data(plant, sc, seed)
             run = run_numpy(plant, ps, sd, hysteresis)
-            results.append(_metrics(sc, run.out, run.diverged, sd.scale, ilc, nrm))
+            results.append(_metrics(sc, run.out, run.diverged, sd.scale, trials_of(sc), nrm))
     else:
         cl = build_closed_loop(plant, ps, scs, hysteresis=hysteresis, free=(), jit=jit,
                                      seed=seed, outputs="all")
@@ -213,8 +221,24 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
         S = len(scs)
         for i, (sc, nrm) in enumerate(zip(scs, norms)):
             out = np.asarray(res[2 * S + i], dtype=float)
-            results.append(_metrics(sc, out, False, cl.scales[i], ilc, nrm))
-    return SimResult(tuple(results), ps.controller, eng)
+            results.append(_metrics(sc, out, False, cl.scales[i], trials_of(sc), nrm))
+    summary = None
+    if analysis:
+        from .analysis import analyse_loop
+
+        summary = analyse_loop(plant, ps, scs).summary()
+    return SimResult(tuple(results), ps.controller, eng, summary)
+
+
+def check_trials(ps: ParamSet, scenarios) -> None:
+    """``ValueError`` when ``ps`` learns and has no trial on one of ``scenarios`` (neither its
+    own ``ilc_trial_len`` nor a whole number of samples per period of the scenario)."""
+    if learning_arch(ps) is None:
+        return
+    bad = [sc.name for sc in scenarios if trial_length(ps, sc) <= 0]
+    if bad:
+        raise ValueError(f"ILC needs a trial length: scenario(s) {', '.join(bad)} are not periodic "
+                         "in samples; give the parameter set an ilc_trial_len")
 
 
 def _load_params(spec) -> ParamSet:

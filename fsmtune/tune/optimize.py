@@ -156,6 +156,7 @@ class Problem:
         import casadi as ca
 
         from ..sim.graph import build_closed_loop
+        from ..sim.loop import trial_length
         from ..controllers.ilc import learning_arch
 
         self.space = space
@@ -204,7 +205,7 @@ class Problem:
         with np.errstate(all="ignore"):
             self._JG(cl.p0)
         self.build_s = time.perf_counter() - t0
-        trial_lens = sorted({sc.trial_len for sc in self.scenarios}) if self.ilc else ()
+        trial_lens = sorted({trial_length(self.ps, sc) for sc in self.scenarios}) if self.ilc else ()
         D = self.scenarios[0].delay_frames if self.scenarios else delay_frames
         self.checks = LinearChecks(plant, self.ps, space.names, D, ts_s, trial_lens, variants)
         self.variant_radius_max = float(variant_radius_max)

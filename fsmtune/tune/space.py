@@ -156,11 +156,12 @@ def feedback_spaces(kind: str, plant, ts_s: float = 1e-3, delay_frames: int = 1)
 ILC_Q_HALFWIDTHS = (0, 2, 5, 7, 10)
 
 
-def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, delay_frames: int = 1
-               ) -> list:
+def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, delay_frames: int = 1,
+               trial_len: int = 0) -> list:
     """ILC sub-problems on top of tuned feedback gains: one per architecture, lead, Q-filter and
     forgetting choice. Free: ``ilc_p``, ``ilc_gamma`` (and ``ilc_forget_phi`` with constant
-    forgetting); the feedback gains are held."""
+    forgetting); the feedback gains and the trial length ``trial_len`` (samples; 0: each
+    scenario's own) are held."""
     out = []
     base_opts = {**dict(feedback_options), "ilc": True}
     for arch in ("serial", "parallel"):
@@ -171,7 +172,7 @@ def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, de
                     if forget == "const":
                         vs.append(Var("ilc_forget_phi", 1e-4, 0.2))
                     fixed = {**dict(feedback_gains), "ilc_lead": float(max(lead, 0)),
-                             "ilc_q_halfwidth": float(q), "ilc_trial_len": 0.0}
+                             "ilc_q_halfwidth": float(q), "ilc_trial_len": float(trial_len)}
                     if forget == "none":
                         fixed["ilc_forget_phi"] = 0.0
                     opts = {**base_opts, "ilc_arch": arch, "ilc_forget": forget}

@@ -41,6 +41,7 @@ from .space import (FEEDBACK_KIND, KIND_NAMES, Space, bandwidth_start, feedback_
                     paper_start)
 
 __all__ = ["TuneResult", "Acceptance", "tune", "acceptance", "robustness_variants", "baseline_params",
+           "ilc_trial_for",
            "BUDGETS", "VARIANT_NAMES", "RMSE_RATIO_MAX"]
 
 #: robustness variants of CONTROL.md: (name, k factor, wn factor, extra frames)
@@ -159,7 +160,7 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
     from ..sim.simulate import simulate
 
     reasons = []
-    nominal = simulate(plant, ps, scenarios, hysteresis, seed=seed)
+    nominal = simulate(plant, ps, scenarios, hysteresis, seed=seed, analysis=False)
     for s in nominal.scenarios:
         if s.diverged:
             reasons.append(f"diverges on {s.name}")
@@ -186,7 +187,7 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
     variants = []
     if robust and not nominal.diverged:
         for name, pv, scs in robustness_variants(plant, scenarios):
-            sim = simulate(pv, ps, scs, hysteresis, seed=seed)
+            sim = simulate(pv, ps, scs, hysteresis, seed=seed, analysis=False)
             variants.append((name, sim))
             for s, n in zip(sim.scenarios, nominal.scenarios):
                 if s.diverged:
@@ -325,6 +326,31 @@ def _screen(plant, space, ts, D, max_sensitivity, variants, trial_lens=(), n=64,
     return n_ok / n, best, best_v
 
 
+def ilc_trial_for(scs, given=None) -> int:
+    """The ILC trial (samples) of a tuning run on the scenarios ``scs``: ``given`` when not
+    ``None``, else the least common multiple of their whole-period trials when that is at most
+    :data:`~fsmtune.sim.loop.MAX_TRIAL_LEN` (``ValueError`` otherwise, asking for it)."""
+    from ..sim.loop import MAX_TRIAL_LEN
+
+    if given is not None:
+        n = int(given)
+        if n != given or not 1 <= n <= 20000:
+            raise ValueError(f"ilc_trial_len must be an integer in [1, 20000], got {given!r}")
+        return n
+    own = [sc.trial_len for sc in scs]
+    n = 1
+    for m in own:
+        n = n * m // math.gcd(n, m) if m > 0 else 0
+        if n == 0 or n > MAX_TRIAL_LEN:
+            break
+    if 0 < n <= MAX_TRIAL_LEN:
+        return n
+    long = [f"{sc.name} ({sc.trial_len or 'none'})" for sc in scs if not 0 < sc.trial_len <= MAX_TRIAL_LEN]
+    raise ValueError("the scenarios have no common whole-period trial of at most "
+                     f"{MAX_TRIAL_LEN} samples (whole-period samples: {', '.join(long) or 'their lcm is longer'});"
+                     " give the ILC trial length (--ilc-trial-len N)")
+
+
 def _lin_variants(plant, D):
     return [(plant.scaled(k=kf, wn=wf), D + extra) for _, kf, wf, extra in _VARIANTS]
 
@@ -341,7 +367,8 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
     iters = 0
     lin_var = _lin_variants(plant, D) if robust else []
     ilc = any(bool(sp.options.get("ilc")) for sp in spaces)
-    trial_lens = sorted({sc.trial_len for sc in scs}) if ilc else ()
+    n_set = int(spaces[0].fixed.get("ilc_trial_len", 0)) if ilc else 0
+    trial_lens = sorted({n_set or sc.trial_len for sc in scs}) if ilc else ()
     cvars = [v for v in robustness_variants(plant, scs) if v[0] in _COST_VARIANTS] if robust else []
     radius_max = float(budget.get("variant_radius", 0.999))
 
@@ -418,7 +445,7 @@ def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity,
     scored = []
     for sp, r in cands:
         ps = ParamSet(sp.kind, ts, D, u_max, r.gains, dict(sp.options))
-        sim = simulate(plant, ps, scs, hysteresis, seed=seed)
+        sim = simulate(plant, ps, scs, hysteresis, seed=seed, analysis=False)
         ms = [s.rmse ** 2 for s in sim.scenarios]
         score = float(np.mean(ms)) if all(math.isfinite(m) for m in ms) else math.inf
         scored.append((score, ps, sp, r))
@@ -491,7 +518,7 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
          ts_s: float | None = None, delay_frames: int | None = None, u_max: float | None = None,
          noise_rms: float | None = None, seed: int = 0, max_sensitivity: float = 2.0,
          robust: bool = True, rate_weight: float = RATE_WEIGHT, budget="default", progress=None,
-         on_reject: str = "raise", feedback=None) -> TuneResult:
+         on_reject: str = "raise", feedback=None, ilc_trial_len: int | None = None) -> TuneResult:
     """Tune a controller kind for robust performance on a scenario set (issue 5).
 
     Parameters
@@ -519,6 +546,11 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     feedback : ParamSet or params.json path, optional
         ``improved-adrc-ilc`` only: an ``improved-adrc`` set to learn on top of (steps 1–3 are
         skipped; the whole set is still accepted or rejected on the exact simulations).
+    ilc_trial_len : int, optional
+        ILC kinds: the trial length (samples) the set learns over and its firmware runs.
+        Default: the least common multiple of the scenarios' whole-period trials, when every
+        scenario has one and it is at most :data:`~fsmtune.sim.loop.MAX_TRIAL_LEN`; otherwise it
+        must be given (``ValueError`` says so).
     on_reject : {'raise', 'return'}
         ``raise``: a result that is not accepted raises :class:`~fsmtune.errors.AcceptanceError`
         whose ``payload`` is :meth:`TuneResult.to_dict` (the reasons in ``solver.acceptance``);
@@ -554,11 +586,7 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     ts, D = ts.pop(), Ds.pop()
     umax = math.inf if u_max is None else float(u_max)
     is_ilc = controller == "improved-adrc-ilc"
-    if is_ilc:
-        bad = [sc.name for sc in scs if sc.trial_len <= 0]
-        if bad:
-            raise ValueError(f"ILC needs a trial length: scenario(s) {', '.join(bad)} are not periodic "
-                             "in samples; give ilc_trial_len in the scenario file")
+    N_trial = ilc_trial_for(scs, ilc_trial_len) if is_ilc else 0
     kw = dict(ts=ts, D=D, u_max=umax, hysteresis=hysteresis, seed=seed,
               max_sensitivity=max_sensitivity, robust=robust)
     fb_kind = FEEDBACK_KIND.get(controller, controller)
@@ -611,7 +639,7 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     if is_ilc:
         if acc is not None and not acc.accepted:
             say("feedback part not accepted; learning is tuned on the best candidate anyway")
-        trial_lens = sorted({sc.trial_len for sc in scs})
+        trial_lens = [N_trial]
         # the feedback candidates close to the chosen one (surrogate cost at most 2x) are
         # screened — a far worse loop leaves a larger residual for the learning and its screen
         # costs ~10 s; the learning goes on the one whose best learning choice has the smallest
@@ -623,7 +651,7 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         best = None
         for fb_ps in fb_list[:3]:
             fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
-            lspaces = ilc_spaces(controller, dict(fb_ps.gains), fb_opts, D)
+            lspaces = ilc_spaces(controller, dict(fb_ps.gains), fb_opts, D, trial_len=N_trial)
             rk, n_ok = _ilc_screen(plant, lspaces, ts, D, trial_lens, max_sensitivity,
                                    bud["ilc_spaces"], _lin_variants(plant, D) if robust else ())
             say(f"ILC screen on feedback {fb_opts.get('eso_model')}/{fb_opts.get('eso_disc')}: {n_ok} of "
