@@ -43,13 +43,16 @@ EXCITABLE_RTOL = 1e-9
 def excitable_radius(A, B, rtol: float = EXCITABLE_RTOL) -> float:
     """Spectral radius of ``A`` over the modes that the inputs ``B`` can excite.
 
-    An eigenvalue on or outside the unit circle is left out only when the Hautus test shows all
-    of its modes uncontrollable: ``[A − λI, B]`` loses as many ranks (singular values below
-    ``rtol`` of its norm) as ``λ`` has repeats. Such a mode starts at zero in every run of the
-    loop and stays there (a second integrator with zero gain, a PID integral with ``ki = 0``).
-    Inside the unit circle nothing is left out, so a stable loop's radius is exactly
-    ``max |eig(A)|``. ``inf`` for non-finite matrices, 0 for an empty one.
+    An eigenvalue on or outside the unit circle is left out only when it is simple and its left
+    eigenvector ``w`` is orthogonal to every input, ``|wᴴ·b_j| ≤ rtol·‖w‖·‖b_j‖`` (the Hautus
+    test, insensitive to the very different scales of plant and observer states). Such a mode
+    starts at zero in every run of the loop and stays there (a second integrator with zero gain,
+    a PID integral with ``ki = 0``). Inside the unit circle nothing is left out, so a stable
+    loop's radius is exactly ``max |eig(A)|``. ``inf`` for non-finite matrices, 0 for an empty
+    one.
     """
+    from scipy.linalg import eig
+
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
     if n == 0:
@@ -61,16 +64,16 @@ def excitable_radius(A, B, rtol: float = EXCITABLE_RTOL) -> float:
     mag = np.abs(lam)
     if np.max(mag) < 1.0:
         return float(np.max(mag))
-    AB = np.hstack([A, B]).astype(complex)
-    tol = rtol * max(np.linalg.norm(AB, 2), 1.0)
+    lam, W = eig(A, left=True, right=False)
+    mag = np.abs(lam)
+    cols = np.linalg.norm(B, axis=0)
+    Bn = B[:, cols > 0] / cols[cols > 0]
     keep = np.ones(n, dtype=bool)
     for i in np.flatnonzero(mag >= 1.0):
-        same = np.abs(lam - lam[i]) <= 1e-6 * max(1.0, mag[i])
-        M = AB.copy()
-        M[:, :n] -= lam[i] * np.eye(n)
-        sv = np.linalg.svd(M, compute_uv=False)
-        if int(np.sum(sv <= tol)) >= int(np.sum(same)):
-            keep[same] = False
+        simple = np.sum(np.abs(lam - lam[i]) <= 1e-8 * max(1.0, mag[i])) == 1
+        w = W[:, i] / np.linalg.norm(W[:, i])
+        if simple and (Bn.shape[1] == 0 or np.max(np.abs(w.conj() @ Bn)) <= rtol):
+            keep[i] = False
     return float(np.max(mag[keep])) if np.any(keep) else float(np.max(mag[mag < 1.0], initial=0.0))
 
 
