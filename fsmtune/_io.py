@@ -17,7 +17,21 @@ __all__ = ["atomic_write_text", "atomic_write_bytes", "write_json", "to_jsonable
 def atomic_write_bytes(path, data: bytes) -> Path:
     """Write ``data`` to ``path`` via a temporary file in the same directory, then rename.
 
-    A failed run therefore never leaves a partial file behind (SPEC.md).
+    A failed run therefore never leaves a partial file behind (docs/formats.md#conventions).
+    Missing parent directories are created; the file gets the permissions a plain ``open()``
+    would give it (``0o666`` minus the umask).
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination file; replaced if it exists.
+    data : bytes
+        The complete file content.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
     """
     path = Path(path)
     if path.parent and not path.parent.exists():
@@ -41,13 +55,17 @@ def atomic_write_bytes(path, data: bytes) -> Path:
 
 
 def atomic_write_text(path, text: str) -> Path:
+    """:func:`atomic_write_bytes` of ``text`` encoded as UTF-8 to ``path``; returns the path."""
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def to_jsonable(obj):
-    """Convert numpy scalars/arrays, tuples and dataclass-like objects to plain JSON types.
+    """Convert ``obj`` to plain JSON types, recursively.
 
-    Non-finite floats become ``None`` (JSON has no NaN); callers that must refuse them check first.
+    Objects with a ``to_dict()`` method are replaced by its result, dict keys become strings,
+    tuples and numpy arrays become lists, numpy scalars become ``bool``/``int``/``float``.
+    Non-finite floats become ``None`` (JSON has no NaN); callers that must refuse them check
+    first. Anything else is returned unchanged.
     """
     try:
         import numpy as np
@@ -74,15 +92,25 @@ def to_jsonable(obj):
 
 
 def dumps_json(obj, indent: int | None = 2) -> str:
+    """JSON text of :func:`to_jsonable` of ``obj``, with a final newline.
+
+    ``indent`` is passed to :func:`json.dumps` (``None``: one line). A value JSON cannot hold
+    (e.g. a complex number or a set) raises ``TypeError``.
+    """
     return json.dumps(to_jsonable(obj), indent=indent, allow_nan=False) + "\n"
 
 
 def write_json(path, obj) -> Path:
+    """Write :func:`dumps_json` of ``obj`` atomically to ``path``; returns the path."""
     return atomic_write_text(path, dumps_json(obj))
 
 
 def read_json(path) -> dict:
-    """Read a JSON file; errors become :class:`InputError` naming the file (and line/column)."""
+    """Read the JSON file ``path``, which must hold an object.
+
+    A missing or unreadable file, invalid JSON (with its line and column) or a top level that
+    is not an object is an :class:`~fsmtune.errors.InputError` naming the file.
+    """
     from .errors import InputError
 
     p = Path(path)
@@ -102,6 +130,7 @@ def read_json(path) -> dict:
 
 
 def sha256_file(path) -> str:
+    """Hex SHA-256 digest of the bytes of the file ``path``."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 16), b""):
@@ -110,7 +139,7 @@ def sha256_file(path) -> str:
 
 
 def source_info(path) -> dict:
-    """The ``source`` block of output files: file name and sha256."""
+    """The ``source`` block of output files for the file ``path``: its name and sha256."""
     return {"file": Path(path).name, "sha256": sha256_file(path)}
 
 

@@ -1,4 +1,5 @@
-"""Exceptions that the CLI turns into one-line messages and exit codes (SPEC.md)."""
+"""Exceptions that the CLI turns into one-line messages and exit codes
+(docs/cli.md#exit-statuses)."""
 from __future__ import annotations
 
 __all__ = ["FsmtuneError", "InputError", "AcceptanceError"]

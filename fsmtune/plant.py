@@ -1,4 +1,5 @@
-"""The linear FSM plant ``k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`` (CONTROL.md eq. 1–2).
+"""The linear FSM plant ``k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`` (eq. 1–2,
+docs/model.md#the-plant).
 
 :class:`PlantModel` is the one representation every part of fsmtune takes: the identifier
 produces one (inside its ``PlantFit``), the simulator and tuner consume one. Canonical units:
@@ -28,6 +29,9 @@ class PlantModel:
     delay_s : float
         Pure delay in seconds (>= 0). The camera delay of the sampled loop is *not* part of
         this; it is ``delay_frames`` of the simulation.
+    input_unit, output_unit : str
+        Units of the command and of the measurement (default ``V`` and ``urad``); carried
+        into files, never converted.
     """
 
     k: float
@@ -45,7 +49,7 @@ class PlantModel:
         if self.wn_rad_s <= 0 or self.zeta <= 0 or self.delay_s < 0 or self.k == 0:
             raise ValueError(f"PlantModel needs wn_rad_s > 0, zeta > 0, delay_s >= 0, k != 0: {self}")
 
-    # CONTROL.md eq. 1–2: x'' + a1 x' + a0 x = b u
+    # eq. 1–2: x'' + a1 x' + a0 x = b u
     @property
     def a0(self) -> float:
         return self.wn_rad_s ** 2
@@ -60,11 +64,18 @@ class PlantModel:
 
     @classmethod
     def from_a(cls, a0: float, a1: float, b: float, delay_s: float = 0.0, **units) -> "PlantModel":
+        """The plant ``x'' + a1·x' + a0·x = b·u`` with pure delay ``delay_s`` (s).
+
+        ``a0`` (1/s², > 0), ``a1`` (1/s) and ``b`` (output unit/(input unit·s²)) are the
+        paper's coefficients; ``units`` may be ``input_unit`` and ``output_unit`` (any other
+        name is a ``TypeError``).
+        """
         wn = math.sqrt(a0)
         return cls(k=b / a0, wn_rad_s=wn, zeta=a1 / (2.0 * wn), delay_s=delay_s, **units)
 
     def scaled(self, k=1.0, wn=1.0, delay_add_s=0.0) -> "PlantModel":
-        """A variant with ``k`` and ``wn`` multiplied and delay added (robustness variants)."""
+        """A variant with the gain multiplied by ``k``, the natural frequency by ``wn`` and
+        ``delay_add_s`` seconds of delay added (docs/model.md#robustness-variants)."""
         return PlantModel(self.k * k, self.wn_rad_s * wn, self.zeta, self.delay_s + delay_add_s,
                           self.input_unit, self.output_unit)
 
@@ -89,12 +100,26 @@ class PlantModel:
                    output_unit=str(units.get("output", d.get("output_unit", "urad"))))
 
 
-#: The paper's identified plant (CONTROL.md): a0 = 1.42e7, a1 = 6.03e3, b = 2.26e7, no delay.
+#: The paper's identified plant (docs/model.md#the-plant): a0 = 1.42e7, a1 = 6.03e3, b = 2.26e7,
+#: no delay.
 PAPER_PLANT = PlantModel.from_a(1.42e7, 6.03e3, 2.26e7, delay_s=0.0)
 
 
 def load_plant(spec) -> PlantModel:
-    """``'paper'`` or the path of a ``plant.json`` (schema ``fsmtune.plant/1``)."""
+    """The :class:`PlantModel` named by ``spec``.
+
+    Parameters
+    ----------
+    spec : str, Path or PlantModel
+        ``'paper'`` (:data:`PAPER_PLANT`), the path of a ``plant.json`` (schema
+        ``fsmtune.plant/1``, docs/formats.md#plant-file), or a :class:`PlantModel`, returned as
+        it is.
+
+    Raises
+    ------
+    InputError
+        The file is missing, not JSON, of another schema, or not a valid plant.
+    """
     from ._io import read_json
     from .errors import InputError
 

@@ -1,4 +1,5 @@
-"""The ADRC kinds, composed once from TD + ESO + a feedback law (SPEC.md kinds).
+"""The ADRC kinds, composed once from TD + ESO + a feedback law
+(docs/controllers.md#controller-kinds).
 
 ``adrc``
     traditional ADRC: TD + ESO + Han's NLSEF (:mod:`.nlsef`).
@@ -18,7 +19,8 @@ State layout (flat vector; ``nb = 1``, or ``nb = delay_frames`` with ``eso_delay
 state ``delay_frames`` samples back); ``ubuf`` the applied (saturated) commands, oldest first,
 ``ubuf[nb-1] = u[k-1]``; ``dhat`` the adaptive switching gain ``D̂``.
 
-Order of operations in :meth:`AdrcLaw.step` (the C port reproduces it):
+Order of operations in :meth:`AdrcLaw.step` (the C port reproduces it;
+docs/controllers.md#one-adrc-sample):
 
 1. ESO update with the newest measurement and the oldest stored input:
    ``z ← Ad·z + Bd·ubuf[0] − L·(z1 − y)`` (``eso_form='han'``), or ``z⁻ = Ad·z + Bd·ubuf[0]``,
@@ -51,7 +53,7 @@ __all__ = ["AdrcLaw", "ADRC", "IMPROVED_ADRC", "IMPROVED_ADRC_ILC", "TD_DEFAULTS
 
 #: The paper's TD (r = 50 /s², h = 0.01 s).
 TD_DEFAULTS = {n: GAINS[n].default for n in ("r", "h")}
-#: The paper's ESO bandwidth and plant (b0 = b, a0, a1 of CONTROL.md).
+#: The paper's ESO bandwidth and plant (b0 = b, a0, a1 of docs/model.md#the-plant).
 ESO_DEFAULTS = {n: GAINS[n].default for n in ("w0", "b0", "a0", "a1")}
 
 

@@ -19,7 +19,7 @@ tuner's graph, and the linearisation used for sensitivity analysis):
 ``law.state_names(ps) -> list[str]``, ``law.default_options`` (the kind's option defaults) and
 ``law.caveats(ps, gains) -> list[str]``
     the state layout by name; warnings computed from the numbers (e.g. an observer that is
-    unstable on its own, CONTROL.md "Measured" 2), empty when none — see :func:`caveats`.
+    unstable on its own, docs/controllers.md#eso-caveat), empty when none — see :func:`caveats`.
 
 Kinds (``KINDS``): ``adrc``, ``improved-adrc``, ``improved-adrc-ilc`` (:mod:`.adrc`, composed
 from :mod:`.td`, :mod:`.eso`, :mod:`.nlsef`, :mod:`.smc`), ``pid`` (:mod:`.pid`) and
@@ -28,7 +28,8 @@ from :mod:`.td`, :mod:`.eso`, :mod:`.nlsef`, :mod:`.smc`), ``pid`` (:mod:`.pid`)
 
 Ops variants: :data:`NUMPY` (exact), :func:`casadi_ops` (exact, or smooth surrogates with
 ``eps`` for optimisation, or ``linear_part=True`` which drops the switching and fractional
-terms so that a Jacobian at the origin is the linear part of the loop, CONTROL.md "Robustness").
+terms so that a Jacobian at the origin is the linear part of the loop,
+docs/controllers.md#linear-part-of-a-law).
 """
 from __future__ import annotations
 
@@ -44,7 +45,8 @@ __all__ = ["NumpyOps", "NUMPY", "casadi_ops", "ParamSet", "KINDS", "get_law", "c
 
 
 class NumpyOps:
-    """Exact math on floats and numpy arrays. ``sgn(0) = 0`` as in CONTROL.md."""
+    """Exact math on floats and numpy arrays. ``sgn(0) = 0``
+    (docs/model.md#units-and-conventions)."""
 
     name = "numpy"
     eps = None
@@ -167,7 +169,19 @@ class _CasadiOps:
 
 
 def casadi_ops(eps=None, linear_part=False):
-    """A CasADi ops namespace (imports CasADi on first use only)."""
+    """A CasADi ops namespace (imports CasADi on first use only).
+
+    Parameters
+    ----------
+    eps : float, optional
+        ``None`` (default): exact ``sgn``, ``|.|`` and ``sig``. A number: the smooth surrogates
+        ``x/sqrt(x² + eps²)``, ``sqrt(x² + eps²)`` and ``(x² + eps²)^(a/2)`` times that smooth
+        ``sgn``, whose gradients are useful to an optimiser (``eps`` in the units of the
+        argument). CasADi's own ``sign`` has a zero derivative.
+    linear_part : bool
+        ``sig`` returns 0, so that a Jacobian at the origin is the linear part of the law
+        (docs/controllers.md#linear-part-of-a-law); the laws also hold the adaptive gain at 0.
+    """
     return _CasadiOps(eps=eps, linear_part=linear_part)
 
 
@@ -225,14 +239,20 @@ class ParamSet:
             raise ValueError(f"u_max must be positive, got {self.u_max}")
 
     def with_gains(self, **gains) -> "ParamSet":
+        """A copy with ``gains`` (name=value) added or replaced; the new set is validated like
+        any other, so an unknown gain name is a ``ValueError`` listing the valid ones."""
         return ParamSet(self.controller, self.ts_s, self.delay_frames, self.u_max,
                         {**self.gains, **gains}, self.options)
 
     def with_options(self, **options) -> "ParamSet":
+        """A copy with ``options`` (name=value) added or replaced; an unknown option name or
+        value is a ``ValueError`` listing the valid ones."""
         return ParamSet(self.controller, self.ts_s, self.delay_frames, self.u_max,
                         self.gains, {**self.options, **options})
 
     def option(self, name, default=None):
+        """The option ``name`` as given in :attr:`options`, else ``default`` (the kind's own
+        defaults are not filled in here)."""
         return self.options.get(name, default)
 
     @property
@@ -264,7 +284,10 @@ KINDS = _kinds()
 
 
 def get_law(kind: str):
-    """The law object of a controller kind; unknown kinds list the valid ones."""
+    """The law object of the controller kind ``kind`` (docs/controllers.md#law-protocol).
+
+    An unknown kind is a ``ValueError`` listing the valid ones.
+    """
     import importlib
 
     try:
@@ -276,8 +299,12 @@ def get_law(kind: str):
 
 
 def caveats(ps, gains=None) -> list:
-    """Warnings about a parameter set's design (e.g. an observer unstable on its own), as
-    one-line strings; empty when none. ``gains`` default to ``ps.gains``."""
+    """Warnings about the design of the parameter set ``ps`` (e.g. an observer unstable on its
+    own, docs/controllers.md#eso-caveat), as one-line strings; empty when none.
+
+    ``gains`` (name -> number) default to ``ps.gains``; a law without a ``caveats`` method has
+    none.
+    """
     law = ps.law
     fn = getattr(law, "caveats", None)
     return list(fn(ps, ps.gains if gains is None else gains)) if fn else []
@@ -288,8 +315,9 @@ def linear_part_function(ps, free=()):
 
     ``x[k+1] = A·x[k] + B·[r, y, u_ff]``, ``u = C·x[k] + D·[r, y, u_ff]``: the Jacobians of
     ``law.step`` at the initial state and zero inputs, with ``casadi_ops(linear_part=True)`` (the
-    switching and fractional terms of the sliding-mode law dropped, docs/model.md#the-linear-part)
-    and ``u_max`` treated as inactive. ``p`` holds the gains named in ``free`` (in that order);
+    switching and fractional terms of the sliding-mode law dropped,
+    docs/model.md#the-linear-part) and ``u_max`` treated as inactive, for the parameter
+    set ``ps``. ``p`` holds the gains named in ``free`` (in that order);
     every other gain is ``ps``'s value or the law's default. This is the one linearisation of a
     law: the loop analysis, the tuner's linear checks and the ILC norm all use it.
     """

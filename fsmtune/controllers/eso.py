@@ -1,4 +1,4 @@
-"""Extended state observer (ESO), CONTROL.md eq. 9 and 13.
+"""Extended state observer (ESO), eq. 9 and 13 (docs/controllers.md#extended-state-observer).
 
 Continuous form, with ``e1 = z1 − y``::
 
@@ -35,9 +35,10 @@ error poles are all at ``−w0``). Options (``ParamSet.options``):
 Euler: ``Ad = I + Ts·A, Bd = Ts·B, L = Ts·[β01, β02, β03]``. In all forms the observer is fed
 the *applied* (saturated) command, and it runs first; the control law uses the updated ``z``.
 
-Caveat (CONTROL.md "Measured" 2): the Euler ESO with the plant model is unstable on its own at
-1 ms (``a1·Ts = 6.03``): ``Ad − L·C`` has spectral radius > 1. It stays bounded only while the
-control law cancels ``f0`` inside it and diverges once ``u`` saturates or is overridden.
+Caveat (docs/controllers.md#eso-caveat): the Euler ESO with the plant model is unstable on its
+own at 1 ms (``a1·Ts = 6.03``): ``Ad − L·C`` has spectral radius > 1. It stays bounded only
+while the control law cancels ``f0`` inside it and diverges once ``u`` saturates or is
+overridden.
 :func:`eso_caveats` computes this from the spectral radius.
 """
 from __future__ import annotations
@@ -64,9 +65,10 @@ def _choice(ps, name, valid, default):
 
 
 def eso_options(ps):
-    """``(eso_model, eso_disc, delay_comp)`` of a ParamSet, validated.
+    """``(eso_model, eso_disc, delay_comp)`` of the parameter set ``ps``, validated.
 
-    ``delay_comp`` is true only when requested *and* ``delay_frames > 0``.
+    Defaults ``'plant'`` and ``'euler'``; ``delay_comp`` is true only when option
+    ``eso_delay_comp`` is set *and* ``delay_frames > 0``. An invalid value is a ``ValueError``.
     """
     model = _choice(ps, "eso_model", ESO_MODELS, "plant")
     disc = _choice(ps, "eso_disc", ESO_DISCS, "euler")
@@ -75,10 +77,11 @@ def eso_options(ps):
 
 
 def eso_form(ps) -> str:
-    """``'han'`` or ``'current'`` (option ``eso_form``; see the module docstring).
+    """``'han'`` or ``'current'``: option ``eso_form`` of the parameter set ``ps`` (see the
+    module docstring).
 
     Default: ``'current'`` for ``eso_disc='zoh'`` with ``delay_frames = 0`` (and no delay
-    compensation), else ``'han'``.
+    compensation), else ``'han'``. ``eso_delay_comp`` with ``'current'`` is a ``ValueError``.
     """
     _, disc, comp = eso_options(ps)
     default = "current" if disc == "zoh" and ps.delay_frames == 0 else "han"
@@ -92,7 +95,8 @@ def eso_form(ps) -> str:
 def eso_continuous_matrices(a0, a1, model):
     """Numeric ``A`` (3×3) and ``B/b0`` (3,) of the augmented model; ``C = [1, 0, 0]``.
 
-    ``a0`` (1/s²) and ``a1`` (1/s) enter only with ``model='plant'``.
+    ``a0`` (1/s²) and ``a1`` (1/s) enter only with ``model='plant'`` (option ``eso_model``);
+    any other ``model`` gives the pure chain of integrators (``f0 = 0``).
     """
     if model == "plant":
         A = np.array([[0.0, 1.0, 0.0], [-a0, -a1, 1.0], [0.0, 0.0, 0.0]])
@@ -110,7 +114,8 @@ def _num(x, what):
 
 
 def eso_derive(ops, ps, g) -> dict:
-    """The ESO constants from gains ``w0``, ``b0``, ``a0``, ``a1`` (dict of scalars).
+    """The ESO constants of the parameter set ``ps`` from the gains ``g`` (``w0``, ``b0``,
+    ``a0``, ``a1``: a dict of scalars), computed with the math namespace ``ops``.
 
     Always: ``beta01 = 3·w0``, ``beta02 = 3·w0²``, ``beta03 = w0³`` (1/s, 1/s², 1/s³).
     Also the discrete matrices as flat scalars ``eso_ad_ij`` (i, j in 1..3), ``eso_bd_i`` and
@@ -157,32 +162,35 @@ def eso_derive(ops, ps, g) -> dict:
     # The laws' model cancellation  u = (u0 + fh − F(ẑ))·ctl_inv_b  with  F = ctl_m1·ẑ1 +
     # ctl_m2·ẑ2 + ctl_m3·ẑ3 = f0(ẑ1, ẑ2) + ẑ3 and ctl_inv_b = 1/b0: eq. 18 as written, for both
     # discretisations. (A zoh-consistent cancellation — the u that makes the observer's own
-    # one-step velocity prediction follow ẑ2 + Ts·(u0 + fh) — was tried: it is no more robust;
+    # one-step velocity prediction follow ẑ2 + Ts·(u0 + fh) — is not used: it is no more robust;
     # with a1·Ts = 6 any exact-model cancellation loses stability for a 0.4 % error in b.)
     out.update(ctl_m1=-a0, ctl_m2=-a1, ctl_m3=1.0, ctl_inv_b=1.0 / b0)
     return out
 
 
 def eso_cancellation(g, z):
-    """``F(ẑ) = ctl_m1·ẑ1 + ctl_m2·ẑ2 + ctl_m3·ẑ3`` — ``f0 + z3`` as the observer's discrete
-    model sees it (exactly ``f0(z1, z2) + z3`` for Euler)."""
+    """``F(ẑ) = ctl_m1·ẑ1 + ctl_m2·ẑ2 + ctl_m3·ẑ3`` with the derived constants ``g`` and the
+    observer states ``z`` — ``f0(ẑ1, ẑ2) + ẑ3``, the term the control law cancels
+    (docs/controllers.md#model-cancellation)."""
     return g["ctl_m1"] * z[0] + g["ctl_m2"] * z[1] + g["ctl_m3"] * z[2]
 
 
 def eso_f0(model, g, z1, z2):
-    """The model part ``f0(z1, z2)`` used by the control laws (``0`` for ``model='none'``)."""
+    """The model part ``f0(z1, z2) = −a0·z1 − a1·z2`` when ``model`` (option ``eso_model``) is
+    ``'plant'`` (``a0``, ``a1`` from the gains ``g``; ``z1``, ``z2`` the observed position and
+    velocity), ``0`` otherwise."""
     if model == "plant":
         return -g["a0"] * z1 - g["a1"] * z2
     return 0.0 * z1
 
 
 def eso_update(g, z, y, u, form="han"):
-    """One observer sample on flat derived constants ``g``; returns a list of 3 scalars.
+    """One observer sample on the flat derived constants ``g``; returns a list of 3 scalars.
 
-    ``form='han'``: ``z ← Ad·z + Bd·u − L·(z1 − y)``. ``form='current'``: ``z⁻ = Ad·z + Bd·u``,
-    then ``z ← z⁻ − L·(z⁻1 − y)``. ``z`` is a sequence of 3 scalars, ``y`` the measurement,
-    ``u`` the applied input that drove the plant over the last period. Same arithmetic for
-    numpy and CasADi (and the C port).
+    ``form`` (:func:`eso_form`) ``'han'``: ``z ← Ad·z + Bd·u − L·(z1 − y)``; ``'current'``:
+    ``z⁻ = Ad·z + Bd·u``, then ``z ← z⁻ − L·(z⁻1 − y)``. ``z`` is a sequence of 3 scalars,
+    ``y`` the measurement, ``u`` the applied input that drove the plant over the last period.
+    Same arithmetic for numpy and CasADi (and the C port).
     """
     if form == "current":
         zp = eso_predict(g, z, u)
@@ -194,15 +202,19 @@ def eso_update(g, z, y, u, form="han"):
 
 
 def eso_predict(g, z, u):
-    """Open-loop prediction one sample ahead ``z ← Ad·z + Bd·u`` (delay compensation)."""
+    """Open-loop prediction one sample ahead ``z ← Ad·z + Bd·u`` (delay compensation).
+
+    ``g`` are the derived constants (``eso_ad_ij``, ``eso_bd_i``), ``z`` the 3 observer states,
+    ``u`` the applied input of that sample; returns a list of 3 scalars.
+    """
     return [g[f"eso_ad_{i}1"] * z[0] + g[f"eso_ad_{i}2"] * z[1] + g[f"eso_ad_{i}3"] * z[2]
             + g[f"eso_bd_{i}"] * u for i in (1, 2, 3)]
 
 
 def eso_error_matrix(g, form="han"):
-    """Numeric error matrix of the observer on its own (3×3): ``Ad − L·C`` (``'han'``) or
-    ``(I − L·C)·Ad`` (``'current'``). It is also the observer's state matrix with ``u`` and
-    ``y`` as exogenous inputs."""
+    """Numeric error matrix of the observer on its own (3×3), from the derived constants
+    ``g``: ``Ad − L·C`` when ``form`` is ``'han'``, ``(I − L·C)·Ad`` for ``'current'``. It is
+    also the observer's state matrix with ``u`` and ``y`` as exogenous inputs."""
     Ad = np.array([[float(g[f"eso_ad_{i}{j}"]) for j in (1, 2, 3)] for i in (1, 2, 3)])
     LC = np.zeros((3, 3))
     LC[:, 0] = [float(g[f"eso_l_{i}"]) for i in (1, 2, 3)]
@@ -210,12 +222,13 @@ def eso_error_matrix(g, form="han"):
 
 
 def eso_spectral_radius(g, form="han") -> float:
-    """Spectral radius of :func:`eso_error_matrix` (Schur stable when < 1)."""
+    """Spectral radius of :func:`eso_error_matrix` of ``g`` and ``form`` (Schur stable when < 1)."""
     return float(np.max(np.abs(np.linalg.eigvals(eso_error_matrix(g, form)))))
 
 
 def eso_caveats(ps, g) -> list:
-    """Human-readable warnings about this ESO design (empty list when none).
+    """Human-readable warnings about the ESO design of the parameter set ``ps`` (empty list
+    when none).
 
     ``g`` are derived gains (numbers). Reported: an observer that is unstable on its own
     (spectral radius of ``Ad − L·C`` >= 1), and for the delay-compensated variant a predictor
@@ -230,7 +243,7 @@ def eso_caveats(ps, g) -> list:
             f"ESO ({disc}, model {model}) is unstable on its own: spectral radius of Ad - L*C is "
             f"{rho:.3g} >= 1 at Ts = {ps.ts_s:g} s" + (f" (a1*Ts = {a1ts:.3g})" if model == "plant" else "")
             + "; the loop stays bounded only while the control law cancels f0 inside the observer, "
-            "and diverges as soon as u saturates or is overridden (CONTROL.md 'Measured' 2)")
+            "and diverges as soon as u saturates or is overridden (docs/controllers.md#eso-caveat)")
     if comp:
         Ad = np.array([[float(g[f"eso_ad_{i}{j}"]) for j in (1, 2, 3)] for i in (1, 2, 3)])
         rad = float(np.max(np.abs(np.linalg.eigvals(Ad))))

@@ -1,4 +1,5 @@
-"""Iterative learning control (CONTROL.md eq. 29) and its lifted convergence analysis.
+"""Iterative learning control (eq. 29) and its lifted convergence analysis
+(docs/controllers.md#ilc).
 
 Trial ``j = 1, 2, …`` has ``N = ilc_trial_len`` samples, indexed ``t = 0..N−1`` within the trial
 (trials start at global sample 0, ``N``, ``2N``, …). Learned signal ``c_j`` (length ``N``)::
@@ -11,8 +12,8 @@ all indices modulo ``N`` (periodic signals); ``l = ilc_lead``; ``e = r − y`` w
 ``Q`` is an optional zero-phase FIR (symmetric Hann taps, half-width ``ilc_q_halfwidth``
 samples, unit DC gain) applied to the whole trial circularly; half-width 0 means no filter.
 
-Timing convention (the one of CONTROL.md "Measured" 4, which the simulator, the tuner's graph
-and the C port all follow): the controller call at trial sample ``t`` applies the learned value
+Timing convention (docs/controllers.md#ilc-timing; the simulator, the tuner's graph and the C
+port all follow it): the controller call at trial sample ``t`` applies the learned value
 ``c[(t+1) mod N]`` — as ``u_ff`` (``ilc_arch='parallel'``, added at the plant input before
 saturation, so the ESO sees it) or added to ``r`` (``'serial'``) — and records ``e[t] = r − y``
 of that same call. After the call at ``t = N−1`` the update above runs once (:func:`ilc_update`)
@@ -25,7 +26,8 @@ Then ``a_{j+1} = Q·((1 − φ)·a_j + L·e_j)`` with the circulant learning mat
 ``L = S·L_raw``: ``(L·e)[t] = P·e[t+1+l] + Γ/Ts·(e[t+1+l] − e[t+l])``. Since circulant
 matrices commute, ``e_{j+1} − e_∞`` and ``a_{j+1} − a_∞`` both evolve with
 ``M = Q·((1 − φ)·I − L·G)``, and the iteration converges monotonically in the 2-norm when
-``‖M‖₂ < 1`` (with ``φ = 0`` this is CONTROL.md's ``‖Q·(I − L·G)‖₂``).
+``‖M‖₂ < 1`` (with ``φ = 0`` this is ``‖Q·(I − L·G)‖₂``, docs/controllers.md#lifted-form and
+docs/controllers.md#convergence-norm).
 """
 from __future__ import annotations
 
@@ -56,18 +58,21 @@ def _choice(ps, name, valid, default):
 
 
 def ilc_enabled(ps) -> bool:
-    """Whether the parameter set learns (option ``ilc``)."""
+    """Whether the parameter set ``ps`` learns: option ``ilc``, by default true only for the
+    kind ``improved-adrc-ilc``."""
     return bool(ps.option("ilc", ps.controller == "improved-adrc-ilc"))
 
 
 def ilc_arch(ps) -> str:
-    """``'parallel'`` (learned signal → ``u_ff``) or ``'serial'`` (→ added to ``r``)."""
+    """Option ``ilc_arch`` of the parameter set ``ps``: ``'parallel'`` (learned signal →
+    ``u_ff``, the default) or ``'serial'`` (→ added to ``r``); another value is a
+    ``ValueError`` (docs/controllers.md#ilc-architectures)."""
     return _choice(ps, "ilc_arch", ILC_ARCHS, "parallel")
 
 
 def learning_arch(ps):
-    """``None`` when the set does not learn, else where it applies the learned signal
-    (:func:`ilc_arch`). The one rule the simulator, the analysis and the tuner use."""
+    """``None`` when the parameter set ``ps`` does not learn, else where it applies the learned
+    signal (:func:`ilc_arch`). The one rule the simulator, the analysis and the tuner use."""
     return ilc_arch(ps) if ilc_enabled(ps) else None
 
 
@@ -84,7 +89,8 @@ def _int_gain(x, name):
 def q_taps(halfwidth) -> np.ndarray:
     """Zero-phase Q-filter taps ``q_0..q_m`` (symmetric: ``q_{-k} = q_k``), unit DC gain.
 
-    Hann window ``w_k = cos²(π·k/(2(m+1)))``; ``m = 0`` gives ``[1]`` (no filter).
+    Hann window ``w_k = cos²(π·k/(2(m+1)))`` with ``m`` = ``halfwidth`` (samples, a
+    non-negative integer, else ``ValueError``); ``m = 0`` gives ``[1]`` (no filter).
     """
     m = _int_gain(halfwidth, "ilc_q_halfwidth")
     k = np.arange(m + 1)
@@ -93,8 +99,14 @@ def q_taps(halfwidth) -> np.ndarray:
 
 
 def ilc_derive(ops, ps, g) -> dict:
-    """Resolved ILC constants: ``ilc_lead`` (default ``delay_frames + 1``), integer checks,
-    forgetting option validated, and the Q taps as scalars ``ilc_q_0..ilc_q_m``."""
+    """Resolved ILC constants of the parameter set ``ps`` from the gains ``g``.
+
+    The ILC gains of ``g`` (defaults from :data:`ILC_DEFAULTS`), ``ilc_lead`` (default
+    ``delay_frames + 1``), the integer checks of ``ilc_lead``, ``ilc_trial_len`` and
+    ``ilc_q_halfwidth`` (numbers, not symbols), the options ``ilc_forget`` and ``ilc_arch``
+    validated, and the Q taps as scalars ``ilc_q_0..ilc_q_m``. ``ops`` (the math namespace of
+    the caller) is not needed by these constants.
+    """
     _choice(ps, "ilc_forget", ILC_FORGETS, "paper")
     ilc_arch(ps)
     out = {k: g.get(k, ILC_DEFAULTS.get(k)) for k in ILC_GAINS}
@@ -108,12 +120,18 @@ def ilc_derive(ops, ps, g) -> dict:
 
 
 def ilc_gains(ops, ps, g) -> dict:
-    """``g`` completed with the resolved ILC constants of :func:`ilc_derive`."""
+    """The gains ``g`` completed with the resolved ILC constants of :func:`ilc_derive` for the
+    math namespace ``ops`` and the parameter set ``ps``."""
     return {**g, **ilc_derive(ops, ps, g)}
 
 
 def ilc_phi(ps, g, j):
-    """Forgetting weight ``φ(j)`` of trial ``j >= 1``."""
+    """Forgetting weight ``φ(j)`` of trial number ``j`` (1-based), of the parameter set ``ps``
+    (docs/controllers.md#ilc-forgetting).
+
+    Option ``ilc_forget`` of ``ps``: ``'paper'`` ``1/j³``, ``'const'`` the gain
+    ``ilc_forget_phi`` of ``g``, ``'none'`` 0.
+    """
     mode = _choice(ps, "ilc_forget", ILC_FORGETS, "paper")
     if mode == "paper":
         return 1.0 / float(j) ** 3
@@ -123,7 +141,8 @@ def ilc_phi(ps, g, j):
 
 
 def ilc_index(t: int, n: int) -> int:
-    """The index of the learned value the controller call at trial sample ``t`` applies."""
+    """The index ``(t + 1) mod n`` of the learned value the controller call at trial sample
+    ``t`` applies, for a trial of ``n`` samples (docs/controllers.md#ilc-timing)."""
     return (t + 1) % n
 
 
@@ -175,21 +194,25 @@ def _circulant_from_row_offsets(n, entries):
 
 
 def learning_matrix(ps, g, n) -> np.ndarray:
-    """Lifted learning matrix ``L`` (``n×n`` circulant) from ``e`` to the applied correction:
-    ``(L·e)[t] = P·e[t+1+l] + Γ/Ts·(e[t+1+l] − e[t+l])`` (the ``+1`` is the timing convention)."""
+    """Lifted learning matrix ``L`` (``n×n`` circulant, ``n`` the trial length) from ``e`` to
+    the applied correction: ``(L·e)[t] = P·e[t+1+l] + Γ/Ts·(e[t+1+l] − e[t+l])`` (the ``+1``
+    is the timing convention). ``P``, ``Γ``, ``l`` from the derived gains ``g``, ``Ts`` from
+    ``ps``."""
     p, gam, lead = float(g["ilc_p"]), float(g["ilc_gamma"]) / ps.ts_s, int(float(g["ilc_lead"]))
     return _circulant_from_row_offsets(n, [(1 + lead, p + gam), (lead, -gam)])
 
 
 def q_matrix(g, n) -> np.ndarray:
-    """Lifted zero-phase Q-filter (``n×n`` circulant, symmetric)."""
+    """Lifted zero-phase Q-filter (``n×n`` circulant, symmetric, ``n`` the trial length) of the
+    taps ``ilc_q_i`` in the derived gains ``g`` (none: the identity)."""
     taps = [float(q) for q in _taps(g)]
     entries = [(0, taps[0])] + [(s * k, taps[k]) for k in range(1, len(taps)) for s in (1, -1)]
     return _circulant_from_row_offsets(n, entries)
 
 
 def impulse_matrix(g_impulse) -> np.ndarray:
-    """Circulant ``G[t, τ] = g[(t − τ) mod N]`` from a periodic impulse response ``g``.
+    """Circulant ``G[t, τ] = g[(t − τ) mod N]`` from the periodic impulse response ``g``
+    (``g_impulse``, length ``N``).
 
     ``g[n]`` is the change of ``−e`` (= of ``y``) at the controller call ``t + n`` caused by a
     unit learned value applied at the call ``t`` (``a[t] = 1``), folded modulo ``N``:
@@ -202,7 +225,11 @@ def impulse_matrix(g_impulse) -> np.ndarray:
 
 
 def iteration_matrix(ps, g, g_impulse) -> np.ndarray:
-    """``M = Q·((1 − φ∞)·I − L·G)``; ``φ∞`` is the forgetting as ``j → ∞`` (0 for 'paper')."""
+    """``M = Q·((1 − φ∞)·I − L·G)``; ``φ∞`` is the forgetting as ``j → ∞`` (0 for 'paper').
+
+    ``ps`` gives ``Ts`` and ``ilc_forget``, ``g`` the derived gains (numbers), ``g_impulse``
+    the folded impulse response of :func:`impulse_matrix` (its length is the trial length).
+    """
     G = impulse_matrix(g_impulse)
     n = G.shape[0]
     mode = _choice(ps, "ilc_forget", ILC_FORGETS, "paper")
@@ -216,7 +243,8 @@ def ilc_convergence_spectrum(ps, g, g_impulse):
     ``M`` is circulant, so each DFT bin ``f_m = m/(N·Ts)`` (folded to ``[−1/(2Ts), 1/(2Ts))``)
     evolves independently, multiplied by ``λ_m`` per trial; the 2-norm is ``max |λ_m|``. Useful
     to see *where* the iteration grows (e.g. near Nyquist, which a Q-filter removes, or at the
-    disturbance frequencies, which decides whether ILC helps at all).
+    disturbance frequencies, which decides whether ILC helps at all). Arguments as
+    :func:`iteration_matrix`: ``ps``, the derived gains ``g`` and ``g_impulse``.
     """
     M = iteration_matrix(ps, g, g_impulse)
     n = M.shape[0]
@@ -226,11 +254,13 @@ def ilc_convergence_spectrum(ps, g, g_impulse):
 def ilc_norm_from_response(ps, g, G_k) -> float:
     """``‖Q·((1 − φ∞)·I − L·G)‖₂`` from the loop's frequency response at the trial's DFT bins.
 
-    ``G_k = H(e^{jω_k})``, ``ω_k = 2πk/N``, ``k = 0..N−1``, with ``H`` the map from the applied
-    learned value to the measurement the controller sees: for a stable loop these are exactly
-    the eigenvalues of the folded impulse matrix of :func:`impulse_matrix`, so the norm is
-    ``max_k |Q_k·((1 − φ∞) − L_k·G_k)|`` with ``L_k = (P + Γ/Ts)·e^{jω_k(1+l)} − (Γ/Ts)·e^{jω_k l}``
-    and ``Q_k = q_0 + 2·Σ q_m·cos(m·ω_k)``. O(N) instead of the O(N²) lifted matrix;
+    ``G_k`` (complex, length ``N``) ``= H(e^{jω_k})``, ``ω_k = 2πk/N``, ``k = 0..N−1``, with
+    ``H`` the map from the applied learned value to the measurement the controller sees (``N``
+    the trial length; ``Ts`` and ``ilc_forget`` are those of the parameter set ``ps``): for a
+    stable loop these are exactly the eigenvalues of the folded impulse matrix of
+    :func:`impulse_matrix`, so the norm is ``max_k |Q_k·((1 − φ∞) − L_k·G_k)|`` with
+    ``L_k = (P + Γ/Ts)·e^{jω_k(1+l)} − (Γ/Ts)·e^{jω_k l}`` and
+    ``Q_k = q_0 + 2·Σ q_m·cos(m·ω_k)``. O(N) instead of the O(N²) lifted matrix;
     :func:`ilc_convergence_norm` is the dense computation (the test oracle).
     ``g`` are derived gains (numbers, :func:`ilc_gains`).
     """
@@ -251,7 +281,8 @@ def ilc_norm_from_response(ps, g, G_k) -> float:
 def ilc_convergence_norm(ps, g, g_impulse) -> float:
     """``‖Q·((1 − φ∞)·I − L·G)‖₂`` — monotone convergence of the trials when < 1.
 
-    ``g`` are derived gains (numbers); ``g_impulse`` as in :func:`impulse_matrix`, length ``N``.
+    ``ps`` gives ``Ts`` and ``ilc_forget``; ``g`` are derived gains (numbers); ``g_impulse`` as
+    in :func:`impulse_matrix`, length ``N`` (docs/controllers.md#convergence-norm).
     """
     M = iteration_matrix(ps, g, g_impulse)
     # circulant, hence normal: the 2-norm is the largest |eigenvalue| = max |DFT of its column|

@@ -1,4 +1,4 @@
-"""The adaptive-optics tip/tilt ``integrator`` baseline (CONTROL.md, "Baselines").
+"""The adaptive-optics tip/tilt ``integrator`` baseline (docs/controllers.md#integrator).
 
 Single or double integrator, optionally leaky, normalised by the plant's static gain ``k``::
 

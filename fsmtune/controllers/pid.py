@@ -1,4 +1,5 @@
-"""Discrete PID baseline with filtered derivative and back-calculation anti-windup.
+"""Discrete PID baseline with filtered derivative and back-calculation anti-windup
+(docs/controllers.md#pid).
 
 ::
 

@@ -1,7 +1,7 @@
 """Parameter-set presets and ``params.json`` (schema ``fsmtune.params/1``) reading/writing.
 
-Presets (SPEC.md): ``paper:improved-adrc`` and ``paper:improved-adrc-ilc`` — the paper's gains
-(CONTROL.md): TD ``r = 50``, ``h = 0.01``; ESO ``w0 = 10`` with the plant model of the paper
+Presets (docs/controllers.md#presets): ``paper:improved-adrc`` and ``paper:improved-adrc-ilc`` —
+the paper's gains: TD ``r = 50``, ``h = 0.01``; ESO ``w0 = 10`` with the plant model of the paper
 plant (``b0 = b = 2.26e7``, ``a0 = 1.42e7``, ``a1 = 6.03e3``), Euler; SMC ``c = 100``,
 ``λ1 = 200``, ``μ1 = 300``, ``p1 = 7``, ``q1 = 5``, ``γ1 = 1`` (not given by the paper),
 bounded ``D̂`` with ``d_max = 1e5`` (never reached in the paper's scenarios, so identical to
@@ -9,12 +9,12 @@ eq. 20 there); ILC ``P = 1``, ``Γ = 0.5``, lead ``delay_frames + 1 = 2``, paral
 trial length from the scenario. ``Ts = 1 ms``, one frame of delay, no actuator limit (the
 paper gives none).
 
-``params.json`` keys: ``schema``, ``version``, ``controller``, ``ts_s``, ``delay_frames``,
-``u_max`` (``null`` = no limit), ``gains`` (every gain the kind uses, plus the derived
-constants such as ``beta01``; derived entries are informative and recomputed on load),
-``options`` (the kind's discrete choices: ``eso_model``, ``eso_disc``, ``eso_form``, ``eso_delay_comp``,
-``adaptive``, ``ilc``, ``ilc_arch``, ``ilc_forget``), and optionally ``predicted``,
-``baseline``, ``robustness``, ``solver``.
+``params.json`` keys (docs/formats.md#parameter-file): ``schema``, ``version``, ``controller``,
+``ts_s``, ``delay_frames``, ``u_max`` (``null`` = no limit), ``gains`` (every gain the kind
+uses, plus the derived constants such as ``beta01``; derived entries are informative and
+recomputed on load), ``options`` (the kind's discrete choices: ``eso_model``, ``eso_disc``,
+``eso_form``, ``eso_delay_comp``, ``adaptive``, ``ilc``, ``ilc_arch``, ``ilc_forget``), and
+optionally ``predicted``, ``baseline``, ``robustness``, ``solver``.
 """
 from __future__ import annotations
 
@@ -45,7 +45,8 @@ PRESETS = {
 
 
 def preset(name: str) -> ParamSet:
-    """A preset by name; unknown names list the valid ones."""
+    """The preset :class:`ParamSet` called ``name`` (a key of :data:`PRESETS`); an unknown
+    name is a ``ValueError`` listing the valid ones."""
     try:
         return PRESETS[name]
     except KeyError:
@@ -62,7 +63,9 @@ def _primary_names(law, ps) -> tuple:
 
 
 def load_params(spec) -> ParamSet:
-    """A :class:`ParamSet` from a preset name (``paper:…``) or a ``params.json`` path.
+    """A :class:`ParamSet` from ``spec``: a preset name (``paper:…``), the path of a
+    ``params.json`` (docs/formats.md#reading-a-parameter-file) or a :class:`ParamSet`, returned
+    as it is.
 
     Errors are :class:`~fsmtune.errors.InputError` naming the file: wrong schema, unknown
     controller kind, option or gain (with the valid ones), non-numeric gains, invalid values.
@@ -120,12 +123,13 @@ def load_params(spec) -> ParamSet:
 
 
 def params_document(ps: ParamSet, **sections) -> dict:
-    """The ``params.json`` dict of a parameter set (schema ``fsmtune.params/1``).
+    """The ``params.json`` dict of the parameter set ``ps`` (schema ``fsmtune.params/1``).
 
     ``gains`` holds every primary gain (defaults filled in) followed by the derived constants
     (``beta01``, ..., computed with numpy); ``options`` the effective options of the kind.
     ``sections``: any of ``predicted``, ``baseline``, ``robustness``, ``solver`` (passed
-    through). Write it with :func:`fsmtune._io.write_json`.
+    through; ``None`` values are left out; another name is a ``TypeError``). Write it with
+    :func:`fsmtune._io.write_json`.
     """
     from .._io import header
 

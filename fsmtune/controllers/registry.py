@@ -67,6 +67,8 @@ class OptionSpec:
     doc: str = ""
 
     def check(self, value) -> str | None:
+        """``None`` when ``value`` is one of :attr:`values` (of the same type: ``1`` is not
+        ``True``), else the reason (one line)."""
         if any(value == v and type(value) is type(v) for v in self.values):
             return None
         return (f"option {self.name}={value!r} is not valid; valid: "
@@ -115,7 +117,7 @@ GAINS = _g(
     GainSpec("g2", 0.05, doc="second integrator gain (0: single integrator)"),
     GainSpec("leak", 1.0, lo=0.0, hi=1.0, doc="leak factor (1: pure integrator)"),
     GainSpec("k", 1.0, unit="output/input", doc="plant static gain used to normalise", nonzero=True),
-    # iterative learning control (docs/controllers.md#iterative-learning-control)
+    # iterative learning control (docs/controllers.md#ilc)
     GainSpec("ilc_p", 1.0, doc="learning gain P"),
     GainSpec("ilc_gamma", 0.5, unit="s", doc="learning gain Gamma (derivative)"),
     GainSpec("ilc_lead", math.nan, lo=0.0, hi=1000.0, unit="samples", integer=True,
@@ -205,21 +207,29 @@ def _learning(spec: KindSpec, options) -> bool:
 
 
 def gain_names(kind, options=None) -> tuple:
-    """The gain names a set of ``kind`` with ``options`` takes (ILC gains when it learns)."""
+    """The gain names a set of ``kind`` with ``options`` takes (ILC gains when it learns).
+
+    ``options`` is a mapping of option name to value (only ``ilc`` matters here; default: the
+    kind's own choice). An unknown kind is a ``ValueError`` listing the valid ones.
+    """
     spec = kind_spec(kind)
     return spec.gain_names(_learning(spec, dict(options or {})))
 
 
 def option_names(kind) -> tuple:
+    """The option names the controller kind ``kind`` understands (:attr:`KindSpec.options`)."""
     return kind_spec(kind).options
 
 
 def check_kind(kind) -> str | None:
+    """``None`` when ``kind`` is a controller kind of :data:`KINDS`, else the reason (with the
+    valid kinds)."""
     return None if kind in KINDS else f"unknown controller kind {kind!r}; valid: {', '.join(KIND_NAMES)}"
 
 
 def check_options(kind, options) -> str | None:
-    """``None`` when every option is known to ``kind`` and has an allowed value, else the reason."""
+    """``None`` when every entry of ``options`` (name -> value) is an option of ``kind`` with
+    an allowed value, else the reason (one line, with the valid names or values)."""
     spec = kind_spec(kind)
     for name, value in dict(options).items():
         if name not in spec.options:
@@ -231,7 +241,9 @@ def check_options(kind, options) -> str | None:
 
 
 def check_gains(kind, gains) -> str | None:
-    """``None`` when every gain is one ``kind`` accepts and is admissible, else the reason."""
+    """``None`` when every entry of ``gains`` (name -> number) is a gain ``kind`` accepts
+    (:attr:`KindSpec.accepted_gains`) with an admissible value and ``q1 <= p1``, else the
+    reason (one line, with the valid names or the range)."""
     names = kind_spec(kind).accepted_gains
     for name, value in dict(gains).items():
         if name not in names:
@@ -247,7 +259,8 @@ def check_gains(kind, gains) -> str | None:
 
 def check_names(what: str, given, valid) -> None:
     """Raise ``ValueError`` naming the first of ``given`` that is not in ``valid`` (a budget key,
-    a scenario key, ...), with the valid ones."""
+    a scenario key, ...), with the valid ones; ``what`` names the kind of name in the message
+    (``"unknown {what} 'x'; valid: ..."``)."""
     for name in given:
         if name not in valid:
             raise ValueError(f"unknown {what} {name!r}; valid: {', '.join(valid)}")

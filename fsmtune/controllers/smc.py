@@ -1,5 +1,6 @@
 """The improved control law: sliding surface, reaching law and adaptive switching gain
-(CONTROL.md, eq. 14–20, signs made consistent so that the sliding dynamics are eq. 17).
+(eq. 14–20, signs made consistent so that the sliding dynamics are eq. 17;
+docs/controllers.md#improved-adrc-law).
 
 ::
 
@@ -32,6 +33,8 @@ SMC_DEFAULTS = {n: GAINS[n].default for n in SMC_GAINS}
 
 
 def adaptive_option(ps):
+    """The option ``adaptive`` of the parameter set ``ps`` (default ``'bounded'``), validated:
+    another value is a ``ValueError`` listing :data:`ADAPTIVE`."""
     v = ps.option("adaptive", "bounded")
     if v not in ADAPTIVE:
         raise ValueError(f"option adaptive={v!r} is not valid; valid: {', '.join(map(repr, ADAPTIVE))}")
@@ -42,6 +45,18 @@ def smc_u0(ops, g, e, edot, dhat):
     """The feedback part ``c·ė + λ1·s + μ1·sig(s)^(q1/p1) + D̂·sgn(s)`` and ``s``.
 
     Returns ``(u0, s)``; the caller adds ``fh − f0 − z3`` and divides by ``b0``.
+
+    Parameters
+    ----------
+    ops : ops namespace (``NUMPY`` or ``casadi_ops()``)
+    g : mapping
+        Gains ``c``, ``lambda1``, ``mu1``, ``q1``, ``p1``.
+    e : float or symbol
+        ``v1 − z1``: TD reference minus observed position (output units).
+    edot : float or symbol
+        ``v2 − z2``: TD derivative minus observed velocity (output units/s).
+    dhat : float or symbol
+        The current adaptive switching gain ``D̂`` (units of ``b0·u``).
     """
     s = g["c"] * e + edot
     u0 = (g["c"] * edot + g["lambda1"] * s + g["mu1"] * ops.sig(s, g["q1"] / g["p1"])
@@ -50,7 +65,21 @@ def smc_u0(ops, g, e, edot, dhat):
 
 
 def smc_adapt(ops, ps, g, dhat, s):
-    """``D̂[k+1]`` from ``D̂[k]`` and ``s[k]`` (eq. 20, optionally projected onto [0, d_max])."""
+    """``D̂[k+1]`` from ``D̂[k]`` and ``s[k]`` (eq. 20, optionally projected onto [0, d_max]).
+
+    Parameters
+    ----------
+    ops : ops namespace
+        With ``ops.linear_part`` the result is 0 (``D̂`` held at zero).
+    ps : ParamSet
+        ``ts_s`` and the option ``adaptive`` (``'bounded'`` projects onto ``[0, d_max]``).
+    g : mapping
+        Gains ``gamma1`` and ``d_max``.
+    dhat : float or symbol
+        ``D̂[k]`` (units of ``b0·u``).
+    s : float or symbol
+        The sliding variable ``s[k] = c·e + ė`` of the same sample (output units/s).
+    """
     if ops.linear_part:
         return 0.0 * dhat
     d_next = dhat + ps.ts_s * g["gamma1"] * ops.fabs(s)

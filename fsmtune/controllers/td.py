@@ -1,4 +1,4 @@
-"""Han's tracking differentiator (TD), CONTROL.md eq. 3–6.
+"""Han's tracking differentiator (TD), eq. 3–6 (docs/controllers.md#tracking-differentiator).
 
 The discrete TD follows the reference ``r`` with a double integrator driven by Han's
 time-optimal synthesis function ``fhan``::
@@ -7,7 +7,8 @@ time-optimal synthesis function ``fhan``::
     v1 += Ts·v2
     v2 += Ts·fh
 
-(the update of CONTROL.md: ``v1`` advances with the *old* ``v2``). ``v1`` is the smoothed reference, ``v2`` its derivative and ``fh`` its second derivative.
+(``v1`` advances with the *old* ``v2``). ``v1`` is the smoothed reference, ``v2`` its
+derivative and ``fh`` its second derivative.
 ``r_td`` (gain ``r``, units of reference/s²) is the speed factor — the largest acceleration the
 TD may use; ``h`` (s) is the filter factor. ``h = Ts`` gives the discrete time-optimal tracker;
 ``h > Ts`` smooths more. The paper: ``r = 50``, ``h = 0.01``. With ``h = Ts`` a step is reached within
@@ -15,10 +16,11 @@ TD may use; ``h`` (s) is the filter factor. ``h = Ts`` gives the discrete time-o
 exact double-integrator update ``v1 += Ts·v2 + Ts²/2·fh``) the last sample may overshoot by at
 most ``r_td·Ts²/8`` (tests/test_controllers_td.py).
 
-Two algebraic forms of ``fhan`` are in use — the classic one of CONTROL.md and the one of Han
-(2009, IEEE TIE 56(3), eq. 3–6 of the seed paper) written with ``(sgn(y+d) − sgn(y−d))/2``
-indicator terms. They are the same function (tests/test_controllers_td.py checks this); the
-classic form is the one the laws use and the C port mirrors.
+Two algebraic forms of ``fhan`` are implemented — the classic one (:func:`fhan`) and the one
+of Han (2009, IEEE TIE 56(3), eq. 3–6 of the seed paper) written with
+``(sgn(y+d) − sgn(y−d))/2`` indicator terms. They are the same function
+(tests/test_controllers_td.py checks this); the classic form is the one the laws use and the C
+port mirrors.
 
 Guards: ``r_td = 0`` gives ``fhan = 0`` (the TD holds still); ``h = 0`` gives the
 continuous-time bang-bang limit ``−r_td·sgn(x1 + x2·|x2|/(2·r_td))``. Both guards are written
@@ -35,7 +37,7 @@ def _safe(ops, x):
 
 
 def fhan(ops, x1, x2, r, h):
-    """Han's ``fhan(x1, x2, r, h)`` in the classic form (CONTROL.md, eq. 3–6).
+    """Han's ``fhan(x1, x2, r, h)`` in the classic form (eq. 3–6).
 
     Parameters
     ----------
@@ -71,7 +73,22 @@ def fhan_han2009(ops, x1, x2, r, h):
     """``fhan`` in Han's 2009 form (indicator terms ``(sgn(y+d) − sgn(y−d))/2``).
 
     Same function as :func:`fhan` (tested); kept as the independent check of the classic form.
-    Parameters and units as :func:`fhan`.
+
+    Parameters
+    ----------
+    ops : ops namespace (``NUMPY`` or ``casadi_ops()``)
+    x1 : float or symbol
+        Position error ``v1 − r`` (reference units).
+    x2 : float or symbol
+        Velocity ``v2`` (reference units/s).
+    r : float or symbol
+        Speed factor ``r_td`` (reference units/s², >= 0).
+    h : float or symbol
+        Filter factor (s, >= 0).
+
+    Returns
+    -------
+    The acceleration command (reference units/s²), ``|fhan| <= r``.
     """
     d = r * h * h
     a0 = h * x2
@@ -91,7 +108,21 @@ def td_update(ops, ts, r_td, h, v1, v2, ref):
     """One TD sample (eq. 3–6): returns ``(v1_next, v2_next, fh)``.
 
     ``fh`` is computed from the *current* ``(v1, v2)``; then ``v1 += Ts·v2`` and
-    ``v2 += Ts·fh`` (in this order, ``v1`` with the old ``v2``). ``ts`` in s.
+    ``v2 += Ts·fh`` (in this order, ``v1`` with the old ``v2``).
+
+    Parameters
+    ----------
+    ops : ops namespace (``NUMPY`` or ``casadi_ops()``)
+    ts : float
+        Sample time ``Ts`` (s).
+    r_td : float or symbol
+        Speed factor (gain ``r``, reference units/s²).
+    h : float or symbol
+        Filter factor (s).
+    v1, v2 : float or symbol
+        TD state: smoothed reference (reference units) and its derivative (reference units/s).
+    ref : float or symbol
+        The reference ``r`` of this sample.
     """
     fh = fhan(ops, v1 - ref, v2, r_td, h)
     return v1 + ts * v2, v2 + ts * fh, fh
