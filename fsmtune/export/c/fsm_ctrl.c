@@ -16,8 +16,9 @@
  *   7. adaptive gain D-hat (eq. 20, optionally projected onto [0, d_max]);
  *   8. input buffer shift.
  * The ILC (eq. 29) wraps any kind: the call at trial sample t applies c[(t+1) mod N], to the
- * plant input (parallel) or to the reference (serial), and records e[t] = r - y; after the
- * call at t = N-1 the learned signal is updated once for the next trial.
+ * plant input (parallel) or to the reference (serial), and records e[t] = r - y; the update
+ * of the learned signal for the next trial is spread over the calls of the trial (see
+ * fsm_ilc_record), the call at t = N-1 finishing the few samples that wrap around.
  *
  * C99, float only, no malloc, no recursion.
  */
@@ -244,23 +245,34 @@ static float fsm_law_step(fsm_ctrl_t *st, float r, float y, float u_ff)
 
 #if FSM_ILC_TRIAL_LEN > 0
 /*
- * End of trial j (eq. 29, ilc.py ilc_update), all indices modulo N:
+ * The learning update of eq. 29 (ilc.py ilc_update), all indices modulo N:
  *   w[t]      = (1 - phi(j))*c_j[t] + phi(j)*c_1[t] + P*e_j[t+l] + (Gamma/Ts)*(e_j[t+l] - e_j[t+l-1])
- *   c_{j+1}   = Q*w  (zero-phase FIR, applied circularly; none when FSM_ILC_Q_LEN = 1)
+ *   c_{j+1}   = Q*w  (zero-phase FIR of half-width m, applied circularly; none when m = 0)
  * The learned signal of trial 1 is zero (learning starts from nothing), so phi*c_1 = 0.
+ *
+ * The update is spread over the trial, each value computed once with the operations of a
+ * whole-trial update, in the same order (so with the same result):
+ * - w[t] needs e[t+l] and e[t+l-1]: the call at s >= 1 computes w[s-l], and the call at N-1
+ *   also w[-l] (from e[0] and e[N-1]). So the w arrive one per call, in circular order from
+ *   w[1-l] to w[-l], the last two (w[-l-1], w[-l]) at the call at N-1;
+ * - c_{j+1}[t] needs its window w[t-m..t+m], and may overwrite c_j[t] only after c_j[t] has
+ *   been applied (by the call at t-1; c_j[0] by the call at N-1). So the call at s computes
+ *   c_{j+1}[s-l-m], whose window the new w[s-l] completed, or, if c_j[s-l-m] is still to be
+ *   applied (s-l-m wrapped around to the end of the trial), leaves it to the call that applies it;
+ * - the 2m+2 windows containing w[-l-1] or w[-l], t = -l-1-m .. m-l, and c_{j+1}[0] are left
+ *   to the call at N-1: the trial end costs O(m^2), whatever N.
+ * Without a Q-filter (m = 0) w[t] is c_{j+1}[t] itself: it is computed from the stored errors
+ * when it is due by the same rules, so no w are stored.
  */
-static void fsm_ilc_update(fsm_ctrl_t *st)
+#define FSM_ILC_N ((uint32_t)FSM_ILC_TRIAL_LEN)
+#define FSM_ILC_L ((uint32_t)FSM_ILC_LEAD % FSM_ILC_N)
+#define FSM_ILC_M ((uint32_t)FSM_ILC_Q_LEN - 1u)
+
+/* (1 - phi(j)) * c_j[t] + P*el + (Gamma/Ts)*(el - el1), with el = e[t+l], el1 = e[t+l-1] */
+static float fsm_ilc_prefilter(const fsm_ctrl_t *st, uint32_t t, float el, float el1)
 {
     const fsm_gains_t *g = st->g;
-    const uint32_t n = FSM_ILC_TRIAL_LEN;
-    const uint32_t lead = (uint32_t)FSM_ILC_LEAD % n;
     float phi;
-    uint32_t t;
-#if FSM_ILC_Q_LEN > 1
-    float *w = st->ilc_w;
-#else
-    float *w = st->ilc_c; /* no Q-filter: w[t] depends on c[t] only, update in place */
-#endif
 #if FSM_ILC_FORGET == FSM_ILC_FORGET_PAPER
     {
         const float j = (float)st->ilc_trial;
@@ -271,22 +283,78 @@ static void fsm_ilc_update(fsm_ctrl_t *st)
 #else
     phi = 0.0f;
 #endif
-    for (t = 0; t < n; ++t) {
-        const float el = st->ilc_e[(t + lead) % n];
-        const float el1 = st->ilc_e[(t + lead + n - 1u) % n];
-        w[t] = (1.0f - phi) * st->ilc_c[t] + g->ilc_p * el + g->ilc_gamma_ts * (el - el1);
-    }
+    return (1.0f - phi) * st->ilc_c[t] + g->ilc_p * el + g->ilc_gamma_ts * (el - el1);
+}
+
+/* c_{j+1}[t], written over c_j[t] (its window of w is complete and c_j[t] has been applied) */
+static void fsm_ilc_learn(fsm_ctrl_t *st, uint32_t t)
+{
 #if FSM_ILC_Q_LEN > 1
-    for (t = 0; t < n; ++t) {
-        float acc = g->ilc_q[0] * w[t];
-        uint32_t k;
-        for (k = 1; k < (uint32_t)FSM_ILC_Q_LEN; ++k) {
-            const uint32_t km = k % n;
-            acc = acc + g->ilc_q[k] * (w[(t + km) % n] + w[(t + n - km) % n]);
-        }
-        st->ilc_c[t] = acc;
+    const fsm_gains_t *g = st->g;
+    const float *w = st->ilc_w;
+    float acc = g->ilc_q[0] * w[t];
+    uint32_t k, a = t, b = t; /* a = t + k, b = t - k, modulo N */
+    for (k = 1; k < (uint32_t)FSM_ILC_Q_LEN; ++k) {
+        a = a + 1u == FSM_ILC_N ? 0u : a + 1u;
+        b = b == 0u ? FSM_ILC_N - 1u : b - 1u;
+        acc = acc + g->ilc_q[k] * (w[a] + w[b]);
     }
+    st->ilc_c[t] = acc;
+#else
+    /* no Q-filter: c_{j+1}[t] = w[t], from the recorded errors */
+    st->ilc_c[t] = fsm_ilc_prefilter(st, t, st->ilc_e[(t + FSM_ILC_L) % FSM_ILC_N],
+                                     st->ilc_e[(t + FSM_ILC_L + FSM_ILC_N - 1u) % FSM_ILC_N]);
 #endif
+}
+
+/* The call at trial sample s recorded the error e = e[s]: the part of the update it allows. */
+static void fsm_ilc_record(fsm_ctrl_t *st, uint32_t s, float e)
+{
+    const uint32_t n = FSM_ILC_N, l = FSM_ILC_L, m = FSM_ILC_M;
+    uint32_t t;
+#if FSM_ILC_Q_LEN > 1
+    if (s == 0u) {
+        st->ilc_e0 = e;
+    } else {
+        st->ilc_w[(s + n - l) % n] = fsm_ilc_prefilter(st, (s + n - l) % n, e, st->ilc_e1);
+    }
+    if (s + 1u == n) {
+        st->ilc_w[(n - l) % n] = fsm_ilc_prefilter(st, (n - l) % n, st->ilc_e0, e);
+    }
+    st->ilc_e1 = e;
+#else
+    st->ilc_e[s] = e;
+#endif
+    if (s + 1u < n) {
+        /* c_{j+1}[s-l-m], if its whole window w[s-l-2m..s-l] is of this trial (from call 1 on)
+         * and c_j[s-l-m] has been applied */
+        if (s >= 2u * m + 1u) {
+            t = (s + n - m - l) % n;
+            if (t != 0u && t <= s + 1u) {
+                fsm_ilc_learn(st, t);
+            }
+        }
+        /* c_{j+1}[s+1], whose old value this call applied, if its window completed earlier (at
+         * the call at s+1+l+m-N < s) */
+        if (l + m + 1u < n && s + l >= n + m) {
+            fsm_ilc_learn(st, s + 1u);
+        }
+        return;
+    }
+    /* end of the trial: the windows that needed e[N-1], and c_{j+1}[0] if not one of them */
+    if (2u * m + 2u < n) {
+        const uint32_t first = (2u * n - 1u - m - l) % n; /* t = -l-1-m */
+        for (t = 0u; t < 2u * m + 2u; ++t) {
+            fsm_ilc_learn(st, (first + t) % n);
+        }
+        if ((n - first) % n >= 2u * m + 2u) {
+            fsm_ilc_learn(st, 0u);
+        }
+    } else {
+        for (t = 0u; t < n; ++t) { /* every window wraps around */
+            fsm_ilc_learn(st, t);
+        }
+    }
     if (st->ilc_trial < 1000000u) { /* beyond, phi(j) < 1e-18: the count need not grow */
         st->ilc_trial += 1u;
     }
@@ -324,13 +392,8 @@ float fsm_ctrl_step(fsm_ctrl_t *st, float reference, float measurement)
 #else
     const float u = fsm_law_step(st, reference, measurement, c); /* parallel: to the plant input */
 #endif
-    st->ilc_e[t] = reference - measurement; /* e = r - y, with the original reference */
-    if (t + 1u == (uint32_t)FSM_ILC_TRIAL_LEN) {
-        fsm_ilc_update(st);
-        st->ilc_t = 0u;
-    } else {
-        st->ilc_t = t + 1u;
-    }
+    fsm_ilc_record(st, t, reference - measurement); /* e = r - y, with the original reference */
+    st->ilc_t = t + 1u == (uint32_t)FSM_ILC_TRIAL_LEN ? 0u : t + 1u;
     return u;
 #else
     return fsm_law_step(st, reference, measurement, 0.0f);

@@ -16,10 +16,12 @@
  * The algorithm is that of fsmtune's Python laws (fsmtune/controllers/), operation for
  * operation, so that the two agree to float precision (fsmtune's tests check this).
  *
- * Timing: every call does the same work except, with ILC, the call that ends a trial
- * (every FSM_ILC_TRIAL_LEN-th), which also computes the next trial's learned signal:
- * O(FSM_ILC_TRIAL_LEN * FSM_ILC_Q_LEN) operations in that one sample (benchmarks/bench_c_step.py
- * measures both). Memory: the state holds 2 (3 with a Q-filter) float arrays of the trial length.
+ * Timing: with ILC, the update of the learned signal is spread over the trial: each call
+ * computes at most two values of the next trial's signal (a Q-filter output each,
+ * FSM_ILC_Q_LEN multiplications), and the call that ends a trial (every FSM_ILC_TRIAL_LEN-th)
+ * the at most 2*FSM_ILC_Q_LEN + 1 values that need the trial's last error, whatever the trial
+ * length (benchmarks/bench_c_step.py measures both). Memory: the state holds 2 float arrays of
+ * the trial length.
  */
 #ifndef FSM_CTRL_H
 #define FSM_CTRL_H
@@ -56,10 +58,14 @@ typedef struct {
     float i2;                       /* second integrator */
 #endif
 #if FSM_ILC_TRIAL_LEN > 0
-    float ilc_c[FSM_ILC_TRIAL_LEN]; /* learned signal c_j of the current trial (eq. 29) */
-    float ilc_e[FSM_ILC_TRIAL_LEN]; /* error r - y recorded in the current trial */
+    float ilc_c[FSM_ILC_TRIAL_LEN]; /* learned signal c_j (eq. 29); c_{j+1}[t] replaces c_j[t]
+                                       during the trial, once c_j[t] is applied */
 #if FSM_ILC_Q_LEN > 1
-    float ilc_w[FSM_ILC_TRIAL_LEN]; /* update before the Q-filter (scratch, end of trial) */
+    float ilc_w[FSM_ILC_TRIAL_LEN]; /* the update before the Q-filter, filled in as errors arrive */
+    float ilc_e0;                   /* error r - y at trial sample 0 */
+    float ilc_e1;                   /* error r - y of the previous call */
+#else
+    float ilc_e[FSM_ILC_TRIAL_LEN]; /* error r - y recorded in the current trial */
 #endif
     uint32_t ilc_t;                 /* sample index inside the trial, 0..FSM_ILC_TRIAL_LEN-1 */
     uint32_t ilc_trial;             /* trial number j, from 1 */
