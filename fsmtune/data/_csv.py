@@ -18,7 +18,8 @@ __all__ = ["Table", "read_table", "normalize_header"]
 
 
 def normalize_header(name: str) -> str:
-    """Case- and space-insensitive form of a header (SPEC.md): lower case, no whitespace."""
+    """Case- and space-insensitive form of the header ``name`` (docs/formats.md#csv-logs): lower
+    case, surrounding quotes and all whitespace removed."""
     return re.sub(r"\s+", "", name.strip().strip('"').strip("'")).lower()
 
 
@@ -55,11 +56,22 @@ def _split(line: str, delim: str | None) -> list[str]:
 
 
 def read_table(path, min_rows: int = 1) -> Table:
-    """Read a CSV with ``#`` comment lines and a required header row.
+    """Read a CSV with ``#`` comment lines and a required header row (docs/formats.md#csv-logs).
 
     Delimiter: comma, semicolon or tab, detected from the header; whitespace if none is present.
-    Rejects: missing/unreadable/binary files, empty files, a header without data, ragged rows,
-    non-numeric cells, NaN/inf and empty cells.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file (UTF-8, a BOM is accepted).
+    min_rows : int
+        Fewest data rows accepted.
+
+    Raises
+    ------
+    InputError
+        Missing/unreadable/binary files, empty files, a header without data, fewer than
+        ``min_rows`` rows, ragged rows, non-numeric cells, NaN/inf and empty cells.
     """
     p = Path(path)
     try:

@@ -1,4 +1,4 @@
-"""Frequency-response (FRF) logs: the CSV forms of SPEC.md "Input files".
+"""Frequency-response (FRF) logs: the CSV forms of docs/formats.md#frf-csv.
 
 :func:`read_frf` reads a CSV with ``#`` comment lines and a header row holding one frequency
 column and one response pair, and returns an :class:`FRF` whose frequency axis is stored once,
@@ -34,7 +34,8 @@ __all__ = ["FRF", "read_frf", "load_frf_log", "frf_from_table", "example_frf_pat
            "PHASE_DEG_ALIASES", "PHASE_RAD_ALIASES", "RE_ALIASES", "IM_ALIASES",
            "COHERENCE_ALIASES"]
 
-#: fewest usable frequency points (SPEC.md): 4 real parameters need a margin of data.
+#: fewest usable frequency points (docs/formats.md#frf-csv): 4 real parameters need a margin of
+#: data.
 MIN_POINTS = 8
 
 FREQ_HZ_ALIASES = ("freq_hz", "frequency", "f", "Frequency (Hz)", "Hz", "freq", "f_hz",
@@ -52,7 +53,8 @@ IM_ALIASES = ("im", "imag", "Im(H)", "h_im", "im_h")
 COHERENCE_ALIASES = ("coherence", "coh", "gamma2", "coherence2")
 #: bundled example FRF logs (``fsmtune/data/examples/``): name -> file name.
 EXAMPLE_FRFS = {
-    # the paper's plant (CONTROL.md) + 1 ms delay + noise, made by scripts/make_example_frf.py
+    # the paper's plant (docs/model.md#the-plant) + 1 ms delay + noise, made by
+    # scripts/make_example_frf.py
     "paper": "paper_plant_frf.csv",
     # the real CubeSpec FSM, channel G11 (CC BY 4.0, see cubespec_fsm_LICENCE.txt)
     "cubespec": "cubespec_fsm_g11_frf.csv",
@@ -169,7 +171,8 @@ class FRF:
 
 
 def example_frf_path(name: str = "paper") -> Path:
-    """Path of a bundled example FRF log: ``'paper'`` or ``'cubespec'`` (see :data:`EXAMPLE_FRFS`)."""
+    """Path of the bundled example FRF log ``name``: ``'paper'`` or ``'cubespec'`` (see
+    :data:`EXAMPLE_FRFS`); another name is a ``ValueError``."""
     if name not in EXAMPLE_FRFS:
         raise ValueError(f"unknown example {name!r}; choose one of {', '.join(EXAMPLE_FRFS)}")
     return Path(__file__).resolve().parent / "examples" / EXAMPLE_FRFS[name]
@@ -204,7 +207,12 @@ def _col(table: Table, aliases) -> int | None:
 
 
 def frf_from_table(table: Table) -> FRF:
-    """Interpret an already-read :class:`~fsmtune.data._csv.Table` as an FRF log.
+    """Interpret ``table``, an already-read :class:`~fsmtune.data._csv.Table`, as an FRF log.
+
+    Returns
+    -------
+    FRF
+        As :func:`read_frf`.
 
     Raises
     ------
@@ -346,7 +354,7 @@ def _units_from_comments(comments) -> tuple[str, str]:
 
 
 def read_frf(path) -> FRF:
-    """Read an FRF log (CSV, SPEC.md).
+    """Read an FRF log (CSV, docs/formats.md#frf-csv).
 
     Parameters
     ----------
@@ -381,7 +389,16 @@ def load_frf_log(path, **estimate_kw) -> FRF:
     A log whose header has a frequency column is read by :func:`read_frf`; one with time, input
     and output columns (and no frequency column) is read by
     :func:`fsmtune.data.timeseries.read_timeseries` and its FRF estimated with coherence by
-    :func:`fsmtune.data.frf_estimate.estimate_frf` (``estimate_kw`` passed on).
+    :func:`fsmtune.data.frf_estimate.estimate_frf`.
+
+    Parameters
+    ----------
+    path : str or Path
+        The log (docs/formats.md#csv-logs).
+    **estimate_kw
+        Keywords ``estimate_kw`` passed to :func:`~fsmtune.data.frf_estimate.estimate_frf`
+        (``method``, ``nperseg``) for a time-series log, where another name is a
+        ``TypeError``; not used for an FRF log.
 
     Raises
     ------

@@ -39,7 +39,18 @@ def detect_period(u, min_period: int = 8, tol: float = PERIODIC_TOL) -> int | No
     """Smallest whole-sample period ``P`` with ``rms(u[P:] − u[:−P]) <= tol·rms(u)``.
 
     Only periods that fit at least twice in the record are considered; candidates come from the
-    peaks of the circular autocorrelation (computed by FFT). Returns ``None`` if not periodic.
+    lags where the normalised autocorrelation (computed by FFT) exceeds 0.9. Returns ``None``
+    if not periodic.
+
+    Parameters
+    ----------
+    u : array_like
+        The input samples (uniformly sampled; the mean is removed).
+    min_period : int
+        Shortest period considered, in samples.
+    tol : float
+        Largest relative rms mismatch between ``u`` and ``u`` shifted by ``P``
+        (default :data:`PERIODIC_TOL`).
     """
     u = np.asarray(u, dtype=float) - np.mean(u)
     n = u.size

@@ -1,10 +1,11 @@
-"""Time-series logs: ``time_s, input, output`` (SPEC.md "Input files").
+"""Time-series logs: ``time_s, input, output`` (docs/formats.md#time-series-csv).
 
 :func:`read_timeseries` reads the CSV form (``#`` comments, a header row; aliases ``t`` for
 ``time_s``, ``u``/``voltage`` for ``input``, ``y``/``position`` for ``output``; a unit may be
-given in brackets after the name, ``input (V)`` or ``output [um]``). Sampling may be uniform or not. :func:`read_columns` reads headerless
-whitespace-separated numeric files such as the ``.dat`` logs of the bundled piezo data set,
-where the column numbers and the sample time are given by the caller.
+given in brackets after the name, ``input (V)`` or ``output [um]``). Sampling may be uniform
+or not. :func:`read_columns` reads headerless whitespace-separated numeric files such as the
+``.dat`` logs of the piezo data set in ``tests/data/piezo_p885_aye2018``, where the column
+numbers and the sample time are given by the caller.
 
 Every problem is an :class:`~fsmtune.errors.InputError` naming the file and, where it applies,
 the 1-based line in the file and the column — the same discipline as FRF logs.
@@ -147,7 +148,7 @@ def _validate(p: Path, t, u, y, lines, names) -> None:
 
 
 def read_timeseries(path) -> TimeSeries:
-    """Read a ``time_s, input, output`` CSV log (SPEC.md).
+    """Read a ``time_s, input, output`` CSV log (docs/formats.md#time-series-csv).
 
     Parameters
     ----------
@@ -195,7 +196,7 @@ def read_timeseries(path) -> TimeSeries:
 def read_columns(path, ts_s: float, input_col: int, output_col: int, rows=None,
                  input_unit: str = "", output_unit: str = "") -> TimeSeries:
     """Read a headerless whitespace-separated numeric log (e.g. the ``.dat`` files of the
-    bundled piezo data set) sampled uniformly at ``ts_s``.
+    piezo data set in ``tests/data/piezo_p885_aye2018``) sampled uniformly at ``ts_s``.
 
     Parameters
     ----------
@@ -203,12 +204,16 @@ def read_columns(path, ts_s: float, input_col: int, output_col: int, rows=None,
         Text file, one sample per line, fields separated by spaces/tabs; ``#`` lines skipped.
     ts_s : float
         Sampling interval in seconds; sample ``k`` (0-based, after ``rows``) is at ``k·ts_s``.
-    input_col, output_col : int
-        1-based column numbers of the input and the output.
+    input_col : int
+        1-based column number of the input.
+    output_col : int
+        1-based column number of the output.
     rows : tuple (start, stop) or None
         0-based data-row range to keep (Python slice semantics); None keeps all.
-    input_unit, output_unit : str
-        Units to record.
+    input_unit : str
+        Unit of the input to record (e.g. ``V``).
+    output_unit : str
+        Unit of the output to record (e.g. ``um``).
 
     Raises
     ------

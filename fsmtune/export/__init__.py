@@ -1,4 +1,4 @@
-"""Firmware export (SPEC.md "Firmware C"): the generated gains header, the shipped C99
+"""Firmware export (docs/formats.md#firmware-c): the generated gains header, the shipped C99
 controller, and the TOML copy of a parameter set.
 
 ``export_c(params, c_dir, prefix='fsm') -> list of paths`` is the library call behind

@@ -21,7 +21,7 @@ import numpy as np
 __all__ = ["WARN_FLAGS", "HARNESS_C", "find_compiler", "compile_check", "build_shared", "CController",
            "run_c_closed_loop"]
 
-#: The flags of SPEC.md under which the C must compile warning-free.
+#: The flags under which the C must compile warning-free (docs/formats.md#firmware-c).
 WARN_FLAGS = ("-std=c99", "-Wall", "-Wextra", "-Wpedantic", "-Werror", "-Wdouble-promotion",
               "-Wconversion")
 
@@ -61,7 +61,21 @@ def _run(cmd, cwd):
 
 def compile_check(c_dir, prefix: str = "fsm", opt: str = "-O2", cc: str | None = None) -> str:
     """Compile ``<prefix>_ctrl.c`` to an object with :data:`WARN_FLAGS`; returns the compiler's
-    (empty) diagnostics. Raises RuntimeError on any warning or error."""
+    (empty) diagnostics. Raises RuntimeError on any warning or error, or when there is no
+    compiler.
+
+    Parameters
+    ----------
+    c_dir : str or Path
+        Directory of the exported files (:func:`fsmtune.export.export_c`); the object file
+        ``<prefix>_ctrl.o`` is written there.
+    prefix : str
+        The export prefix.
+    opt : str
+        Optimisation flag passed to the compiler.
+    cc : str, optional
+        Compiler command; default :func:`find_compiler`.
+    """
     cc = cc or find_compiler()
     if cc is None:
         raise RuntimeError("no C compiler found ($CC, cc, gcc)")
@@ -71,7 +85,13 @@ def compile_check(c_dir, prefix: str = "fsm", opt: str = "-O2", cc: str | None =
 
 
 def build_shared(c_dir, prefix: str = "fsm", opt: str = "-O2", cc: str | None = None) -> Path:
-    """Build ``lib<prefix>_ctrl.so`` from the exported files in ``c_dir`` plus the harness."""
+    """Build ``lib<prefix>_ctrl.so`` from the exported files in ``c_dir`` plus the harness.
+
+    The harness (:data:`HARNESS_C`, renamed for ``prefix``) is written to
+    ``<prefix>_harness.c`` in ``c_dir``; everything is compiled with :data:`WARN_FLAGS`, ``opt``
+    and ``-fPIC -shared`` by ``cc`` (default :func:`find_compiler`). Returns the library path;
+    RuntimeError on any warning or error, or when there is no compiler.
+    """
     cc = cc or find_compiler()
     if cc is None:
         raise RuntimeError("no C compiler found ($CC, cc, gcc)")
@@ -168,6 +188,19 @@ def run_c_closed_loop(plant, ctrl: CController, sd, hysteresis=None):
 
     The plant, delay line, noise and metrics are the simulator's; the controller (and its ILC,
     trial counter included) is the C. ``ctrl`` is reset first. Returns the loop's ``RawRun``.
+
+    Parameters
+    ----------
+    plant : PlantModel
+        The simulated plant.
+    ctrl : CController
+        The exported controller.
+    sd : fsmtune.sim.loop.ScenarioData
+        The scenario's per-sample data (:func:`fsmtune.sim.loop.scenario_data`); its scenario
+        gives ``Ts`` and the delay frames of the loop.
+    hysteresis : optional
+        A hysteresis model in front of the plant
+        (:func:`fsmtune.identify.hysteresis.load_hysteresis`).
     """
     from ..controllers.base import ParamSet
     from ..sim import run_numpy

@@ -1,4 +1,4 @@
-"""``export_c``: the firmware files of a parameter set (SPEC.md "Firmware C").
+"""``export_c``: the firmware files of a parameter set (docs/formats.md#firmware-c).
 
 Writes ``<prefix>_gains.h`` (generated, :mod:`.header`) and copies the shipped
 ``<prefix>_ctrl.h`` / ``<prefix>_ctrl.c`` (package data ``fsmtune/export/c/``). With the default
@@ -37,7 +37,8 @@ class ExportResult:
 
 
 def shipped_source(name: str) -> str:
-    """The text of a shipped C file (``fsm_ctrl.h`` or ``fsm_ctrl.c``)."""
+    """The text of the shipped C file ``name`` (``fsm_ctrl.h`` or ``fsm_ctrl.c``, with the
+    default prefix); another name is a ``ValueError``."""
     if name not in C_SOURCES:
         raise ValueError(f"unknown C source {name!r}; valid: {', '.join(C_SOURCES)}")
     return resources.files("fsmtune.export").joinpath("c", name).read_text(encoding="utf-8")
@@ -53,9 +54,25 @@ def render_c_files(ps: ParamSet, prefix: str = "fsm", *, ilc_trial_len: int | No
                    source_name: str = "<preset>", source_sha256: str = "",
                    units=None) -> tuple:
     """``({file name: text}, GainsLayout)`` of the three firmware files, computed without
-    writing anything. ``units`` as in :func:`.header.render_gains_header`.
+    writing anything.
 
-    Raises ValueError for a set the firmware cannot take (see :func:`.header.gains_layout`).
+    Parameters
+    ----------
+    ps : ParamSet
+        The parameter set.
+    prefix : str
+        File and identifier prefix (a C identifier, docs/formats.md#prefix).
+    ilc_trial_len : int, optional
+        ILC trial length in samples, overriding the set's (:func:`.header.gains_layout`).
+    source_name : str
+        Name of the params file the set came from, for the header comment.
+    source_sha256 : str
+        Its sha256 (empty: none).
+    units : (output unit, input unit), optional
+        As in :func:`.header.render_gains_header`.
+
+    Raises ValueError for a set the firmware cannot take (see :func:`.header.gains_layout`) or
+    a prefix that is not a C identifier.
     """
     _ident(prefix)
     layout = gains_layout(ps, ilc_trial_len)

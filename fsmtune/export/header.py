@@ -1,4 +1,4 @@
-"""The generated firmware header ``fsm_gains.h`` (SPEC.md "Firmware C").
+"""The generated firmware header ``fsm_gains.h`` (docs/formats.md#gains-header).
 
 :func:`gains_layout` turns a :class:`~fsmtune.controllers.base.ParamSet` into the C constants
 that the shipped ``fsm_ctrl.c`` reads: the compile-time structure (kind, options, array sizes)
@@ -252,8 +252,10 @@ def render_gains_header(layout: GainsLayout, *, source_name: str = "<preset>", s
     Parameters
     ----------
     layout : GainsLayout
-    source_name, source_sha256 : str
-        The params file it came from (its sha256 goes in the header comment).
+    source_name : str
+        Name of the params file the set came from (for the header comment).
+    source_sha256 : str
+        Its sha256, also written in the comment (empty: left out).
     units : (output unit, input unit), optional
         Units of reference/measurement and of the command; default: the plant's (params.json
         does not record them).

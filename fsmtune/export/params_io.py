@@ -73,7 +73,8 @@ def export_failures(doc: dict) -> list:
 
 
 def load_params_document(spec):
-    """``(ParamSet, document, path or None)`` for a params.json path or a ``paper:…`` preset.
+    """``(ParamSet, document, path or None)`` for ``spec``, a params.json path or a ``paper:…``
+    preset.
 
     The document is the file's content (for a preset, :func:`params_document` of it).
     Raises :class:`~fsmtune.errors.AcceptanceError` (exit 3) when :func:`export_failures` finds
@@ -153,9 +154,11 @@ def _emit(lines, d: dict, path: tuple):
 
 
 def params_to_toml(doc: dict, source: str | None = None) -> str:
-    """The TOML text of a parameter document (``params.json`` content).
+    """The TOML text of the parameter document ``doc`` (``params.json`` content, a dict).
 
-    ``source`` (e.g. ``"params.json, sha256 …"``) is named in the leading comment.
+    ``source`` (e.g. ``"params.json, sha256 …"``) is named in the leading comment. ``None``
+    values have no TOML form: they are left out (with a comment saying so for a key of a
+    table).
     """
     from .. import __version__
 
@@ -166,7 +169,8 @@ def params_to_toml(doc: dict, source: str | None = None) -> str:
 
 
 def write_toml(path, doc: dict, source: str | None = None) -> Path:
-    """Write :func:`params_to_toml` atomically to ``path``."""
+    """Write :func:`params_to_toml` of ``doc`` (with ``source`` in the leading comment)
+    atomically to ``path``; returns the path."""
     from .._io import atomic_write_text
 
     return atomic_write_text(path, params_to_toml(doc, source))

@@ -1,4 +1,5 @@
-"""Hysteresis identification from an input/output log (SPEC.md ``fsmtune hysteresis``).
+"""Hysteresis identification from an input/output log (``fsmtune hysteresis``,
+docs/cli.md#hysteresis; definitions in docs/model.md#hysteresis-identification).
 
 Three steps, each usable alone:
 
@@ -10,7 +11,7 @@ Three steps, each usable alone:
     the input ``amplitude``. Both are measured on *smoothed branches* (local quadratic regression
     of output on input along each branch), so output noise does not inflate the width.
 :func:`fit_bouc_wen`
-    Bouc–Wen (CONTROL.md) fitted as ``y = offset + d_p·u − h``: the linear pair
+    Bouc–Wen (docs/model.md#bouc-wen) fitted as ``y = offset + d_p·u − h``: the linear pair
     ``(d_p, offset)`` is solved exactly for each shape ``(alpha, beta, gamma, n)`` (variable
     projection); the shape comes from a global grid start and a bounded trust-region refinement.
 :func:`fit_prandtl_ishlinskii`
@@ -62,11 +63,12 @@ SMOOTH_BANDWIDTH = 0.1
 # ---------------------------------------------------------------------------------------------
 
 def turning_points(u, fraction: float = REVERSAL_FRACTION) -> np.ndarray:
-    """Indices of the input's reversals (alternating maxima and minima).
+    """Indices of the reversals (alternating maxima and minima) of the input samples ``u``.
 
     A running extreme becomes a turning point once the input has come back from it by more than
-    ``fraction·ptp(u)``; small wiggles (noise in a measured input) are ignored. The first sample
-    and the last running extreme are included.
+    ``fraction·ptp(u)`` (``fraction`` default :data:`REVERSAL_FRACTION`); small wiggles (noise
+    in a measured input) are ignored. The first sample and the last running extreme are
+    included.
     """
     u = np.asarray(u, dtype=float)
     thr = fraction * float(np.ptp(u))
@@ -113,10 +115,14 @@ def branch_width(u_up, y_up, u_down, y_down, bandwidth: float | None = None,
 
     Parameters
     ----------
-    u_up, y_up : array
-        Ascending branch (input rising), input and output samples.
-    u_down, y_down : array
-        Descending branch.
+    u_up : array
+        Input samples of the ascending branch (input rising).
+    y_up : array
+        Output samples of the ascending branch.
+    u_down : array
+        Input samples of the descending branch.
+    y_down : array
+        Output samples of the descending branch.
     bandwidth : float, optional
         Smoother half-width as a fraction of the loop's input range (default
         ``SMOOTH_BANDWIDTH``).
@@ -204,8 +210,12 @@ def analyze_loops(t, u, y, path=None):
 
     Parameters
     ----------
-    t, u, y : array
-        Time (s), input and output samples.
+    t : array
+        Sample instants (s).
+    u : array
+        Input samples (input units).
+    y : array
+        Output samples (output units).
     path : optional
         File name for error messages.
 
@@ -333,7 +343,8 @@ class BoucWenFit:
 
 
 def fit_bouc_wen(u, y) -> BoucWenFit:
-    """Fit ``y = offset + d_p·u − h`` with the rate-independent Bouc–Wen ``h`` (CONTROL.md).
+    """Fit ``y = offset + d_p·u − h`` with the rate-independent Bouc–Wen ``h``
+    (docs/model.md#bouc-wen).
 
     Global start: a grid of 9·5·4·3 shapes (alpha, z_max, gamma/beta, n), each with its optimal
     ``(d_p, offset)``; then ``scipy.optimize.least_squares`` (trust-region reflective) within
@@ -344,8 +355,10 @@ def fit_bouc_wen(u, y) -> BoucWenFit:
 
     Parameters
     ----------
-    u, y : array
-        Input and output samples (``h = 0`` at ``u[0]``).
+    u : array
+        Input samples (input units); ``h = 0`` at ``u[0]``.
+    y : array
+        Output samples (output units).
 
     Returns
     -------
@@ -421,12 +434,21 @@ class PrandtlIshlinskiiFit:
 
 
 def fit_prandtl_ishlinskii(u, y, n_operators: int = 12) -> PrandtlIshlinskiiFit:
-    """Fit ``y = offset + Σ w_i·F_{r_i}[u]`` by NNLS (CONTROL.md Prandtl–Ishlinskii).
+    """Fit ``y = offset + Σ w_i·F_{r_i}[u]`` by NNLS (docs/model.md#prandtl-ishlinskii).
 
     Thresholds ``r_i = i·R/n_operators``, ``i = 0 … n_operators−1`` (R = half the input range;
     ``r_0 = 0`` is the linear part); play states relaxed at ``u[0]``. The offset is free: the
     columns and ``y`` are centred before NNLS. ``w_0`` is kept ≥ 1e-3·Σw so that the exact
     inverse exists. A log with a negative mean slope gets non-positive weights.
+
+    Parameters
+    ----------
+    u : array
+        Input samples (input units).
+    y : array
+        Output samples (output units).
+    n_operators : int
+        Number of play operators (thresholds), including the linear one ``r_0 = 0``.
 
     Returns
     -------
@@ -470,7 +492,7 @@ class HysteresisFit:
     Attributes
     ----------
     loops : tuple of LoopMetrics
-        One per excitation amplitude (SPEC.md ``metrics.loops``).
+        One per excitation amplitude (``metrics.loops`` of docs/formats.md#hysteresis-file).
     bouc_wen : BoucWen
         Fitted in log units (``v`` in output units).
     bw_offset, bw_nrmse_pct, bw_rmse : float
@@ -635,7 +657,9 @@ def identify_hysteresis(ts, model: ModelName = "bouc-wen", n_operators: int = 12
 
 
 def read_hysteresis_fit(path) -> HysteresisFit:
-    """Read ``hysteresis.json`` back into a :class:`HysteresisFit` (errors name the file)."""
+    """Read the ``hysteresis.json`` at ``path`` back into a :class:`HysteresisFit`
+    (docs/formats.md#hysteresis-file); a wrong schema or an invalid document is an
+    :class:`~fsmtune.errors.InputError` naming the file."""
     d = read_json(path)
     if d.get("schema") != SCHEMA:
         raise InputError(path, f"schema {d.get('schema')!r}, expected {SCHEMA!r}")
@@ -647,8 +671,9 @@ def read_hysteresis_fit(path) -> HysteresisFit:
 
 
 def load_hysteresis(path):
-    """The simulator's model object from ``hysteresis.json``: the model the file marks
-    (``simulator.model``), normalised to unit mean slope (v ≈ u, input units).
+    """The simulator's model object from the ``hysteresis.json`` at ``path``: the model the file
+    marks (``simulator.model``), normalised to unit mean slope (v ≈ u, input units;
+    docs/model.md#hysteresis-normalisation).
 
     Returns
     -------

@@ -1,4 +1,4 @@
-"""Rate-independent hysteresis models: Bouc–Wen and Prandtl–Ishlinskii (CONTROL.md "Plant").
+"""Rate-independent hysteresis models: Bouc–Wen and Prandtl–Ishlinskii (docs/model.md#hysteresis).
 
 Both models map an input signal ``u`` (input units, e.g. V) to ``v`` (the units of their
 parameters). They are used twice:
@@ -37,16 +37,22 @@ __all__ = ["BoucWen", "PrandtlIshlinskii", "play", "bw_z_batch", "model_from_dic
 def bw_z_batch(u, alpha, B, G, n, substeps: int = 1, z0=None, max_step: float | None = None):
     """Bouc–Wen internal variable ``z`` (input units) for a batch of parameter sets.
 
-    Normalised form ``h = d_p·z`` of CONTROL.md: over an input increment ``du`` (sign ``s``)
-    ``dz/du = alpha − s·B·z·|z|^(n−1) − G·|z|^n`` with ``B = beta·|d_p|^(n−1)``,
+    Normalised form ``h = d_p·z`` (docs/model.md#bouc-wen): over an input increment ``du``
+    (sign ``s``) ``dz/du = alpha − s·B·z·|z|^(n−1) − G·|z|^n`` with ``B = beta·|d_p|^(n−1)``,
     ``G = gamma·|d_p|^(n−1)``; integrated by RK4 with ``substeps`` steps per sample increment.
 
     Parameters
     ----------
     u : array (N,)
         Input samples; ``z`` starts at ``z0`` (default 0) at ``u[0]``.
-    alpha, B, G, n : array (M,) or float
-        Parameter sets (broadcast together).
+    alpha : array (M,) or float
+        Hysteresis fraction of each parameter set.
+    B : array (M,) or float
+        ``beta·|d_p|^(n−1)`` (input units to the power ``−n``).
+    G : array (M,) or float
+        ``gamma·|d_p|^(n−1)`` (same units as ``B``).
+    n : array (M,) or float
+        Sharpness exponent; ``alpha``, ``B``, ``G`` and ``n`` are broadcast together.
     substeps : int
         Least number of RK4 steps per sample increment.
     z0 : float or array (M,), optional
@@ -124,7 +130,7 @@ def _bw_z_scalar(dus, nsub, alpha, B, G, n, z):
 
 @dataclass(frozen=True)
 class BoucWen:
-    """Rate-independent Bouc–Wen model (CONTROL.md): ``v = d_p·u − h``,
+    """Rate-independent Bouc–Wen model (docs/model.md#bouc-wen): ``v = d_p·u − h``,
     ``dh = alpha·d_p·du − beta·|du|·h·|h|^(n−1) − gamma·du·|h|^n``.
 
     Parameters
@@ -134,8 +140,8 @@ class BoucWen:
     alpha : float
         Hysteresis fraction, in (0, 1): the slope just after a reversal is ``d_p·(1 − alpha)``.
     beta, gamma : float
-        Shape parameters (units of ``v`` to the power ``1 − n``); admissible: ``beta > 0``,
-        ``|gamma| <= beta``.
+        Shape parameters (units of ``v`` to the power ``1 − n``, per input unit); admissible:
+        ``beta > 0``, ``|gamma| <= beta``.
     n : float
         Sharpness exponent, ``n >= 1``.
     substeps : int
@@ -256,7 +262,7 @@ def play(u, r, p0=None) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PrandtlIshlinskii:
-    """Prandtl–Ishlinskii model ``v = Σ w_i·F_{r_i}[u]`` (CONTROL.md).
+    """Prandtl–Ishlinskii model ``v = Σ w_i·F_{r_i}[u]`` (docs/model.md#prandtl-ishlinskii).
 
     Parameters
     ----------
@@ -364,7 +370,9 @@ class PrandtlIshlinskii:
 
 
 def model_from_dict(kind: str, d):
-    """``BoucWen`` for ``kind == "bouc-wen"``, ``PrandtlIshlinskii`` for ``"pi"``."""
+    """The model of ``kind`` read from its dict ``d`` (the ``to_dict()`` form):
+    :class:`BoucWen` for ``"bouc-wen"``, :class:`PrandtlIshlinskii` for ``"pi"``; another kind
+    is a ``ValueError``."""
     if kind == "bouc-wen":
         return BoucWen.from_dict(d)
     if kind == "pi":
@@ -373,7 +381,8 @@ def model_from_dict(kind: str, d):
 
 
 def mean_slope(u, v) -> float:
-    """Least-squares slope of ``v`` against ``u`` (with intercept): the model's mean gain."""
+    """Least-squares slope of ``v`` against ``u`` (with intercept): the model's mean gain
+    (units of ``v`` per unit of ``u``)."""
     u = np.asarray(u, dtype=float) - np.mean(u)
     v = np.asarray(v, dtype=float) - np.mean(v)
     return float(u @ v / (u @ u))

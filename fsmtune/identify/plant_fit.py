@@ -1,4 +1,5 @@
-"""Fit the FSM plant ``k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`` to an FRF (CONTROL.md eq. 1–2).
+"""Fit the FSM plant ``k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`` to an FRF (eq. 1–2,
+docs/model.md#plant-identification).
 
 Method (robust to a bad start, no user-supplied initial guess):
 
@@ -117,7 +118,7 @@ class PlantFit:
 
     # ------------------------------------------------------------------ I/O
     def to_dict(self) -> dict:
-        """The ``plant.json`` document (SPEC.md, schema ``fsmtune.plant/1``)."""
+        """The ``plant.json`` document (schema ``fsmtune.plant/1``, docs/formats.md#plant-file)."""
         p = self.plant
         fit = {"rms_log_error": self.metrics.get("rms_log_error"),
                "n_points": self.metrics.get("n_points"),
@@ -398,8 +399,10 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
     ----------
     frf : fsmtune.data.frf.FRF
         Measured response (frequencies in rad/s).
-    fmin_hz, fmax_hz : float, optional
-        Fit band in Hz (inclusive); default the whole log.
+    fmin_hz : float, optional
+        Lower end of the fit band in Hz (inclusive); default the lowest frequency of the log.
+    fmax_hz : float, optional
+        Upper end of the fit band in Hz (inclusive); default the highest frequency.
     fit_delay : bool
         Fit the pure delay ``tau >= 0`` (default). ``False`` fixes ``tau = 0``.
     weighting : {'auto', 'none', 'coherence'}
@@ -407,8 +410,8 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
         ``sqrt(γ²/(1 − γ²))`` (inverse of the estimate's standard deviation); ``auto`` uses
         coherence when the FRF has it, else none.
     n_modes : {1, 2, 3}
-        Number of second-order modes; 1 (default) is the plant of CONTROL.md, 2 or 3 add extra
-        modes for mirrors whose FRF shows more than one resonance.
+        Number of second-order modes; 1 (default) is the plant of docs/model.md#the-plant, 2 or
+        3 add extra modes for mirrors whose FRF shows more than one resonance.
     delay_max_s : float
         Upper end of the delay search and bound of ``tau`` (s).
     max_rms_log_error : float

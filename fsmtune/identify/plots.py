@@ -86,7 +86,8 @@ def fit_figure_png(frf, fit, title: str | None = None, dpi: int = 110) -> bytes:
 
 
 def plot_fit(frf, fit, path, title: str | None = None, dpi: int = 110):
-    """Write the fit figure to ``path`` (PNG) atomically; returns the path."""
+    """Write the fit figure of :func:`fit_figure_png` to ``path`` (PNG) atomically; returns the
+    path. ``frf``, ``fit``, ``title`` and ``dpi`` as there."""
     from .._io import atomic_write_bytes
 
     return atomic_write_bytes(path, fit_figure_png(frf, fit, title, dpi))

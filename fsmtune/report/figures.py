@@ -46,10 +46,12 @@ def _color(label: str, i: int) -> str:
 def model_band(fit, w_rad_s, n_draws: int = 300, seed: int = 0):
     """95 % band of the fitted model's magnitude (dB) and phase (deg) at ``w_rad_s``.
 
-    Each of ``k, wn, zeta, delay`` is drawn from a normal distribution whose 95 % interval is the
-    fit's ``ci95`` (σ = width / 3.92; parameters drawn independently, so the band ignores their
-    correlation and is, if anything, wide); the band is the 2.5–97.5 percentile of the
-    ``n_draws`` responses at each frequency. Extra modes (if any) stay at their fitted values.
+    Each of ``k, wn, zeta, delay`` of the ``PlantFit`` ``fit`` is drawn from a normal
+    distribution whose 95 % interval is the fit's ``ci95`` (σ = width / 3.92; parameters drawn
+    independently, so the band ignores their correlation and is, if anything, wide); the band
+    is the 2.5–97.5 percentile of the ``n_draws`` responses at each frequency (``w_rad_s`` in
+    rad/s), drawn with :func:`numpy.random.default_rng` of ``seed``. Extra modes (if any) stay at
+    their fitted values.
 
     Returns
     -------
@@ -94,6 +96,8 @@ def bode_figure(frf, fit, dpi: int = 100) -> bytes:
     ----------
     frf : fsmtune.data.frf.FRF
     fit : fsmtune.identify.plant_fit.PlantFit
+    dpi : int
+        Resolution of the PNG.
     """
     plt = _plt()
     f = frf.f_hz
@@ -151,6 +155,8 @@ def hysteresis_figure(ts, hfit, dpi: int = 100) -> bytes:
     ts : fsmtune.data.timeseries.TimeSeries
         The log (the fit's output lag is applied here).
     hfit : fsmtune.identify.hysteresis.HysteresisFit
+    dpi : int
+        Resolution of the PNG.
     """
     plt = _plt()
     if hfit.output_lag_samples:
@@ -192,6 +198,8 @@ def responses_figure(runs, unit: str = "µrad", windows=None, dpi: int = 100) ->
         Output unit for the axis label.
     windows : mapping of scenario name to ``metric_start_s``, optional
         Start of each scenario's metric window (s); default the last quarter of the run.
+    dpi : int
+        Resolution of the PNG.
     """
     plt = _plt()
     runs = [(lab, r) for lab, r in runs if r is not None]
@@ -243,6 +251,10 @@ def ilc_trials_figure(runs, unit: str = "µrad", dpi: int = 100) -> bytes:
     ----------
     runs : sequence of (label, SimResult)
         Only scenarios with ``trial_rmse`` are drawn; the legend carries the lifted norm.
+    unit : str
+        Output unit for the axis label.
+    dpi : int
+        Resolution of the PNG.
     """
     plt = _plt()
     runs = [(lab, r) for lab, r in runs if r is not None]
@@ -267,8 +279,9 @@ def ilc_trials_figure(runs, unit: str = "µrad", dpi: int = 100) -> bytes:
 
 
 def sensitivity_curve(loop, n: int = 1500):
-    """``(f_hz, |S|)`` of a :class:`~fsmtune.sim.analysis.LoopAnalysis` on a log grid up to
-    Nyquist (``S = 1/(1 + L)``, ``L`` the linear open loop in the simulator's convention)."""
+    """``(f_hz, |S|)`` of ``loop``, a :class:`~fsmtune.sim.analysis.LoopAnalysis`, on a log grid
+    of ``n`` frequencies from 0.1 Hz up to Nyquist (``S = 1/(1 + L)``, ``L`` the linear open
+    loop in the simulator's convention, docs/model.md#sensitivity-and-margins)."""
     ts = loop.ts_s
     w = np.geomspace(2 * math.pi * 0.1, math.pi / ts, n)
     Lw = np.asarray(loop.loop(np.exp(1j * w * ts))).ravel()
@@ -286,6 +299,8 @@ def sensitivity_figure(loops, scenario_freqs_hz=(), ms_limit: float | None = 2.0
         Disturbance (or reference) frequencies of the scenarios: vertical lines.
     ms_limit : float or None
         The tuner's ``Ms`` bound, drawn as a horizontal line.
+    dpi : int
+        Resolution of the PNG.
     """
     plt = _plt()
     fig, ax = plt.subplots(figsize=(9, 4.2))
