@@ -1,5 +1,5 @@
 """Extended state observer (eq. 9, 13): stability properties, zoh pole placement, delay
-compensation, and the Euler plant-model caveat of CONTROL.md "Measured" 2."""
+compensation, and the Euler plant-model caveat (docs/controllers.md#eso-caveat)."""
 import math
 
 import numpy as np

@@ -1,4 +1,5 @@
-"""Every controller kind: registry, derive, numpy vs CasADi, signs, presets (CONTROL.md)."""
+"""Every controller kind: registry, derive, numpy vs CasADi, signs, presets
+(docs/controllers.md)."""
 import math
 
 import numpy as np

@@ -21,7 +21,8 @@ def test_fal_is_continuous_linear_inside_and_a_power_outside():
 
 
 def _hand_step(kind, g, x, r, y, delay_comp_nb=1):
-    """CONTROL.md written out once more, scalar by scalar (Euler ESO, plant model, Han form)."""
+    """The laws of docs/controllers.md written out independently, scalar by scalar (Euler ESO,
+    plant model, Han form)."""
     v1, v2, z1, z2, z3, up = x[:6]
     e1 = z1 - y
     z1n = z1 + TS * (z2 - g["beta01"] * e1)

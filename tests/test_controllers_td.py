@@ -65,8 +65,8 @@ def _td_step_response(step, r_td, h, ts, n):
 @given(step=st.floats(0.01, 20.0) | st.floats(-20.0, -0.01), r_td=st.floats(10.0, 1e4))
 def test_td_reaches_a_step_in_time_optimal_time_without_overshoot(step, r_td):
     """With h = Ts the TD reaches the step within the bang-bang time 2·sqrt(|step|/r) plus a few
-    samples, and does not overshoot beyond its own resolution: with the update of CONTROL.md
-    (``v1 += Ts·v2`` with the old ``v2``) the last sample can overshoot by at most r·Ts²/8
+    samples, and does not overshoot beyond its own resolution: with the update fsmtune uses
+    (``v1 += Ts·v2`` with the old ``v2``, docs/controllers.md#tracking-differentiator) the last sample can overshoot by at most r·Ts²/8
     (measured bound; the exact double-integrator update ``v1 += Ts·v2 + Ts²/2·fh`` has none) —
     for the paper's r = 50 that is 6e-6 reference units."""
     ts = 1e-3

@@ -1,4 +1,5 @@
-"""``fsm_gains.h``, the TOML copy and ``fsmtune export`` (issue 6, items 1 and 4)."""
+"""``fsm_gains.h``, the TOML copy and ``fsmtune export`` (docs/formats.md#firmware-c,
+docs/cli.md#export)."""
 from __future__ import annotations
 
 import json

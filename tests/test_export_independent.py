@@ -1,6 +1,6 @@
-"""An exported improved ADRC-ILC set in a closed loop written here from CONTROL.md alone.
+"""An exported improved ADRC-ILC set in a closed loop written here from docs/model.md alone.
 
-No fsmtune simulator code: the plant ``ẍ + a1·ẋ + a0·x = b·u`` with CONTROL.md's identified
+No fsmtune simulator code: the plant ``ẍ + a1·ẋ + a0·x = b·u`` with the paper's identified
 ``k = 1.59``, ``wn = 3768 rad/s``, ``zeta = 0.80`` is discretised exactly (scipy ``expm`` of the
 augmented matrix, zero-order hold on ``u``); the camera samples ``y = x + w + n`` at each instant
 and the controller sees it one frame later; ``w = 50·sin(2π·10·t)`` µrad, 0.1 µrad rms noise
@@ -39,7 +39,7 @@ def _predicted_rmse(doc, name):
 
 
 def _independent_ccd_run(step, *, f_hz=10.0, amp=50.0, noise_rms=0.1, ts=1e-3, duration=4.0, seed=12345):
-    k, wn, zeta = 1.59, 3768.0, 0.80  # CONTROL.md "Plant"
+    k, wn, zeta = 1.59, 3768.0, 0.80  # the paper's plant, docs/model.md#the-plant
     a0, a1, b = wn ** 2, 2 * zeta * wn, k * wn ** 2
     M = np.zeros((3, 3))
     M[0, 1] = 1.0

@@ -11,8 +11,9 @@ from fsmtune.errors import InputError
 from fsmtune.plant import PAPER_PLANT, PlantModel, load_plant
 
 
-def test_paper_plant_matches_control_md():
-    # CONTROL.md: a0 = 1.42e7, a1 = 6.03e3, b = 2.26e7 -> wn 3768 rad/s, zeta 0.80, k 1.59
+def test_paper_plant_matches_the_paper():
+    # docs/model.md#the-plant: a0 = 1.42e7, a1 = 6.03e3, b = 2.26e7 -> wn 3768 rad/s, zeta 0.80,
+    # k 1.59
     assert PAPER_PLANT.a0 == pytest.approx(1.42e7, rel=1e-12)
     assert PAPER_PLANT.a1 == pytest.approx(6.03e3, rel=1e-12)
     assert PAPER_PLANT.b == pytest.approx(2.26e7, rel=1e-12)

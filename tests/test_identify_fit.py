@@ -1,4 +1,4 @@
-"""Plant fit: parameters recovered from FRFs made with known parameters (the issue's grid),
+"""Plant fit: parameters recovered from FRFs made with known parameters (a grid of plants),
 intervals that cover the truth, band/delay/weighting/mode options, PlantFit round trip."""
 import itertools
 import json
@@ -51,7 +51,7 @@ def test_parameter_recovery_reduced_grid(zeta, fn, tau, noise, grid):
 
 @pytest.mark.long
 def test_parameter_recovery_full_grid():
-    """The issue's grid: zeta 0.02..1, wn 2π·100..2π·2000, delay 0..2 ms, 1–3 % noise, log/lin.
+    """The grid: zeta 0.02..1, wn 2π·100..2π·2000, delay 0..2 ms, 1–3 % noise, log/lin.
     Reduced to a seeded sample of 16 cases unless FSMTUNE_FULL=1 (then all 480)."""
     cases = FULL_GRID
     if not FULL:
