@@ -66,9 +66,10 @@ def _td_step_response(step, r_td, h, ts, n):
 def test_td_reaches_a_step_in_time_optimal_time_without_overshoot(step, r_td):
     """With h = Ts the TD reaches the step within the bang-bang time 2·sqrt(|step|/r) plus a few
     samples, and does not overshoot beyond its own resolution: with the update fsmtune uses
-    (``v1 += Ts·v2`` with the old ``v2``, docs/controllers.md#tracking-differentiator) the last sample can overshoot by at most r·Ts²/8
-    (measured bound; the exact double-integrator update ``v1 += Ts·v2 + Ts²/2·fh`` has none) —
-    for the paper's r = 50 that is 6e-6 reference units."""
+    (``v1 += Ts·v2`` with the old ``v2``, docs/controllers.md#tracking-differentiator) the last
+    sample can overshoot by at most r·Ts²/8 (measured bound; the exact double-integrator update
+    ``v1 += Ts·v2 + Ts²/2·fh`` has none) — for the paper's r = 50 that is 6e-6 reference
+    units."""
     ts = 1e-3
     t_opt = 2.0 * math.sqrt(abs(step) / r_td)
     n = int(t_opt / ts) + 50
