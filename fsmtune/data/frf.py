@@ -2,7 +2,8 @@
 
 :func:`read_frf` reads a CSV with ``#`` comment lines and a header row holding one frequency
 column and one response pair, and returns an :class:`FRF` whose frequency axis is stored once,
-canonically, in rad/s (Hz is a display property only — the lesson of python-control #373).
+canonically, in rad/s (Hz is a display property only, :attr:`FRF.f_hz`, so no computation
+can mix the two units).
 
 Accepted columns (matched case- and space-insensitively, see :data:`FREQ_HZ_ALIASES` etc.):
 
