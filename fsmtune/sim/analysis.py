@@ -34,7 +34,8 @@ from .discretise import plant_ss
 
 __all__ = ["LoopAnalysis", "analyse_loop", "sensitivity_peak", "closed_loop_ss",
            "assemble_closed_loop", "excitable_radius", "freq_response", "freq_grid", "peak_gain",
-           "ilc_norm", "ilc_norm_of_loop", "ilc_impulse"]
+           "ilc_norm", "ilc_norm_of_loop", "ilc_impulse", "h2_squared", "steady_state_terms",
+           "analytic_applies"]
 
 #: relative tolerance of the controllability test in :func:`excitable_radius`
 EXCITABLE_RTOL = 1e-9
@@ -369,3 +370,86 @@ def ilc_impulse(plant, ps: ParamSet, n: int, delay_frames=None, ts_s=None, tol=1
         if k > 4 * n and k % n == 0 and np.max(np.abs(x)) * max(1.0, np.max(np.abs(c))) < tol * peak:
             break
     return g
+
+
+def h2_squared(A, b, c, d):
+    """``Σ_k h_k²`` of the impulse response of ``(A, b, c, d)`` (a stable discrete system with
+    one input): ``d² + c·P·cᵀ`` with ``P = A·P·Aᵀ + b·bᵀ`` — the output variance per unit white
+    input. ``c`` may hold several output rows (``d`` one entry each); then an array."""
+    import warnings
+
+    from scipy.linalg import solve_discrete_lyapunov
+
+    b = np.asarray(b, dtype=float).reshape(-1, 1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # ill-conditioned near the stability edge; checked below
+        P = solve_discrete_lyapunov(A, b @ b.T)
+    c = np.atleast_2d(np.asarray(c, dtype=float))
+    d = np.atleast_1d(np.asarray(d, dtype=float))
+    out = d * d + np.einsum("ij,jk,ik->i", c, P, c)
+    out = np.where(np.isfinite(out) & (out >= 0), out, np.inf)
+    return out if out.size > 1 else float(out[0])
+
+
+def analytic_applies(scenarios, hysteresis=None) -> bool:
+    """Whether :func:`steady_state_terms` gives the steady state of these runs exactly for a
+    linear loop: ``ccd`` scenarios (beam sines and camera noise only, no input disturbance), no
+    hysteresis, and a metric window that starts late enough for the transient to have died."""
+    if hysteresis is not None:
+        return False
+    for sc in scenarios:
+        if sc.topology != "ccd" or sc.disturbance or sc.disturbance_noise or sc.disturbance_x1 \
+                or sc.disturbance_x2:
+            return False
+    return True
+
+
+def steady_state_terms(A, B, C, D, scenarios) -> list:
+    """``[(mean e², mean Δu²)]`` per scenario of the linear closed loop ``(A, B, C, D)`` of
+    :func:`closed_loop_ss` in the periodic steady state of ``ccd`` scenarios.
+
+    A beam sine of amplitude ``a`` at ``ω`` contributes ``a²·|S(e^{jωTs})|²/2`` to the mean
+    square of ``e = −(x + w)`` and ``a²·|1 − e^{−jωTs}|²·|U(e^{jωTs})|²/2`` to that of the
+    command increment; white camera noise of rms ``σ`` contributes ``σ²`` times the squared
+    H2 norms of ``S − 1`` and of ``(1 − z⁻¹)·U`` (``U`` the map from ``w`` — or the noise — to
+    ``u``). Microseconds per candidate against milliseconds for a simulation; the tuner uses
+    it for loops that are linear (docs/tuning.md#analytic-cost). The scenarios must share
+    ``ts_s`` (they share the loop).
+    """
+    scenarios = tuple(scenarios)
+    if not scenarios:
+        return []
+    ts = scenarios[0].ts_s
+    n = A.shape[0]
+    b = B[:, 0]
+    amps, freqs, owner = [], [], []
+    for i, sc in enumerate(scenarios):
+        for s in sc.beam:
+            if s.amplitude != 0:
+                amps.append(float(s.amplitude))
+                freqs.append(float(s.freq_hz))
+                owner.append(i)
+    ms_e = np.zeros(len(scenarios))
+    ms_du = np.zeros(len(scenarios))
+    if freqs:
+        z = np.exp(1j * 2.0 * math.pi * np.asarray(freqs) * ts)
+        M = z[:, None, None] * np.eye(n)[None] - A[None]
+        x = np.linalg.solve(M, np.broadcast_to(b.astype(complex), (len(z), n))[..., None])[..., 0]
+        Se = (x * C[0][None, :]).sum(axis=1) + D[0, 0]
+        Ue = (x * C[2][None, :]).sum(axis=1) + D[2, 0]
+        half = np.where(np.asarray(freqs) > 0, 0.5, 1.0) * np.asarray(amps) ** 2
+        np.add.at(ms_e, owner, half * np.abs(Se) ** 2)
+        np.add.at(ms_du, owner, half * np.abs((1.0 - 1.0 / z) * Ue) ** 2)
+    var = np.array([sc.noise_rms ** 2 for sc in scenarios])
+    if np.any(var > 0):
+        # (1 − z⁻¹)·U: the previous command as one more state
+        Aa = np.zeros((n + 1, n + 1))
+        Aa[:n, :n] = A
+        Aa[n, :n] = C[2]
+        ba = np.concatenate([b, [D[2, 0]]])
+        ca = np.concatenate([C[2], [-1.0]])
+        ce = np.concatenate([C[0], [0.0]])
+        he, hdu = h2_squared(Aa, ba, np.vstack([ce, ca]), np.array([D[0, 0] - 1.0, D[2, 0]]))
+        ms_e += var * he
+        ms_du += var * hdu
+    return list(zip(ms_e.tolist(), ms_du.tolist()))

@@ -91,6 +91,8 @@ class LinearChecks:
         self._has_eso = hasattr(law, "feedback")
         self._base_gains = {**getattr(law, "defaults", {}), **dict(ps.gains)}
         self._variants = [(plant_ss(pv, self.ts)[:3], int(dv)) for pv, dv in variants]
+        self._variant_keys = [(pv, int(dv)) for pv, dv in variants]
+        self._last_ctrl = None
 
     def variant_ilc_norms(self, pvec, ilc_gains=None) -> tuple:
         """The largest lifted ILC norm over the trial lengths on each variant (``inf`` where the
@@ -105,6 +107,13 @@ class LinearChecks:
                 out.append(max(self.ilc_norm(pvec, n, A, B, C, D, ilc_gains) for n in self.trial_lens))
         return tuple(out)
 
+    def variant_index(self, plant, delay_frames) -> int | None:
+        """Index of the variant ``(plant, delay_frames)`` among :attr:`variants`, or ``None``."""
+        try:
+            return self._variant_keys.index((plant, int(delay_frames)))
+        except ValueError:
+            return None
+
     def variant_radii(self, pvec) -> tuple:
         """Spectral radius of the linear closed loop on each variant (plant, delay) pair."""
         ctrl = self.controller_ss(pvec)
@@ -117,8 +126,12 @@ class LinearChecks:
 
     # -- numeric pieces ----------------------------------------------------------------------
     def controller_ss(self, pvec):
-        """``(Ac, Bc, Cc, Dc)`` of the linear part at the free-gain vector ``pvec``."""
-        return linear_part_matrices(self._lin, self._nc, pvec)
+        """``(Ac, Bc, Cc, Dc)`` of the linear part at the free-gain vector ``pvec`` (the last
+        one is remembered: the constraint and cost evaluations of a point share it)."""
+        key = np.asarray(pvec, dtype=float).tobytes()
+        if self._last_ctrl is None or self._last_ctrl[0] != key:
+            self._last_ctrl = (key, linear_part_matrices(self._lin, self._nc, pvec))
+        return self._last_ctrl[1]
 
     def closed_loop(self, pvec, variant=None, ctrl=None):
         """The linear closed loop ``(A, B, C, D)``: inputs ``[w, r, c]``, outputs

@@ -153,11 +153,8 @@ class Problem:
                  hysteresis=None, eps=None, max_sensitivity=2.0, rate_weight=RATE_WEIGHT, seed=0,
                  jit=True, variants=(), cost_variants=(), ratio_max=3.0, variant_radius_max=0.999,
                  shared=None):
-        import casadi as ca
-
-        from ..sim.graph import build_closed_loop
-        from ..sim.loop import trial_length
         from ..controllers.ilc import learning_arch
+        from ..sim.loop import trial_length
 
         self.space = space
         self.eps = eps
@@ -166,19 +163,47 @@ class Problem:
         self.scenarios = tuple(scenarios)
         self.ilc = learning_arch(self.ps) is not None
         t0 = time.perf_counter()
-        # smooth stages share one compiled graph with the width as an input (see ``shared``)
+        # smooth stages share one compiled cost with the width as an input (see ``shared``)
         eps_arg = None if eps is None else "input"
+        self.cost_variants = tuple(name for name, _, _ in cost_variants)
+        self.variant_radius_max = float(variant_radius_max)
         if shared is not None and (shared.eps is None) == (eps is None):
-            cl, loops_v = shared.closed_loop, shared._variant_loops
+            self.closed_loop, self._variant_loops = shared.closed_loop, shared._variant_loops
+            self._J, self._JG, self._ms = shared._J, shared._JG, shared._ms
         else:
-            cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
-                                   eps=eps_arg, jit=jit, seed=seed)
-            loops_v = [build_closed_loop(pv, self.ps, scv, hysteresis, free=space.names, eps=eps_arg,
-                                         jit=jit, seed=seed) for _, pv, scv in cost_variants]
+            self._build_cost(plant, hysteresis, cost_variants, eps_arg, seed, rate_weight,
+                             ratio_max, jit)
+        self._eps_in = () if eps is None else (float(eps),)
+        # a first call (loads the compiled library)
+        with np.errstate(all="ignore"):
+            self._JG(self.closed_loop.p0, *self._eps_in)
+        self.build_s = time.perf_counter() - t0
+        trial_lens = sorted({trial_length(self.ps, sc) for sc in self.scenarios}) if self.ilc else ()
+        D = self.scenarios[0].delay_frames if self.scenarios else delay_frames
+        self.checks = LinearChecks(plant, self.ps, space.names, D, ts_s, trial_lens, variants)
+        self.n_eval = 0
+        self.n_grad = 0
+
+    def _build_cost(self, plant, hysteresis, cost_variants, eps_arg, seed, rate_weight, ratio_max,
+                    jit):
+        """The cost ``J``, the objective ``f = log J + ρ_r·R``, its gradient and the nominal mean
+        squares as CasADi functions of the free gains (and the smoothing width, when smooth),
+        compiled to C once (:func:`fsmtune.sim.compile.compiled`, cached on disk)."""
+        import casadi as ca
+
+        from ..sim.compile import compiled
+        from ..sim.graph import build_closed_loop
+
+        space = self.space
+        cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
+                               eps=eps_arg, jit=False, seed=seed)
+        loops_v = [build_closed_loop(pv, self.ps, scv, hysteresis, free=space.names, eps=eps_arg,
+                                     jit=False, seed=seed) for _, pv, scv in cost_variants]
         self.closed_loop = cl
         self._variant_loops = loops_v
         p = ca.MX.sym("p", space.dim)
-        pe = p if eps is None else ca.vertcat(p, float(eps))
+        ein = [] if eps_arg is None else [ca.MX.sym("eps")]
+        pe = ca.vertcat(p, *ein)
         e, u = cl(pe)
         terms = []
         for w, ei, ui, m in zip(cl.weights, e, u, cl.masks):
@@ -190,7 +215,6 @@ class Problem:
         J = sum(terms) / len(terms)
         ms_nom = [ca.dot(w, ei * ei) for w, ei in zip(cl.weights, e)]
         R = 0 * J
-        self.cost_variants = tuple(name for name, _, _ in cost_variants)
         thr = math.log(0.8 * ratio_max ** 2)
         for clv in loops_v:
             ev, _ = clv(pe)
@@ -198,19 +222,10 @@ class Problem:
                 r = ca.log(ca.dot(w, ei * ei) + 1e-12) - ca.log(mn + 1e-12) - thr
                 R = R + ca.fmax(r, 0) ** 2
         f = ca.log(J) + _ROBUST * R
-        self._J = ca.Function("J", [p], [J, f])
-        self._JG = ca.Function("JG", [p], [J, f, ca.gradient(f, p)])
-        self._ms = ca.Function("ms", [p], [ca.vertcat(*ms_nom)])
-        # warm up (the JIT compile happens on the first call)
-        with np.errstate(all="ignore"):
-            self._JG(cl.p0)
-        self.build_s = time.perf_counter() - t0
-        trial_lens = sorted({trial_length(self.ps, sc) for sc in self.scenarios}) if self.ilc else ()
-        D = self.scenarios[0].delay_frames if self.scenarios else delay_frames
-        self.checks = LinearChecks(plant, self.ps, space.names, D, ts_s, trial_lens, variants)
-        self.variant_radius_max = float(variant_radius_max)
-        self.n_eval = 0
-        self.n_grad = 0
+        fns = [ca.Function("J", [p, *ein], [J, f]),
+               ca.Function("JG", [p, *ein], [J, f, ca.gradient(f, p)]),
+               ca.Function("ms", [p, *ein], [ca.vertcat(*ms_nom)])]
+        self._J, self._JG, self._ms = compiled(fns, "fsmtune_cost") if jit else fns
 
     # -- pieces ------------------------------------------------------------------------------
     def violation(self, x) -> float:
@@ -248,7 +263,7 @@ class Problem:
     def _cost2(self, x):
         """``(J, log J + robust penalty)``, ``inf`` where not finite."""
         with np.errstate(all="ignore"):
-            J, f = (float(v) for v in self._J(self.space.from_unit(x)))
+            J, f = (float(v) for v in self._J(self.space.from_unit(x), *self._eps_in))
         self.n_eval += 1
         ok = math.isfinite(J) and J > 0 and math.isfinite(f)
         return (J, f) if ok else (math.inf, math.inf)
@@ -256,7 +271,7 @@ class Problem:
     def mean_squares(self, x) -> np.ndarray:
         """Per-scenario window mean squares of ``e`` (surrogate model) at ``x``."""
         with np.errstate(all="ignore"):
-            return np.asarray(self._ms(self.space.from_unit(x)), dtype=float).ravel()
+            return np.asarray(self._ms(self.space.from_unit(x), *self._eps_in), dtype=float).ravel()
 
     def objective(self, x) -> float:
         """``log J + ρ·violation`` (the global stage's function; :data:`BAD` when unusable)."""
@@ -277,7 +292,7 @@ class Problem:
             return BAD + 1.0, np.zeros_like(x)
         pv = self.space.from_unit(x)
         with np.errstate(all="ignore"):
-            J, f0, g = self._JG(pv)
+            J, f0, g = self._JG(pv, *self._eps_in)
         self.n_grad += 1
         J, f0 = float(J), float(f0)
         g = np.asarray(g, dtype=float).ravel()

@@ -36,6 +36,7 @@ import numpy as np
 from ..controllers.base import ParamSet
 from ..controllers.registry import check_names
 from ..errors import AcceptanceError
+from .analytic import LinearProblem, is_linear_loop
 from .optimize import BAD, RATE_WEIGHT, Problem, StartResult, solve
 from .space import (FEEDBACK_KIND, KIND_NAMES, Space, bandwidth_start, feedback_spaces, ilc_spaces,
                     paper_start)
@@ -371,8 +372,15 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
     trial_lens = sorted({n_set or sc.trial_len for sc in scs}) if ilc else ()
     cvars = [v for v in robustness_variants(plant, scs) if v[0] in _COST_VARIANTS] if robust else []
     radius_max = float(budget.get("variant_radius", 0.999))
+    linear = bool(spaces) and is_linear_loop(spaces[0].kind, u_max, scs, hysteresis)
 
-    def build(sp, e, shared=None, radius=0.999):
+    def build(sp, e, shared=None, radius=radius_max):
+        # one objective for the global stage and the polish: the same constraints and margins
+        if linear:
+            return LinearProblem(plant, sp, scs, ts_s=ts, delay_frames=D,
+                                 max_sensitivity=max_sensitivity, rate_weight=rate_weight,
+                                 variants=lin_var, cost_variants=cvars, ratio_max=RMSE_RATIO_MAX,
+                                 variant_radius_max=radius)
         return Problem(plant, sp, scs, ts_s=ts, delay_frames=D, u_max=u_max, hysteresis=hysteresis,
                        eps=e, max_sensitivity=max_sensitivity, rate_weight=rate_weight, seed=seed,
                        variants=lin_var, jit=budget.get("jit", True), cost_variants=cvars,
@@ -412,11 +420,7 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
             say(f"[{sp.label}] not polished (global objective {fg:.4g}, rank {rank + 1})")
             continue
         t0 = time.perf_counter()
-        # the screen and the global stage look for the stable region (variant radius < 0.999);
-        # the polish then enforces the run's margin ``radius_max`` (the tight set is too small
-        # for a population to find, but a gradient walks into it from the edge)
-        probs = ([P1] if radius_max >= 0.999 else [build(sp, eps_stages[0], shared=P1, radius=radius_max)])
-        probs += [build(sp, e, shared=P1, radius=radius_max) for e in eps_stages[1:]]
+        probs = [P1] + [build(sp, e, shared=P1) for e in eps_stages[1:]]
         if len(probs) > 1:
             say(f"[{sp.label}] built stages 2..{len(probs)} in {time.perf_counter() - t0:.1f} s")
         res, _ = solve(probs, starts, seed, run_global=False, maxiter_polish=budget["maxiter_polish"],
