@@ -195,10 +195,14 @@ class Problem:
         from ..sim.graph import build_closed_loop
 
         space = self.space
+        # a learning loop unrolls its trials (tens of trial functions per scenario): generated as
+        # one C file that is megabytes that gcc takes minutes over, so there only the trial
+        # functions are JIT-compiled and the unrolled graph runs in CasADi's virtual machine
+        jit_parts = jit and self.ilc
         cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
-                               eps=eps_arg, jit=False, seed=seed)
+                               eps=eps_arg, jit=jit_parts, seed=seed)
         loops_v = [build_closed_loop(pv, self.ps, scv, hysteresis, free=space.names, eps=eps_arg,
-                                     jit=False, seed=seed) for _, pv, scv in cost_variants]
+                                     jit=jit_parts, seed=seed) for _, pv, scv in cost_variants]
         self.closed_loop = cl
         self._variant_loops = loops_v
         p = ca.MX.sym("p", space.dim)
@@ -225,7 +229,7 @@ class Problem:
         fns = [ca.Function("J", [p, *ein], [J, f]),
                ca.Function("JG", [p, *ein], [J, f, ca.gradient(f, p)]),
                ca.Function("ms", [p, *ein], [ca.vertcat(*ms_nom)])]
-        self._J, self._JG, self._ms = compiled(fns, "fsmtune_cost") if jit else fns
+        self._J, self._JG, self._ms = compiled(fns, "fsmtune_cost") if jit and not self.ilc else fns
 
     # -- pieces ------------------------------------------------------------------------------
     def violation(self, x) -> float:

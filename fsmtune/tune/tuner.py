@@ -594,11 +594,13 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     kw = dict(ts=ts, D=D, u_max=umax, hysteresis=hysteresis, seed=seed,
               max_sensitivity=max_sensitivity, robust=robust)
     fb_kind = FEEDBACK_KIND.get(controller, controller)
-    if is_ilc:  # every observer choice is a candidate carrier of the learning: polish them all
+    if fb_kind == "improved-adrc":
+        # improved-adrc and the feedback part of improved-adrc-ilc are one problem, so that a
+        # run tunes it once and learns on top of it (``feedback=``): every observer choice is
+        # polished, and the loop keeps a stability margin on every robustness variant — a
+        # variant pole near the unit circle rings (aperiodically) for seconds, which no learning
+        # removes, so that variant's RMSE would stay far above 3x the learned nominal
         bud["polish_spaces"] = bud.get("polish_spaces_ilc", bud["polish_spaces"])
-        # the feedback under learning keeps a stability margin on every robustness variant: a
-        # variant pole near the unit circle rings (aperiodically) for seconds and the learning
-        # cannot remove it, so the variant's RMSE stays far above 3x the learned nominal
         bud["variant_radius"] = bud.get("variant_radius_ilc", bud.get("variant_radius", 0.999))
     smooth = fb_kind in ("adrc", "improved-adrc")
     eps_stages = tuple(bud["eps"]) if smooth else (None,)
