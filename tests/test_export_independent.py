@@ -28,6 +28,7 @@ from fsmtune.export.cbuild import CController, build_shared, find_compiler
 
 DATA = Path(__file__).parent / "data" / "export_ilc_handset.json"
 TUNED = Path(__file__).parent / "data" / "export_ilc_tuned.json"
+DEFAULT = Path(__file__).parent / "data" / "export_ilc_default.json"
 
 
 def _predicted_rmse(doc, name):
@@ -93,3 +94,17 @@ def test_exported_hand_ilc_set_reproduces_predicted_rmse_in_an_independent_loop(
     trials = np.sqrt(np.mean(resid.reshape(-1, 100) ** 2, axis=1))
     assert trials[-1] < 0.5 * trials[0]
     assert rmse < 0.2 * 50 / math.sqrt(2)
+
+
+@NO_CC
+@pytest.mark.parametrize("f_hz", [5.0, 10.0, 15.0, 20.0])
+def test_a_set_tuned_with_the_default_budget_exports_and_reproduces_every_scenario(tmp_path, f_hz):
+    # the set carries the trial it was tuned and predicted with: no --ilc-trial-len
+    doc = json.loads(DEFAULT.read_text())
+    assert doc["gains"]["ilc_trial_len"] == 200 and doc["solver"]["acceptance"]["accepted"]
+    export_c(DEFAULT, tmp_path)
+    assert "#define FSM_ILC_TRIAL_LEN 200" in (tmp_path / "fsm_gains.h").read_text()
+    predicted = _predicted_rmse(doc, f"ccd-{f_hz:g}hz")
+    ctrl = CController(build_shared(tmp_path))
+    rmse, _ = _independent_ccd_run(ctrl.step, f_hz=f_hz, seed=4242)
+    assert abs(rmse - predicted) <= 0.10 * predicted, f"independent {rmse:.4g} vs predicted {predicted:.4g}"
