@@ -518,6 +518,149 @@ def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep, variant
     return out[:keep], n_ok
 
 
+@dataclass
+class _Run:
+    """What one :func:`tune` call works with: its fixed inputs and the solver's records."""
+
+    controller: str
+    plant: object
+    scs: tuple
+    ts: float
+    D: int
+    umax: float
+    hysteresis: object
+    seed: int
+    max_sensitivity: float
+    robust: bool
+    rate_weight: float
+    bud: dict
+    say: object
+    eps_stages: tuple
+    n_trial: int
+    starts: list = field(default_factory=list)
+    glob: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)
+    iters: int = 0
+
+    @property
+    def fb_kind(self) -> str:
+        return FEEDBACK_KIND.get(self.controller, self.controller)
+
+    def solve(self, spaces, budget, eps_stages, starts_fn) -> list:
+        """:func:`_solve_spaces` on this run, its records kept; returns the candidates."""
+        cands, s, g, sk, it = _solve_spaces(
+            self.plant, spaces, self.scs, ts=self.ts, D=self.D, u_max=self.umax,
+            hysteresis=self.hysteresis, seed=self.seed, max_sensitivity=self.max_sensitivity,
+            robust=self.robust, rate_weight=self.rate_weight, budget=budget, say=self.say,
+            eps_stages=eps_stages, starts_fn=starts_fn)
+        self.starts += s
+        self.glob += g
+        self.skipped += sk
+        self.iters += it
+        return cands
+
+    def pick(self, cands):
+        return _pick(self.plant, cands, self.scs, self.hysteresis, ts=self.ts, D=self.D,
+                     u_max=self.umax, seed=self.seed, max_sensitivity=self.max_sensitivity,
+                     robust=self.robust, say=self.say)
+
+    def fail(self, msg):
+        return AcceptanceError(f"tuning {self.controller}: {msg}",
+                               _failure_payload(self.controller, msg, self.starts, self.skipped))
+
+
+def _resolve_budget(budget, fb_kind) -> dict:
+    """The budget dict of a run (a name of :data:`BUDGETS` or keys over ``default``)."""
+    if isinstance(budget, str):
+        check_names("budget", [budget], tuple(BUDGETS))
+        bud = dict(BUDGETS[budget])
+    else:
+        check_names("budget key", dict(budget), tuple(BUDGETS["default"]))
+        bud = {**BUDGETS["default"], **dict(budget)}
+    if fb_kind == "improved-adrc":
+        # improved-adrc and the feedback part of improved-adrc-ilc are one problem, so that a
+        # run tunes it once and learns on top of it (``feedback=``): every observer choice is
+        # polished, and the loop keeps a stability margin on every robustness variant — a
+        # variant pole near the unit circle rings (aperiodically) for seconds, which no learning
+        # removes, so that variant's RMSE would stay far above 3x the learned nominal
+        bud["polish_spaces"] = bud.get("polish_spaces_ilc", bud["polish_spaces"])
+        bud["variant_radius"] = bud.get("variant_radius_ilc", bud.get("variant_radius", 0.999))
+    return bud
+
+
+def _feedback_stage(run: _Run, feedback):
+    """Steps 1–3 of :func:`tune` (or the given ``feedback`` set). Returns ``(ps, acceptance,
+    space, start, records, candidates as (space, start) of the feedback kind, cost before,
+    cost after)``."""
+    fb_kind, is_ilc = run.fb_kind, run.controller == "improved-adrc-ilc"
+    if feedback is not None:
+        if not is_ilc:
+            raise ValueError("feedback= applies to improved-adrc-ilc only")
+        fbp = feedback if isinstance(feedback, ParamSet) else _load_ps(feedback)
+        if fbp.controller != fb_kind:
+            raise ValueError(f"feedback= must be a {fb_kind} parameter set, got {fbp.controller}")
+        ps = ParamSet(fb_kind, run.ts, run.D, run.umax, fbp.gains,
+                      {k: v for k, v in fbp.options.items() if k != "ilc"})
+        run.say("feedback part given: learning only")
+        return ps, None, Space(fb_kind, (), ps.gains, ps.options, "given feedback"), None, [], [], None, None
+
+    def starts_fn(sp):
+        out = []
+        for name, g in (("paper", paper_start(sp)), ("bandwidth", bandwidth_start(sp, run.plant, run.ts, run.D))):
+            if g and all(n in g for n in sp.names):
+                out.append((name, sp.to_unit(g)))
+        return out
+
+    cands = run.solve(feedback_spaces(run.controller, run.plant, run.ts, run.D), run.bud,
+                      run.eps_stages, starts_fn)
+    fb_cands = [(replace(sp, kind=fb_kind) if is_ilc else sp, r) for sp, r in cands]
+    ps, acc, sp_best, r_best, records = run.pick(fb_cands)
+    if ps is None:
+        raise run.fail("no candidate could be simulated (every start unstable, diverging or infeasible)")
+    return ps, acc, sp_best, r_best, records, fb_cands, r_best.cost_start, r_best.cost_end
+
+
+def _learning_stage(run: _Run, ps, r_best, fb_cands):
+    """Step 4 of :func:`tune`: the learning on top of the feedback set ``ps``. Returns what
+    :func:`_pick` returns for the learning candidates (``ps`` is ``None`` when none)."""
+    D, bud = run.D, run.bud
+    # the feedback candidates close to the chosen one (surrogate cost at most 2x) are
+    # screened — a far worse loop leaves a larger residual for the learning and its screen
+    # costs ~10 s; the learning goes on the one whose best learning choice has the smallest
+    # lifted norm (fastest monotone convergence), the accepted feedback set winning ties
+    c_ref = r_best.cost_end if r_best is not None and math.isfinite(r_best.cost_end) else math.inf
+    fb_list = [ps] + [ParamSet(run.fb_kind, run.ts, D, run.umax, r.gains, dict(sp.options))
+                      for sp, r in fb_cands if dict(r.gains) != dict(ps.gains)
+                      and not r.cost_end > 2.0 * c_ref]
+    best = None
+    for fb_ps in fb_list[:3]:
+        fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
+        lspaces = ilc_spaces(run.controller, dict(fb_ps.gains), fb_opts, D, trial_len=run.n_trial)
+        rk, n_ok = _ilc_screen(run.plant, lspaces, run.ts, D, [run.n_trial], run.max_sensitivity,
+                               bud["ilc_spaces"], _lin_variants(run.plant, D) if run.robust else ())
+        run.say(f"ILC screen on feedback {fb_opts.get('eso_model')}/{fb_opts.get('eso_disc')}: {n_ok} of "
+                f"{len(lspaces)} learning choices converge monotonically"
+                + (f" (best norm {rk[0][0]:.3g}, {rk[0][1].label})" if rk else ""))
+        if rk and (best is None or rk[0][0] < best[0][0][0] - 1e-3):
+            best = (rk, fb_ps)
+    ranked = best[0] if best else []
+    if not ranked:
+        run.skipped.append({"space": "ilc", "reason": "no learning choice has a lifted norm < 1 on any "
+                                                      "feedback candidate"})
+        return None, None, None, None, []
+    x0s = {s.label: x0 for _, s, x0 in ranked}
+    lbud = {**bud, "popsize": bud["ilc_popsize"], "maxiter_global": bud["ilc_maxiter"],
+            "polish_spaces": bud["ilc_spaces"], "maxiter_polish": bud["maxiter_polish"][-1:],
+            "variant_radius": 0.999, "screen_start": False}
+    # starts of the learning: the norm-grid point and the DE point (a Sobol screen point
+    # of the linear checks adds nothing there: the lifted norm is what the grid ranks)
+    lcands = run.solve([s for _, s, _ in ranked], lbud, (run.eps_stages[-1],),
+                       lambda sp: [("norm-grid", x0s[sp.label])])
+    if not lcands:
+        return None, None, None, None, []
+    return run.pick(lcands)
+
+
 def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1", hysteresis=None, *,
          ts_s: float | None = None, delay_frames: int | None = None, u_max: float | None = None,
          noise_rms: float | None = None, seed: int = 0, max_sensitivity: float = 2.0,
@@ -572,12 +715,6 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         raise ValueError(f"unknown controller kind {controller!r}; valid: {', '.join(KIND_NAMES)}")
     if on_reject not in ("raise", "return"):
         raise ValueError("on_reject must be 'raise' or 'return'")
-    if isinstance(budget, str):
-        check_names("budget", [budget], tuple(BUDGETS))
-        bud = dict(BUDGETS[budget])
-    else:
-        check_names("budget key", dict(budget), tuple(BUDGETS["default"]))
-        bud = {**BUDGETS["default"], **dict(budget)}
     say = progress or (lambda s: None)
     t_start = time.perf_counter()
     plant = load_plant(plant)
@@ -591,128 +728,46 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     umax = math.inf if u_max is None else float(u_max)
     is_ilc = controller == "improved-adrc-ilc"
     N_trial = ilc_trial_for(scs, ilc_trial_len) if is_ilc else 0
-    kw = dict(ts=ts, D=D, u_max=umax, hysteresis=hysteresis, seed=seed,
-              max_sensitivity=max_sensitivity, robust=robust)
     fb_kind = FEEDBACK_KIND.get(controller, controller)
-    if fb_kind == "improved-adrc":
-        # improved-adrc and the feedback part of improved-adrc-ilc are one problem, so that a
-        # run tunes it once and learns on top of it (``feedback=``): every observer choice is
-        # polished, and the loop keeps a stability margin on every robustness variant — a
-        # variant pole near the unit circle rings (aperiodically) for seconds, which no learning
-        # removes, so that variant's RMSE would stay far above 3x the learned nominal
-        bud["polish_spaces"] = bud.get("polish_spaces_ilc", bud["polish_spaces"])
-        bud["variant_radius"] = bud.get("variant_radius_ilc", bud.get("variant_radius", 0.999))
+    bud = _resolve_budget(budget, fb_kind)
     smooth = fb_kind in ("adrc", "improved-adrc")
     eps_stages = tuple(bud["eps"]) if smooth else (None,)
-
-    def starts_fn(sp):
-        out = []
-        for name, g in (("paper", paper_start(sp)), ("bandwidth", bandwidth_start(sp, plant, ts, D))):
-            if g and all(n in g for n in sp.names):
-                out.append((name, sp.to_unit(g)))
-        return out
+    run = _Run(controller, plant, scs, ts, D, umax, hysteresis, seed, max_sensitivity, robust,
+               rate_weight, bud, say, eps_stages, N_trial)
 
     # -- 1-3: the feedback part -------------------------------------------------------------
-    pick_kw = {k: v for k, v in kw.items() if k != "hysteresis"}
-    if feedback is not None:
-        if not is_ilc:
-            raise ValueError("feedback= applies to improved-adrc-ilc only")
-        fbp = feedback if isinstance(feedback, ParamSet) else _load_ps(feedback)
-        if fbp.controller != fb_kind:
-            raise ValueError(f"feedback= must be a {fb_kind} parameter set, got {fbp.controller}")
-        ps = ParamSet(fb_kind, ts, D, umax, fbp.gains, {k: v for k, v in fbp.options.items() if k != "ilc"})
-        say("feedback part given: learning only")
-        cands, starts_rec, glob_rec, skipped, iters = [], [], [], [], 0
-        fb_ps_kind, records = [], []
-        acc, sp_best = None, Space(fb_kind, (), ps.gains, ps.options, "given feedback")
-        r_best = None
-        cost_before = cost_after = None
-    else:
-        spaces = feedback_spaces(controller, plant, ts, D)
-        cands, starts_rec, glob_rec, skipped, iters = _solve_spaces(
-            plant, spaces, scs, u_max=umax, rate_weight=rate_weight, budget=bud, say=say,
-            eps_stages=eps_stages, starts_fn=starts_fn,
-            **{k: v for k, v in kw.items() if k not in ("u_max",)})
-        fb_ps_kind = [(replace(sp, kind=fb_kind) if is_ilc else sp, r) for sp, r in cands]
-        ps, acc, sp_best, r_best, records = _pick(plant, fb_ps_kind, scs, hysteresis, say=say, **pick_kw)
-        if ps is None:
-            msg = "no candidate could be simulated (every start unstable, diverging or infeasible)"
-            raise AcceptanceError(f"tuning {controller}: {msg}", _failure_payload(controller, msg, starts_rec, skipped))
-        cost_before = r_best.cost_start
-        cost_after = r_best.cost_end
+    ps, acc, sp_best, r_best, records, fb_cands, cost_before, cost_after = _feedback_stage(run, feedback)
     stage_rec = {"feedback": records}
     # -- 4: learning on top ----------------------------------------------------------------
     if is_ilc:
         if acc is not None and not acc.accepted:
             say("feedback part not accepted; learning is tuned on the best candidate anyway")
-        trial_lens = [N_trial]
-        # the feedback candidates close to the chosen one (surrogate cost at most 2x) are
-        # screened — a far worse loop leaves a larger residual for the learning and its screen
-        # costs ~10 s; the learning goes on the one whose best learning choice has the smallest
-        # lifted norm (fastest monotone convergence), the accepted feedback set winning ties
-        c_ref = r_best.cost_end if r_best is not None and math.isfinite(r_best.cost_end) else math.inf
-        fb_list = [ps] + [ParamSet(fb_kind, ts, D, umax, r.gains, dict(sp.options))
-                          for sp, r in fb_ps_kind if dict(r.gains) != dict(ps.gains)
-                          and not r.cost_end > 2.0 * c_ref]
-        best = None
-        for fb_ps in fb_list[:3]:
-            fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
-            lspaces = ilc_spaces(controller, dict(fb_ps.gains), fb_opts, D, trial_len=N_trial)
-            rk, n_ok = _ilc_screen(plant, lspaces, ts, D, trial_lens, max_sensitivity,
-                                   bud["ilc_spaces"], _lin_variants(plant, D) if robust else ())
-            say(f"ILC screen on feedback {fb_opts.get('eso_model')}/{fb_opts.get('eso_disc')}: {n_ok} of "
-                f"{len(lspaces)} learning choices converge monotonically"
-                + (f" (best norm {rk[0][0]:.3g}, {rk[0][1].label})" if rk else ""))
-            if rk and (best is None or rk[0][0] < best[0][0][0] - 1e-3):
-                best = (rk, fb_ps)
-        ranked = best[0] if best else []
-        if not ranked:
-            skipped.append({"space": "ilc", "reason": "no learning choice has a lifted norm < 1 on any "
-                                                      "feedback candidate"})
-        x0s = {s.label: x0 for _, s, x0 in ranked}
-        lbud = {**bud, "popsize": bud["ilc_popsize"], "maxiter_global": bud["ilc_maxiter"],
-                "polish_spaces": bud["ilc_spaces"], "maxiter_polish": bud["maxiter_polish"][-1:],
-                "variant_radius": 0.999, "screen_start": False}
-        lcands = []
-        if ranked:
-            # starts of the learning: the norm-grid point and the DE point (a Sobol screen point
-            # of the linear checks adds nothing there: the lifted norm is what the grid ranks)
-            lcands, s2, g2, sk2, it2 = _solve_spaces(
-                plant, [s for _, s, _ in ranked], scs, u_max=umax, rate_weight=rate_weight, budget=lbud,
-                say=say, eps_stages=(eps_stages[-1],),
-                starts_fn=lambda sp: [("norm-grid", x0s[sp.label])],
-                **{k: v for k, v in kw.items() if k not in ("u_max",)})
-            starts_rec += s2
-            glob_rec += g2
-            skipped += sk2
-            iters += it2
-        if lcands:
-            ps2, acc2, sp2, r2, rec2 = _pick(plant, lcands, scs, hysteresis, say=say, **pick_kw)
+        ps2, acc2, sp2, r2, rec2 = _learning_stage(run, ps, r_best, fb_cands)
+        if rec2:
             stage_rec["learning"] = rec2
-            if ps2 is not None:
-                ps, acc, sp_best, r_best = ps2, acc2, sp2, r2
-                cost_after = r2.cost_end
-                if cost_before is None:
-                    cost_before = r2.cost_start
+        if ps2 is not None:
+            ps, acc, sp_best, r_best = ps2, acc2, sp2, r2
+            cost_after = r2.cost_end
+            if cost_before is None:
+                cost_before = r2.cost_start
         if not ps.option("ilc", False):
             # no learning set could be tuned: report the feedback part as an ILC set that does not learn
-            msg = ("no ILC learning choice converges (lifted norm >= 1 for every architecture, lead and "
-                   "Q-filter)")
-            raise AcceptanceError(f"tuning {controller}: {msg}", _failure_payload(controller, msg, starts_rec, skipped))
+            raise run.fail("no ILC learning choice converges (lifted norm >= 1 for every architecture, "
+                           "lead and Q-filter)")
     # -- baseline, report ------------------------------------------------------------------
     base_ps = baseline_params(controller, plant, ts, D, umax)
     try:
-        baseline = simulate(plant, base_ps, scs, hysteresis, seed=seed)
+        baseline = simulate(plant, base_ps, scs, hysteresis, seed=seed, analysis=False)
     except ValueError:
         baseline = None
     wall = time.perf_counter() - t_start
     solver = {"status": "accepted" if acc.accepted else "rejected",
-              "iterations": int(iters), "wall_s": round(wall, 3),
+              "iterations": int(run.iters), "wall_s": round(wall, 3),
               "cost_before": _f(cost_before), "cost_after": _f(cost_after),
               "space": sp_best.label, "start": r_best.name if r_best else None, "seed": int(seed),
               "rate_weight": rate_weight, "eps_stages": [e for e in eps_stages],
               "budget": budget if isinstance(budget, str) else "custom",
-              "starts": starts_rec, "global": glob_rec, "skipped_spaces": skipped,
+              "starts": run.starts, "global": run.glob, "skipped_spaces": run.skipped,
               "candidates": stage_rec,
               "acceptance": {"accepted": acc.accepted, "reasons": list(acc.reasons),
                              "robust": bool(robust)}}
