@@ -86,10 +86,12 @@ def test_acceptance_rejects_a_fragile_set():
 
 
 def test_rejected_tune_is_exit_3_with_reasons_and_no_file(tmp_path, capsys, monkeypatch):
-    import fsmtune.tune.tuner as tuner
+    import fsmtune.tune.acceptance as acceptance_mod
+    import fsmtune.tune.stages as stages
 
     # no variant may exceed half the nominal RMSE: every set fails the robustness test
-    monkeypatch.setattr(tuner, "RMSE_RATIO_MAX", 0.5)
+    monkeypatch.setattr(acceptance_mod, "RMSE_RATIO_MAX", 0.5)
+    monkeypatch.setattr(stages, "RMSE_RATIO_MAX", 0.5)
     out = tmp_path / "p.json"
     scen = tmp_path / "s.json"
     scen.write_text(json.dumps({"scenario": [

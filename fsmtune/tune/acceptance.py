@@ -1,0 +1,137 @@
+"""The acceptance test of a tuned set: exact simulations on the nominal plant and the variants.
+
+A set is accepted when, simulated exactly (non-smooth, the run's noise seed): no scenario
+diverges; ``Ms`` of the linear part is within the bound; the observer is stable on its own; the
+learning (ILC) converges monotonically on every trial; the steady state does not ride the
+actuator limit; and on each robustness variant (``k ×0.7``, ``×1.3``, ``wn ×0.8``, ``×1.2``, one
+extra frame of delay; docs/model.md#robustness-variants) no scenario diverges and its RMSE is
+at most 3× nominal. See docs/tuning.md#acceptance.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..controllers.base import ParamSet
+
+__all__ = ["Acceptance", "acceptance", "robustness_variants", "VARIANT_NAMES", "RMSE_RATIO_MAX"]
+
+#: robustness variants of CONTROL.md: (name, k factor, wn factor, extra frames)
+_VARIANTS = (("k x0.7", 0.7, 1.0, 0), ("k x1.3", 1.3, 1.0, 0), ("wn x0.8", 1.0, 0.8, 0),
+             ("wn x1.2", 1.0, 1.2, 0), ("delay +1 frame", 1.0, 1.0, 1))
+VARIANT_NAMES = tuple(v[0] for v in _VARIANTS)
+#: a variant may at most triple the nominal RMSE of a scenario
+RMSE_RATIO_MAX = 3.0
+#: variants simulated inside the cost (the ones that break nonlinear loops first: more gain,
+#: more delay); all five are checked exactly at the end
+_COST_VARIANTS = ("k x1.3", "delay +1 frame")
+#: fraction of metric-window samples allowed at the actuator limit
+_SAT_FRACTION_MAX = 0.01
+
+
+def _f(x):
+    return float(x) if x is not None and math.isfinite(float(x)) else None
+
+
+def robustness_variants(plant, scenarios):
+    """``[(name, plant_variant, scenarios_variant)]`` for the CONTROL.md robustness variants."""
+    out = []
+    for name, kf, wf, extra in _VARIANTS:
+        pv = plant.scaled(k=kf, wn=wf)
+        scs = tuple(sc.with_overrides(delay_frames=sc.delay_frames + extra) for sc in scenarios) if extra \
+            else tuple(scenarios)
+        out.append((name, pv, scs))
+    return out
+
+
+
+@dataclass(frozen=True)
+class Acceptance:
+    """Exact-simulation verdict on one parameter set.
+
+    Attributes
+    ----------
+    accepted : bool
+    reasons : tuple of str
+        Why not (empty when accepted).
+    nominal : SimResult
+        Exact simulation on the nominal plant (``predicted``).
+    sensitivity_peak : float
+        ``Ms`` of the linear part (:func:`fsmtune.sim.analysis.sensitivity_peak`).
+    eso_spectral_radius : float or None
+    variants : tuple of (name, SimResult)
+        Empty with ``robust=False``.
+    """
+
+    accepted: bool
+    reasons: tuple
+    nominal: object
+    sensitivity_peak: float
+    eso_spectral_radius: float | None
+    variants: tuple = ()
+
+    def robustness_dict(self, max_sensitivity) -> dict:
+        """The ``robustness`` block of ``params.json``."""
+        d = {"sensitivity_peak": _f(self.sensitivity_peak), "max_sensitivity": float(max_sensitivity),
+             "eso_spectral_radius": _f(self.eso_spectral_radius)}
+        norms = [s.ilc_convergence_norm for s in self.nominal.scenarios if s.ilc_convergence_norm is not None]
+        if norms:
+            d["ilc_convergence_norm"] = {s.name: _f(s.ilc_convergence_norm) for s in self.nominal.scenarios}
+        d["rmse_ratio_max"] = RMSE_RATIO_MAX
+        d["variants"] = [{"name": name, "rmse": {s.name: _f(s.rmse) for s in sim.scenarios},
+                          "diverged": bool(sim.diverged),
+                          "rmse_ratio": {s.name: _f(s.rmse / n.rmse) if n.rmse > 0 else None
+                                         for s, n in zip(sim.scenarios, self.nominal.scenarios)}}
+                         for name, sim in self.variants]
+        return d
+
+
+def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_sensitivity=2.0,
+               robust=True) -> Acceptance:
+    """Simulate ``ps`` exactly on the nominal plant and (``robust``) every robustness variant,
+    and say whether it may be written as a success (see the module docstring)."""
+    from ..controllers.eso import eso_form, eso_spectral_radius
+    from ..sim.analysis import sensitivity_peak
+    from ..sim.simulate import simulate
+
+    reasons = []
+    nominal = simulate(plant, ps, scenarios, hysteresis, seed=seed, analysis=False)
+    for s in nominal.scenarios:
+        if s.diverged:
+            reasons.append(f"diverges on {s.name}")
+        if s.ilc_convergence_norm is not None and not s.ilc_convergence_norm < 1.0:
+            reasons.append(f"ILC norm {s.ilc_convergence_norm:.3g} >= 1 on {s.name}")
+    ms = sensitivity_peak(plant, ps, scenarios[0].delay_frames, scenarios[0].ts_s)
+    if not ms <= max_sensitivity:
+        reasons.append(f"sensitivity peak Ms = {ms:.3g} > {max_sensitivity:g}")
+    rho = None
+    law = ps.law
+    if hasattr(law, "feedback"):
+        from ..controllers.base import NUMPY
+
+        eff = law._ps(ps)
+        rho = eso_spectral_radius(law.derive(NUMPY, eff, ps.gains), eso_form(eff))
+        if not rho < 1.0:
+            reasons.append(f"ESO spectral radius {rho:.4g} >= 1 (observer unstable on its own)")
+    if math.isfinite(ps.u_max):
+        for s, sc in zip(nominal.scenarios, scenarios):
+            if s.u is not None and not s.diverged:
+                frac = float(np.mean(np.abs(s.u[sc.metric_mask]) >= 0.999 * ps.u_max))
+                if frac > _SAT_FRACTION_MAX:
+                    reasons.append(f"saturated in {100 * frac:.1f} % of the metric window on {s.name}")
+    variants = []
+    if robust and not nominal.diverged:
+        for name, pv, scs in robustness_variants(plant, scenarios):
+            sim = simulate(pv, ps, scs, hysteresis, seed=seed, analysis=False)
+            variants.append((name, sim))
+            for s, n in zip(sim.scenarios, nominal.scenarios):
+                if s.diverged:
+                    reasons.append(f"{name}: diverges on {s.name}")
+                elif s.rmse > RMSE_RATIO_MAX * n.rmse:
+                    reasons.append(f"{name}: RMSE {s.rmse:.3g} > {RMSE_RATIO_MAX:g} x nominal "
+                                   f"{n.rmse:.3g} on {s.name}")
+    return Acceptance(not reasons, tuple(reasons), nominal, ms, rho, tuple(variants))
+
+

@@ -1,0 +1,363 @@
+"""The stages of :func:`fsmtune.tune.tuner.tune`: screen, global stage and polish per space,
+exact pick of the candidates, the ILC screen, and the feedback and learning stages.
+
+See docs/tuning.md for the procedure; :mod:`fsmtune.tune.tuner` composes these.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from ..controllers.base import ParamSet
+from ..errors import AcceptanceError
+from .acceptance import _COST_VARIANTS, _VARIANTS, RMSE_RATIO_MAX, acceptance, robustness_variants
+from .analytic import LinearProblem, is_linear_loop
+from .optimize import BAD, Problem, solve
+from .space import FEEDBACK_KIND, Space, bandwidth_start, feedback_spaces, ilc_spaces, paper_start
+
+__all__ = []
+
+def _failure_payload(controller, msg, starts, skipped) -> dict:
+    """The JSON payload of a run that produced no candidate at all."""
+    return {"controller": controller,
+            "solver": {"status": "failed", "starts": starts, "skipped_spaces": skipped,
+                       "acceptance": {"accepted": False, "reasons": [msg]}}}
+
+
+def _load_ps(spec):
+    from ..controllers.presets import load_params
+
+    return load_params(spec)
+
+
+def _primary_gains(d):
+    from ..controllers.base import get_law
+    from ..controllers.presets import _primary_names
+
+    law = get_law(d["controller"])
+    ps0 = ParamSet(d["controller"], options=d.get("options", {}))
+    names = _primary_names(law, ps0)
+    return {k: v for k, v in d.get("gains", {}).items() if k in names}
+
+
+def _screen(plant, space, ts, D, max_sensitivity, variants, trial_lens=(), n=64, seed=0,
+            radius_max=0.999):
+    """Sobol screen of the linear checks: the fraction of feasible points and the best point
+    (by the violation), so that hopeless spaces are skipped before anything is compiled."""
+    from scipy.stats import qmc
+
+    from .constraints import LinearChecks
+
+    ps = ParamSet(space.kind, ts, D, math.inf, dict(space.fixed), dict(space.options))
+    lc = LinearChecks(plant, ps, space.names, D, ts, trial_lens, variants)
+    pts = qmc.Sobol(space.dim, scramble=True, seed=seed).random(n)
+    best, best_v, n_ok = None, math.inf, 0
+    for x in pts:
+        pv = space.from_unit(x)
+        c = lc(pv)
+        if not c.stable:
+            continue
+        v = max(0.0, c.ms / (0.99 * max_sensitivity) - 1.0)
+        if not math.isnan(c.eso_rho):
+            v += max(0.0, c.eso_rho - 0.999) * 10
+        v += sum(max(0.0, r - radius_max) for r in lc.variant_radii(pv))
+        v += sum(max(0.0, nrm / 0.98 - 1.0) for nrm in c.ilc_norms)
+        n_ok += v == 0
+        if v < best_v:
+            best, best_v = x, v
+    return n_ok / n, best, best_v
+
+
+def _lin_variants(plant, D):
+    return [(plant.scaled(k=kf, wn=wf), D + extra) for _, kf, wf, extra in _VARIANTS]
+
+
+def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sensitivity, robust,
+                  rate_weight, budget, say, eps_stages, starts_fn):
+    """Screen every space, run the global stage on each, then polish the starts of the best
+    ``budget['polish_spaces']`` spaces (by their global objective) through the smoothing stages.
+
+    Returns (candidates, starts records, global records, skipped records, iterations)."""
+    from .optimize import global_stage
+
+    cands, starts_rec, glob_rec, skipped = [], [], [], []
+    iters = 0
+    lin_var = _lin_variants(plant, D) if robust else []
+    ilc = any(bool(sp.options.get("ilc")) for sp in spaces)
+    n_set = int(spaces[0].fixed.get("ilc_trial_len", 0)) if ilc else 0
+    trial_lens = sorted({n_set or sc.trial_len for sc in scs}) if ilc else ()
+    cvars = [v for v in robustness_variants(plant, scs) if v[0] in _COST_VARIANTS] if robust else []
+    radius_max = float(budget.get("variant_radius", 0.999))
+    linear = bool(spaces) and is_linear_loop(spaces[0].kind, u_max, scs, hysteresis)
+
+    def build(sp, e, shared=None, radius=radius_max):
+        # one objective for the global stage and the polish: the same constraints and margins
+        if linear:
+            return LinearProblem(plant, sp, scs, ts_s=ts, delay_frames=D,
+                                 max_sensitivity=max_sensitivity, rate_weight=rate_weight,
+                                 variants=lin_var, cost_variants=cvars, ratio_max=RMSE_RATIO_MAX,
+                                 variant_radius_max=radius)
+        return Problem(plant, sp, scs, ts_s=ts, delay_frames=D, u_max=u_max, hysteresis=hysteresis,
+                       eps=e, max_sensitivity=max_sensitivity, rate_weight=rate_weight, seed=seed,
+                       variants=lin_var, jit=budget.get("jit", True), cost_variants=cvars,
+                       ratio_max=RMSE_RATIO_MAX, variant_radius_max=radius, shared=shared)
+
+    # phase A: screen, first stage, global search — for every space
+    stage_a = []
+    for sp in spaces:
+        frac, xbest, vbest = _screen(plant, sp, ts, D, max_sensitivity, lin_var, trial_lens, seed=seed)
+        if frac == 0.0 and vbest > 0.5:
+            skipped.append({"space": sp.label, "reason": f"no Sobol point meets the linear constraints "
+                                                         f"(best violation {vbest:.3g})"})
+            say(f"[{sp.label}] skipped: no point of the screen meets the linear constraints")
+            continue
+        t0 = time.perf_counter()
+        P1 = build(sp, eps_stages[0])
+        say(f"[{sp.label}] built stage 1 in {time.perf_counter() - t0:.1f} s "
+            f"(screen: {100 * frac:.0f} % feasible)")
+        starts = starts_fn(sp)
+        if xbest is not None and frac < 0.05 and budget.get("screen_start", True):
+            starts.append(("screen", xbest))
+        if budget.get("global", True):
+            glob, xg, fg = global_stage(P1, starts, seed, popsize=budget["popsize"],
+                                        maxiter=budget["maxiter_global"], progress=say)
+            glob_rec.append(glob)
+            iters += glob["iterations"]
+            starts.append(("global", xg))
+        else:
+            fg = min((P1.objective(x) for _, x in starts), default=BAD)
+        stage_a.append((fg, sp, P1, starts))
+    # phase B: polish the most promising spaces
+    stage_a.sort(key=lambda t: t[0])
+    for rank, (fg, sp, P1, starts) in enumerate(stage_a):
+        if rank >= budget.get("polish_spaces", len(stage_a)) or fg >= BAD:
+            skipped.append({"space": sp.label, "reason": f"not polished: global objective {fg:.4g} "
+                                                         f"ranks {rank + 1} of {len(stage_a)}"})
+            say(f"[{sp.label}] not polished (global objective {fg:.4g}, rank {rank + 1})")
+            continue
+        t0 = time.perf_counter()
+        probs = [P1] + [build(sp, e, shared=P1) for e in eps_stages[1:]]
+        if len(probs) > 1:
+            say(f"[{sp.label}] built stages 2..{len(probs)} in {time.perf_counter() - t0:.1f} s")
+        res, _ = solve(probs, starts, seed, run_global=False, maxiter_polish=budget["maxiter_polish"],
+                       keep=budget.get("keep", 2), progress=say)
+        iters += sum(r.iterations for r in res)
+        starts_rec += [r.to_dict() for r in res]
+        ok = sorted((r for r in res if math.isfinite(r.f_end) and r.f_end != BAD and r.f_end != BAD + 1.0),
+                    key=lambda r: (not r.feasible, r.f_end))
+        # distinct candidates only (starts often converge to the same point)
+        seen = []
+        for r in ok:
+            if any(np.allclose(r.x, s.x, atol=1e-4) for s in seen):
+                continue
+            seen.append(r)
+            if len(seen) >= budget["per_space"]:
+                break
+        cands += [(sp, r) for r in seen]
+    return cands, starts_rec, glob_rec, skipped, iters
+
+
+def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity, robust, say):
+    """Exact nominal simulation of each candidate, then acceptance in order of exact cost until
+    one is accepted. Returns (best_ps, Acceptance, space, StartResult, records)."""
+    from ..sim.simulate import simulate
+
+    scored = []
+    for sp, r in cands:
+        ps = ParamSet(sp.kind, ts, D, u_max, r.gains, dict(sp.options))
+        sim = simulate(plant, ps, scs, hysteresis, seed=seed, analysis=False)
+        ms = [s.rmse ** 2 for s in sim.scenarios]
+        score = float(np.mean(ms)) if all(math.isfinite(m) for m in ms) else math.inf
+        scored.append((score, ps, sp, r))
+        say(f"[{sp.label}] candidate {r.name}: exact mean square {score:.4g}"
+            f" (rmse {', '.join(f'{s.rmse:.3g}' for s in sim.scenarios)})")
+    scored.sort(key=lambda t: t[0])
+    records = []
+    first = None
+    for score, ps, sp, r in scored:
+        if not math.isfinite(score):
+            continue
+        acc = acceptance(plant, ps, scs, hysteresis, seed=seed, max_sensitivity=max_sensitivity,
+                         robust=robust)
+        records.append({"space": sp.label, "start": r.name, "exact_mean_square": score,
+                        "accepted": acc.accepted, "reasons": list(acc.reasons)})
+        say(f"[{sp.label}] candidate {r.name}: {'accepted' if acc.accepted else 'rejected: ' + '; '.join(acc.reasons[:3])}")
+        if first is None:
+            first = (ps, acc, sp, r)
+        if acc.accepted:
+            return ps, acc, sp, r, records
+    if first is None and scored:
+        score, ps, sp, r = scored[0]
+        acc = acceptance(plant, ps, scs, hysteresis, seed=seed, max_sensitivity=max_sensitivity,
+                         robust=False)
+        first = (ps, acc, sp, r)
+    if first is None:
+        return None, None, None, None, records
+    return (*first, records)
+
+
+def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep, variants=()):
+    """Rank ILC spaces by the best lifted norm over a grid of ``P`` (``Γ``, ``φ`` at their lower
+    bounds); returns the ``keep`` best spaces with a norm < 1 and their grid starts."""
+    from .constraints import LinearChecks
+
+    ranked = []
+    for sp in spaces:
+        ps = ParamSet(sp.kind, ts, D, math.inf, dict(sp.fixed), dict(sp.options))
+        lc = LinearChecks(plant, ps, (), D, ts, trial_lens, variants)
+        A, B, C, Dm = lc.closed_loop(np.zeros(0))
+        best = (math.inf, None)
+        for pval in np.logspace(-3, math.log10(2.0), 12):
+            g = {"ilc_p": pval, "ilc_gamma": 1e-8, "ilc_forget_phi": sp.fixed.get("ilc_forget_phi", 1e-4) or 1e-4}
+            nrm = max(lc.ilc_norm(np.zeros(0), n, A, B, C, Dm, g) for n in trial_lens)
+            if nrm < 0.98 and variants:
+                # the learning must also converge on every robustness variant
+                vn = max(lc.variant_ilc_norms(np.zeros(0), g), default=0.0)
+                if not vn < 0.999:
+                    continue
+            # prefer the largest gain that converges monotonically: fastest learning
+            if nrm < 0.98 and (best[1] is None or nrm <= best[0] + 1e-3):
+                best = (nrm, g)
+        if best[1] is not None:
+            x = sp.to_unit({k: v for k, v in best[1].items() if k in sp.names})
+            ranked.append((best[0], sp, x))
+    ranked.sort(key=lambda t: t[0])
+    n_ok = len(ranked)
+    # one entry per (architecture, lead, Q-filter): the forgetting variants screen alike
+    out, seen = [], set()
+    for t in ranked:
+        o = t[1].options
+        key = (o["ilc_arch"], t[1].fixed["ilc_lead"], t[1].fixed["ilc_q_halfwidth"])
+        if key not in seen:
+            seen.add(key)
+            out.append(t)
+    return out[:keep], n_ok
+
+
+@dataclass
+class _Run:
+    """What one :func:`tune` call works with: its fixed inputs and the solver's records."""
+
+    controller: str
+    plant: object
+    scs: tuple
+    ts: float
+    D: int
+    umax: float
+    hysteresis: object
+    seed: int
+    max_sensitivity: float
+    robust: bool
+    rate_weight: float
+    bud: dict
+    say: object
+    eps_stages: tuple
+    n_trial: int
+    starts: list = field(default_factory=list)
+    glob: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)
+    iters: int = 0
+
+    @property
+    def fb_kind(self) -> str:
+        return FEEDBACK_KIND.get(self.controller, self.controller)
+
+    def solve(self, spaces, budget, eps_stages, starts_fn) -> list:
+        """:func:`_solve_spaces` on this run, its records kept; returns the candidates."""
+        cands, s, g, sk, it = _solve_spaces(
+            self.plant, spaces, self.scs, ts=self.ts, D=self.D, u_max=self.umax,
+            hysteresis=self.hysteresis, seed=self.seed, max_sensitivity=self.max_sensitivity,
+            robust=self.robust, rate_weight=self.rate_weight, budget=budget, say=self.say,
+            eps_stages=eps_stages, starts_fn=starts_fn)
+        self.starts += s
+        self.glob += g
+        self.skipped += sk
+        self.iters += it
+        return cands
+
+    def pick(self, cands):
+        return _pick(self.plant, cands, self.scs, self.hysteresis, ts=self.ts, D=self.D,
+                     u_max=self.umax, seed=self.seed, max_sensitivity=self.max_sensitivity,
+                     robust=self.robust, say=self.say)
+
+    def fail(self, msg):
+        return AcceptanceError(f"tuning {self.controller}: {msg}",
+                               _failure_payload(self.controller, msg, self.starts, self.skipped))
+
+
+def _feedback_stage(run: _Run, feedback):
+    """Steps 1–3 of :func:`tune` (or the given ``feedback`` set). Returns ``(ps, acceptance,
+    space, start, records, candidates as (space, start) of the feedback kind, cost before,
+    cost after)``."""
+    fb_kind, is_ilc = run.fb_kind, run.controller == "improved-adrc-ilc"
+    if feedback is not None:
+        if not is_ilc:
+            raise ValueError("feedback= applies to improved-adrc-ilc only")
+        fbp = feedback if isinstance(feedback, ParamSet) else _load_ps(feedback)
+        if fbp.controller != fb_kind:
+            raise ValueError(f"feedback= must be a {fb_kind} parameter set, got {fbp.controller}")
+        ps = ParamSet(fb_kind, run.ts, run.D, run.umax, fbp.gains,
+                      {k: v for k, v in fbp.options.items() if k != "ilc"})
+        run.say("feedback part given: learning only")
+        return ps, None, Space(fb_kind, (), ps.gains, ps.options, "given feedback"), None, [], [], None, None
+
+    def starts_fn(sp):
+        out = []
+        for name, g in (("paper", paper_start(sp)), ("bandwidth", bandwidth_start(sp, run.plant, run.ts, run.D))):
+            if g and all(n in g for n in sp.names):
+                out.append((name, sp.to_unit(g)))
+        return out
+
+    cands = run.solve(feedback_spaces(run.controller, run.plant, run.ts, run.D), run.bud,
+                      run.eps_stages, starts_fn)
+    fb_cands = [(replace(sp, kind=fb_kind) if is_ilc else sp, r) for sp, r in cands]
+    ps, acc, sp_best, r_best, records = run.pick(fb_cands)
+    if ps is None:
+        raise run.fail("no candidate could be simulated (every start unstable, diverging or infeasible)")
+    return ps, acc, sp_best, r_best, records, fb_cands, r_best.cost_start, r_best.cost_end
+
+
+def _learning_stage(run: _Run, ps, r_best, fb_cands):
+    """Step 4 of :func:`tune`: the learning on top of the feedback set ``ps``. Returns what
+    :func:`_pick` returns for the learning candidates (``ps`` is ``None`` when none)."""
+    D, bud = run.D, run.bud
+    # the feedback candidates close to the chosen one (surrogate cost at most 2x) are
+    # screened — a far worse loop leaves a larger residual for the learning and its screen
+    # costs ~10 s; the learning goes on the one whose best learning choice has the smallest
+    # lifted norm (fastest monotone convergence), the accepted feedback set winning ties
+    c_ref = r_best.cost_end if r_best is not None and math.isfinite(r_best.cost_end) else math.inf
+    fb_list = [ps] + [ParamSet(run.fb_kind, run.ts, D, run.umax, r.gains, dict(sp.options))
+                      for sp, r in fb_cands if dict(r.gains) != dict(ps.gains)
+                      and not r.cost_end > 2.0 * c_ref]
+    best = None
+    for fb_ps in fb_list[:3]:
+        fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
+        lspaces = ilc_spaces(run.controller, dict(fb_ps.gains), fb_opts, D, trial_len=run.n_trial)
+        rk, n_ok = _ilc_screen(run.plant, lspaces, run.ts, D, [run.n_trial], run.max_sensitivity,
+                               bud["ilc_spaces"], _lin_variants(run.plant, D) if run.robust else ())
+        run.say(f"ILC screen on feedback {fb_opts.get('eso_model')}/{fb_opts.get('eso_disc')}: {n_ok} of "
+                f"{len(lspaces)} learning choices converge monotonically"
+                + (f" (best norm {rk[0][0]:.3g}, {rk[0][1].label})" if rk else ""))
+        if rk and (best is None or rk[0][0] < best[0][0][0] - 1e-3):
+            best = (rk, fb_ps)
+    ranked = best[0] if best else []
+    if not ranked:
+        run.skipped.append({"space": "ilc", "reason": "no learning choice has a lifted norm < 1 on any "
+                                                      "feedback candidate"})
+        return None, None, None, None, []
+    x0s = {s.label: x0 for _, s, x0 in ranked}
+    lbud = {**bud, "popsize": bud["ilc_popsize"], "maxiter_global": bud["ilc_maxiter"],
+            "polish_spaces": bud["ilc_spaces"], "maxiter_polish": bud["maxiter_polish"][-1:],
+            "variant_radius": 0.999, "screen_start": False}
+    # starts of the learning: the norm-grid point and the DE point (a Sobol screen point
+    # of the linear checks adds nothing there: the lifted norm is what the grid ranks)
+    lcands = run.solve([s for _, s, _ in ranked], lbud, (run.eps_stages[-1],),
+                       lambda sp: [("norm-grid", x0s[sp.label])])
+    if not lcands:
+        return None, None, None, None, []
+    return run.pick(lcands)
+
+
