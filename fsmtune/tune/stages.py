@@ -132,8 +132,12 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
         stage_a.append((fg, sp, P1, starts))
     # phase B: polish the most promising spaces
     stage_a.sort(key=lambda t: t[0])
+    f_best = stage_a[0][0] if stage_a else BAD
     for rank, (fg, sp, P1, starts) in enumerate(stage_a):
-        if rank >= budget.get("polish_spaces", len(stage_a)) or fg >= BAD:
+        # a space whose global objective is far behind the best one's (log J units: a gap of 5
+        # is a factor 150 in mean square) is not polished; the polish gains 0.1 to 3 units
+        far = fg > f_best + budget.get("polish_gap", math.inf)
+        if rank >= budget.get("polish_spaces", len(stage_a)) or fg >= BAD or far:
             skipped.append({"space": sp.label, "reason": f"not polished: global objective {fg:.4g} "
                                                          f"ranks {rank + 1} of {len(stage_a)}"})
             say(f"[{sp.label}] not polished (global objective {fg:.4g}, rank {rank + 1})")
