@@ -5,7 +5,8 @@ column and one response pair, and returns an :class:`FRF` whose frequency axis i
 canonically, in rad/s (Hz is a display property only, :attr:`FRF.f_hz`, so no computation
 can mix the two units).
 
-Accepted columns (matched case- and space-insensitively, see :data:`FREQ_HZ_ALIASES` etc.):
+Accepted columns (matched case- and space-insensitively, see :data:`FREQ_HZ_ALIASES` etc.;
+the matching and its checks are in :mod:`.frf_columns`):
 
 - frequency: ``freq_hz`` (also ``frequency``, ``f``, ``Frequency (Hz)``, ``Hz``) or
   ``omega_rad_s`` (also ``omega``, ``w``, ``Frequency (rad/s)``, ``rad/s``);
@@ -28,6 +29,10 @@ import numpy as np
 from .._io import source_info
 from ..errors import InputError
 from ._csv import Table, read_table
+from .frf_columns import (COHERENCE_ALIASES, FREQ_HZ_ALIASES, FREQ_RAD_ALIASES, IM_ALIASES,
+                          MAG_DB_ALIASES, MAG_LIN_ALIASES, PHASE_DEG_ALIASES, PHASE_RAD_ALIASES,
+                          RE_ALIASES, _check_nonzero, _coherence, _frequency_column,
+                          _frequency_order, _response, _units_from_comments)
 
 __all__ = ["FRF", "read_frf", "load_frf_log", "frf_from_table", "example_frf_path", "synthetic_frf",
            "EXAMPLE_FRFS", "MIN_POINTS",
@@ -39,19 +44,6 @@ __all__ = ["FRF", "read_frf", "load_frf_log", "frf_from_table", "example_frf_pat
 #: data.
 MIN_POINTS = 8
 
-FREQ_HZ_ALIASES = ("freq_hz", "frequency", "f", "Frequency (Hz)", "Hz", "freq", "f_hz",
-                   "frequency_hz", "freq (Hz)", "frequency [Hz]", "freq [Hz]")
-FREQ_RAD_ALIASES = ("omega_rad_s", "omega", "w", "Frequency (rad/s)", "rad/s", "w_rad_s",
-                    "omega (rad/s)", "frequency [rad/s]", "omega [rad/s]")
-MAG_DB_ALIASES = ("mag_db", "magnitude_db", "Magnitude (dB)", "gain_db", "dB", "mag (dB)",
-                  "magnitude [dB]", "mag [dB]", "amplitude_db")
-MAG_LIN_ALIASES = ("mag", "magnitude", "gain", "abs", "mag_lin", "amplitude")
-PHASE_DEG_ALIASES = ("phase_deg", "Phase (deg)", "phase [deg]", "phase(°)", "phase_degrees",
-                     "deg")
-PHASE_RAD_ALIASES = ("phase_rad", "Phase (rad)", "phase [rad]", "rad")
-RE_ALIASES = ("re", "real", "Re(H)", "h_re", "re_h")
-IM_ALIASES = ("im", "imag", "Im(H)", "h_im", "im_h")
-COHERENCE_ALIASES = ("coherence", "coh", "gamma2", "coherence2")
 #: bundled example FRF logs (``fsmtune/data/examples/``): name -> file name.
 EXAMPLE_FRFS = {
     # the paper's plant (docs/model.md#the-plant) + 1 ms delay + noise, made by
@@ -60,8 +52,6 @@ EXAMPLE_FRFS = {
     # the real CubeSpec FSM, channel G11 (CC BY 4.0, see cubespec_fsm_LICENCE.txt)
     "cubespec": "cubespec_fsm_g11_frf.csv",
 }
-#: phase headers whose unit is not stated: refused rather than guessed.
-_PHASE_AMBIGUOUS = ("phase", "angle", "arg")
 
 
 @dataclass(frozen=True, eq=False)
@@ -203,10 +193,6 @@ def synthetic_frf(model, f_hz, noise: float = 0.0, seed: int | None = 0) -> FRF:
     return FRF(w, H, summary={"method": "synthetic", "noise": noise, "seed": seed})
 
 
-def _col(table: Table, aliases) -> int | None:
-    return table.find(*aliases)
-
-
 def frf_from_table(table: Table) -> FRF:
     """Interpret ``table``, an already-read :class:`~fsmtune.data._csv.Table`, as an FRF log.
 
@@ -223,114 +209,18 @@ def frf_from_table(table: Table) -> FRF:
     """
     p = table.path
     cols = table.columns
-    used: dict[str, int] = {}
-
-    i_hz, i_rad = _col(table, FREQ_HZ_ALIASES), _col(table, FREQ_RAD_ALIASES)
-    if i_hz is not None and i_rad is not None:
-        raise InputError(p, f"two frequency columns ({cols[i_hz]!r} and {cols[i_rad]!r}); keep one")
-    if i_hz is None and i_rad is None:
-        raise InputError(p, "no frequency column: expected freq_hz (or frequency, f, "
-                            "'Frequency (Hz)', Hz) or omega_rad_s; header has "
-                            + ", ".join(cols))
-    fcol = i_hz if i_hz is not None else i_rad
-    used["frequency"] = fcol
-    f = table.column(fcol)
-    w = f * 2.0 * np.pi if i_hz is not None else f.copy()
-    freq_unit = "Hz" if i_hz is not None else "rad/s"
-
-    i_db, i_mag = _col(table, MAG_DB_ALIASES), _col(table, MAG_LIN_ALIASES)
-    i_pd, i_pr = _col(table, PHASE_DEG_ALIASES), _col(table, PHASE_RAD_ALIASES)
-    i_re, i_im = _col(table, RE_ALIASES), _col(table, IM_ALIASES)
-    i_pa = _col(table, _PHASE_AMBIGUOUS)
-    has_mag = i_db is not None or i_mag is not None
-    has_reim = i_re is not None or i_im is not None
-    if has_mag and has_reim:
-        raise InputError(p, "both a magnitude/phase pair and re/im columns; keep one response form")
-    if i_db is not None and i_mag is not None:
-        raise InputError(p, f"two magnitude columns ({cols[i_db]!r} and {cols[i_mag]!r}); keep one")
-    if i_pd is not None and i_pr is not None:
-        raise InputError(p, f"two phase columns ({cols[i_pd]!r} and {cols[i_pr]!r}); keep one")
-
-    if has_mag:
-        mcol = i_db if i_db is not None else i_mag
-        if i_pd is None and i_pr is None:
-            if i_pa is not None:
-                raise InputError(p, "phase unit not stated: name the column phase_deg or "
-                                    "phase_rad", column=cols[i_pa])
-            raise InputError(p, f"magnitude column {cols[mcol]!r} but no phase column "
-                                "(phase_deg or phase_rad)")
-        pcol = i_pd if i_pd is not None else i_pr
-        m = table.column(mcol)
-        if i_db is not None:
-            mag = 10.0 ** (m / 20.0)
-            mag_unit = "dB"
-        else:
-            bad = np.flatnonzero(m <= 0)
-            if bad.size:
-                r = int(bad[0])
-                raise InputError(p, f"linear magnitude must be > 0, got {m[r]:g}",
-                                 row=int(table.lines[r]), column=cols[mcol])
-            mag = m
-            mag_unit = "linear"
-        ph = table.column(pcol)
-        ph_rad = np.radians(ph) if i_pd is not None else ph
-        phase_unit = "deg" if i_pd is not None else "rad"
-        wrapped = bool(np.all(np.abs(ph_rad) <= np.pi + 1e-9))
-        H = mag * np.exp(1j * ph_rad)
-        used["magnitude"], used["phase"] = mcol, pcol
-        response = {"form": "magnitude/phase", "magnitude": cols[mcol], "magnitude_unit": mag_unit,
-                    "phase": cols[pcol], "phase_unit": phase_unit,
-                    "phase_wrapped": wrapped}
-        if not np.all(np.isfinite(mag)):
-            r = int(np.flatnonzero(~np.isfinite(mag))[0])
-            raise InputError(p, "magnitude overflows", row=int(table.lines[r]), column=cols[mcol])
-    elif has_reim:
-        if i_re is None or i_im is None:
-            have = cols[i_re if i_re is not None else i_im]
-            raise InputError(p, f"column {have!r} needs its partner ({'im' if i_im is None else 're'})")
-        H = table.column(i_re) + 1j * table.column(i_im)
-        used["re"], used["im"] = i_re, i_im
-        response = {"form": "re/im", "re": cols[i_re], "im": cols[i_im]}
-    else:
-        if i_pd is not None or i_pr is not None or i_pa is not None:
-            raise InputError(p, "phase column but no magnitude column (mag_db or mag)")
-        raise InputError(p, "no response columns: expected mag_db + phase_deg, mag + "
-                            "phase_deg/phase_rad, or re + im; header has " + ", ".join(cols))
-
-    zero = np.flatnonzero(np.abs(H) == 0)
-    if zero.size:
-        r = int(zero[0])
-        raise InputError(p, "response is exactly zero (its logarithm is undefined)",
-                         row=int(table.lines[r]))
-
-    coh = None
-    i_coh = _col(table, COHERENCE_ALIASES)
-    if i_coh is not None:
-        coh = table.column(i_coh)
-        bad = np.flatnonzero((coh < 0) | (coh > 1))
-        if bad.size:
-            r = int(bad[0])
-            raise InputError(p, f"coherence must be in [0, 1], got {coh[r]:g}",
-                             row=int(table.lines[r]), column=cols[i_coh])
-        used["coherence"] = i_coh
-
-    bad = np.flatnonzero(f <= 0)
-    if bad.size:
-        r = int(bad[0])
-        raise InputError(p, f"frequency must be > 0, got {f[r]:g}", row=int(table.lines[r]),
-                         column=cols[fcol])
-    order = np.argsort(w, kind="stable")
+    fcol, f, w, freq_unit = _frequency_column(table)
+    H, response, response_cols = _response(table)
+    _check_nonzero(table, H)
+    coh, i_coh = _coherence(table)
+    order = _frequency_order(table, f, w, fcol)
     ws = w[order]
-    dup = np.flatnonzero(np.diff(ws) == 0)
-    if dup.size:
-        a, b = order[dup[0]], order[dup[0] + 1]
-        raise InputError(p, f"duplicate frequency {f[b]:g} (also on line {int(table.lines[a])})",
-                         row=int(table.lines[b]), column=cols[fcol])
     if ws.size < MIN_POINTS:
         raise InputError(p, f"only {ws.size} frequency points, need at least {MIN_POINTS}")
     sorted_in_file = bool(np.all(order == np.arange(order.size)))
 
-    ignored = [c for j, c in enumerate(cols) if j not in used.values()]
+    used = {fcol, *response_cols} | ({i_coh} if i_coh is not None else set())
+    ignored = [c for j, c in enumerate(cols) if j not in used]
     summary = {"frequency": cols[fcol], "frequency_unit": freq_unit, "response": response,
                "coherence": cols[i_coh] if i_coh is not None else None,
                "ignored": ignored, "n_points": int(ws.size), "sorted_in_file": sorted_in_file,
@@ -338,20 +228,6 @@ def frf_from_table(table: Table) -> FRF:
     in_u, out_u = _units_from_comments(table.comments)
     return FRF(ws, H[order], None if coh is None else coh[order],
                source_info(p), summary, in_u, out_u)
-
-
-def _units_from_comments(comments) -> tuple[str, str]:
-    """``# units: input=V, output=um`` -> ("V", "um"); ("", "") when absent."""
-    units = {"input": "", "output": ""}
-    for c in comments:
-        key, _, rest = c.partition(":")
-        if key.strip().lower() != "units":
-            continue
-        for part in rest.replace(";", ",").split(","):
-            name, _, val = part.partition("=")
-            if name.strip().lower() in units and val.strip():
-                units[name.strip().lower()] = val.strip()
-    return units["input"], units["output"]
 
 
 def read_frf(path) -> FRF:
