@@ -52,6 +52,7 @@ class Table:
 
 
 def _split(line: str, delim: str | None) -> list[str]:
+    """The stripped fields of ``line`` split at ``delim`` (at whitespace when None)."""
     return [f.strip() for f in (line.split(delim) if delim else line.split())]
 
 
@@ -74,6 +75,34 @@ def read_table(path, min_rows: int = 1) -> Table:
         ``min_rows`` rows, ragged rows, non-numeric cells, NaN/inf and empty cells.
     """
     p = Path(path)
+    text = _read_text(p)
+    header = None
+    delim = None
+    rows, lines, comments = [], [], []
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        s = line.strip()
+        if s.startswith("#"):
+            comments.append(s[1:].strip())
+            continue
+        if not s:
+            continue
+        if header is None:
+            header, delim = _parse_header(p, s, lineno)
+            continue
+        rows.append(_parse_row(p, s, delim, header, lineno))
+        lines.append(lineno)
+    if header is None:
+        raise InputError(p, "no header row, only comments")
+    if not rows:
+        raise InputError(p, "header but no data rows")
+    if len(rows) < min_rows:
+        raise InputError(p, f"only {len(rows)} data rows, need at least {min_rows}")
+    return Table(p, tuple(header), np.asarray(rows, dtype=float), np.asarray(lines, dtype=int),
+                 tuple(comments))
+
+
+def _read_text(p: Path) -> str:
+    """The text of the file ``p``: UTF-8 (a BOM is dropped), not binary, not blank."""
     try:
         raw = p.read_bytes()
     except FileNotFoundError:
@@ -90,56 +119,47 @@ def read_table(path, min_rows: int = 1) -> Table:
         raise InputError(p, f"not UTF-8 text (byte {exc.start}), expected a text CSV file") from None
     if not text.strip():
         raise InputError(p, "empty file")
+    return text
 
-    header = None
+
+def _parse_header(p: Path, s: str, lineno: int):
+    """``(column names, delimiter)`` of the header line ``s``: the first of comma, semicolon
+    and tab that it contains, else whitespace (``None``)."""
     delim = None
-    rows, lines, comments = [], [], []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        if s.startswith("#"):
-            comments.append(s[1:].strip())
-            continue
-        if not s:
-            continue
-        if header is None:
-            for d in (",", ";", "\t"):
-                if d in s:
-                    delim = d
-                    break
-            header = _split(s, delim)
-            if any(h == "" for h in header):
-                raise InputError(p, "empty column name in header", row=lineno)
-            if all(_is_number(h) for h in header):
-                raise InputError(p, "no header row (first line is numeric); expected column names",
-                                 row=lineno)
-            continue
-        fields = _split(s, delim)
-        if len(fields) != len(header):
-            raise InputError(p, f"expected {len(header)} fields, found {len(fields)}", row=lineno)
-        vals = []
-        for name, f in zip(header, fields):
-            if f == "":
-                raise InputError(p, "empty value", row=lineno, column=name)
-            try:
-                v = float(f)
-            except ValueError:
-                raise InputError(p, f"not a number: {f[:30]!r}", row=lineno, column=name) from None
-            if not math.isfinite(v):
-                raise InputError(p, f"non-finite value {f!r}", row=lineno, column=name)
-            vals.append(v)
-        rows.append(vals)
-        lines.append(lineno)
-    if header is None:
-        raise InputError(p, "no header row, only comments")
-    if not rows:
-        raise InputError(p, "header but no data rows")
-    if len(rows) < min_rows:
-        raise InputError(p, f"only {len(rows)} data rows, need at least {min_rows}")
-    return Table(p, tuple(header), np.asarray(rows, dtype=float), np.asarray(lines, dtype=int),
-                 tuple(comments))
+    for d in (",", ";", "\t"):
+        if d in s:
+            delim = d
+            break
+    header = _split(s, delim)
+    if any(h == "" for h in header):
+        raise InputError(p, "empty column name in header", row=lineno)
+    if all(_is_number(h) for h in header):
+        raise InputError(p, "no header row (first line is numeric); expected column names",
+                         row=lineno)
+    return header, delim
+
+
+def _parse_row(p: Path, s: str, delim, header, lineno: int) -> list:
+    """The finite float values of the data line ``s``, one per ``header`` column."""
+    fields = _split(s, delim)
+    if len(fields) != len(header):
+        raise InputError(p, f"expected {len(header)} fields, found {len(fields)}", row=lineno)
+    vals = []
+    for name, f in zip(header, fields):
+        if f == "":
+            raise InputError(p, "empty value", row=lineno, column=name)
+        try:
+            v = float(f)
+        except ValueError:
+            raise InputError(p, f"not a number: {f[:30]!r}", row=lineno, column=name) from None
+        if not math.isfinite(v):
+            raise InputError(p, f"non-finite value {f!r}", row=lineno, column=name)
+        vals.append(v)
+    return vals
 
 
 def _is_number(s: str) -> bool:
+    """Whether ``s`` parses as a float."""
     try:
         float(s)
         return True
