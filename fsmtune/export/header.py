@@ -40,6 +40,7 @@ __all__ = ["KIND_IDS", "NonFiniteGain", "CField", "GainsLayout", "c_float", "eff
 KIND_IDS = {name: spec.c_id for name, spec in _KIND_SPECS.items()}
 _FORGET_IDS = {"none": 0, "paper": 1, "const": 2}
 _FLT_MAX = float(np.finfo(np.float32).max)
+_ADRC_KINDS = ("adrc", "improved-adrc", "improved-adrc-ilc")
 
 
 class NonFiniteGain(ValueError):
@@ -143,100 +144,158 @@ def gains_layout(ps: ParamSet, ilc_trial_len: int | None = None) -> GainsLayout:
         Unknown kind/option, an ILC set without a trial length, or a derived constant that is
         not a finite float32.
     """
-    from ..controllers import eso as _eso
-    from ..controllers import ilc as _ilc
-
     if ps.controller not in KIND_IDS:
         raise ValueError(f"kind {ps.controller!r} has no firmware port; valid: {', '.join(KIND_IDS)}")
     ps = effective_params(ps)
     law = ps.law
     g = law.derive(NUMPY, ps, dict(ps.gains))
     kind = ps.controller
+    defs, fields = _common_entries(ps)
+    options = {}
+    if kind in _ADRC_KINDS:
+        adrc_defs, adrc_fields, options = _adrc_entries(ps, g, kind)
+        defs += adrc_defs
+        fields += adrc_fields
+    elif kind == "pid":
+        fields += _pid_fields(g)
+    else:  # integrator
+        fields += _integrator_fields(g)
+    ilc_defs, ilc_fields, ilc_options, n_trial = _ilc_entries(ps, g, ilc_trial_len)
+    defs += ilc_defs
+    fields += ilc_fields
+    options.update(ilc_options)
+    defs.insert(1, ("FSM_ILC_TRIAL_LEN", str(n_trial), "ILC trial length (samples); 0: no ILC"))
+    _check_finite(fields)  # refuse before anything is written
+    primary = {k: float(v) for k, v in ps.gains.items()}
+    return GainsLayout(kind, tuple(defs), tuple(fields), options, primary, n_trial)
+
+
+def _common_entries(ps: ParamSet):
+    """``(defines, fields)`` of every kind: controller period, design delay, actuator limit."""
     defs = [("FSM_TS_S", c_float(ps.ts_s), "controller period (s)"),
             ("FSM_DELAY_FRAMES", str(ps.delay_frames), "measurement delay the set was designed for (samples)")]
     fields = [CField("ts", (ps.ts_s,), comment="controller period (s)"),
               CField("u_max", (ps.u_max if math.isfinite(ps.u_max) else _FLT_MAX,),
                      comment="actuator limit |u| <= u_max" + ("" if math.isfinite(ps.u_max)
                                                                else " (none: FLT_MAX)"))]
-    options = {}
-    if kind in ("adrc", "improved-adrc", "improved-adrc-ilc"):
-        model, disc, comp = _eso.eso_options(ps)
-        form = _eso.eso_form(ps)
-        nb = ps.delay_frames if comp else 1
-        options.update(eso_model=model, eso_disc=disc, eso_form=form, eso_delay_comp=comp)
-        defs += [("FSM_ESO_FORM_CURRENT", "1" if form == "current" else "0",
-                  "ESO form: 0 Han's (z1 - y with the previous estimate), 1 current estimator"),
-                 ("FSM_ESO_NB", str(nb), "stored commands: 1, or delay_frames with delay compensation")]
-        fields += [CField("td_r", (g["r"],), comment="TD speed factor r (reference unit/s^2), eq. 3-6"),
-                   CField("td_h", (g["h"],), comment="TD filter factor h (s)")]
-        ad = [_scalar(g, f"eso_ad_{i}{j}", "ESO") for i in (1, 2, 3) for j in (1, 2, 3)]
-        fields += [CField("eso_ad", tuple(ad), (3, 3), "[3][3]",
-                          f"ESO state matrix Ad ({disc}, model {model}), eq. 9/13"),
-                   CField("eso_bd", tuple(_scalar(g, f"eso_bd_{i}", "ESO") for i in (1, 2, 3)), (3,), "[3]",
-                          "ESO input vector Bd (includes b0)"),
-                   CField("eso_l", tuple(_scalar(g, f"eso_l_{i}", "ESO") for i in (1, 2, 3)), (3,), "[3]",
-                          "ESO gain L (Euler: Ts*[beta01, beta02, beta03])"),
-                   CField("ctl_m", tuple(_scalar(g, f"ctl_m{i}", "ESO") for i in (1, 2, 3)), (3,), "[3]",
-                          "F = m1*z1 + m2*z2 + m3*z3 = f0(z1, z2) + z3 (m1 = -a0, m2 = -a1 with the plant model)"),
-                   CField("ctl_inv_b", (g["ctl_inv_b"],), comment="1/b0 (actuator unit per output unit/s^2)")]
-        if kind == "adrc":
-            for nm in ("beta1", "beta2", "alpha1", "alpha2", "delta"):
-                fields.append(CField(f"nlsef_{nm}", (g[nm],), comment=f"NLSEF {nm}"))
-            fields += [CField("nlsef_dpow1", (g["delta"] ** (1.0 - g["alpha1"]),), comment="delta^(1 - alpha1)"),
-                       CField("nlsef_dpow2", (g["delta"] ** (1.0 - g["alpha2"]),), comment="delta^(1 - alpha2)")]
-        else:
-            from ..controllers.smc import adaptive_option
+    return defs, fields
 
-            adaptive = adaptive_option(ps)
-            options["adaptive"] = adaptive
-            defs.append(("FSM_ADAPTIVE_BOUNDED", "1" if adaptive == "bounded" else "0",
-                         "1: D-hat projected onto [0, d_max]; 0: eq. 20 as written"))
-            fields += [CField("smc_c", (g["c"],), comment="sliding surface s = c*e + e' (1/s), eq. 14"),
-                       CField("smc_lambda1", (g["lambda1"],), comment="reaching law lambda1 (1/s), eq. 18"),
-                       CField("smc_mu1", (g["mu1"],), comment="reaching law mu1, eq. 18"),
-                       CField("smc_q_over_p", (g["q1"] / g["p1"],), comment="exponent q1/p1 of sig(s), eq. 15"),
-                       CField("smc_gamma1", (g["gamma1"],), comment="adaptation rate gamma1 of eq. 20"),
-                       CField("smc_d_max", (g["d_max"],), comment="bound of D-hat (b0*u units)")]
-    elif kind == "pid":
-        fields += [CField("pid_kp", (g["kp"],), comment="proportional gain"),
-                   CField("pid_ki", (g["ki"],), comment="integral gain (1/s)"),
-                   CField("pid_kaw", (g["kaw"],), comment="anti-windup tracking rate (1/s)"),
-                   CField("pid_d_pole", (g["d_pole"],), comment="tf/(tf + Ts)"),
-                   CField("pid_d_gain", (g["d_gain"],), comment="kd/(tf + Ts)")]
-    else:  # integrator
-        fields += [CField("int_g", (g["g"],), comment="integrator gain g"),
-                   CField("int_g2", (g["g2"],), comment="double-integrator gain g2 (0: single)"),
-                   CField("int_leak", (g["leak"],), comment="leak (1: pure integrator)"),
-                   CField("int_inv_k", (g["inv_k"],), comment="1/k, plant static gain normalisation")]
-    n_trial = 0
-    if _ilc.ilc_enabled(ps):
-        arch = _ilc.ilc_arch(ps)
-        forget = ps.option("ilc_forget", "paper")
-        n_trial = int(ilc_trial_len) if ilc_trial_len else int(float(g["ilc_trial_len"]))
-        if n_trial <= 0:
-            raise ValueError("ILC set without a trial length (ilc_trial_len = 0 means 'the scenario's "
-                             "trial'); firmware needs a fixed one: give --ilc-trial-len N")
-        taps = [float(g[f"ilc_q_{i}"]) for i in range(int(float(g["ilc_q_halfwidth"])) + 1)]
-        options.update(ilc_arch=arch, ilc_forget=forget)
-        defs += [("FSM_ILC_LEAD", str(int(float(g["ilc_lead"]))), "ILC lead l (samples), eq. 29"),
-                 ("FSM_ILC_ARCH_SERIAL", "1" if arch == "serial" else "0",
-                  "0: parallel (learned signal at the plant input), 1: serial (added to the reference)"),
-                 ("FSM_ILC_FORGET", f"FSM_ILC_FORGET_{forget.upper()}", "forgetting phi(j)"),
-                 ("FSM_ILC_Q_LEN", str(len(taps)), "Q-filter taps q0..qm (1: no filter)")]
-        fields += [CField("ilc_p", (g["ilc_p"],), comment="ILC P gain, eq. 29"),
-                   CField("ilc_gamma_ts", (g["ilc_gamma"] / ps.ts_s,), comment="ILC Gamma/Ts (1/s), eq. 29"),
-                   CField("ilc_phi", (g["ilc_forget_phi"],), comment="constant forgetting (ilc_forget = const)"),
-                   CField("ilc_q", tuple(taps), (len(taps),), "[FSM_ILC_Q_LEN]",
-                          "zero-phase Q-filter taps q0..qm (q-k = qk), applied circularly")]
-    defs.insert(1, ("FSM_ILC_TRIAL_LEN", str(n_trial), "ILC trial length (samples); 0: no ILC"))
-    for f in fields:  # refuse before anything is written
+
+def _adrc_entries(ps: ParamSet, g, kind: str):
+    """``(defines, fields, options)`` of the ADRC kinds: TD, discrete ESO and ``F = m·z``,
+    then the NLSEF (``adrc``) or the sliding-mode law (improved kinds)."""
+    from ..controllers import eso as _eso
+
+    model, disc, comp = _eso.eso_options(ps)
+    form = _eso.eso_form(ps)
+    nb = ps.delay_frames if comp else 1
+    options = dict(eso_model=model, eso_disc=disc, eso_form=form, eso_delay_comp=comp)
+    defs = [("FSM_ESO_FORM_CURRENT", "1" if form == "current" else "0",
+             "ESO form: 0 Han's (z1 - y with the previous estimate), 1 current estimator"),
+            ("FSM_ESO_NB", str(nb), "stored commands: 1, or delay_frames with delay compensation")]
+    fields = [CField("td_r", (g["r"],), comment="TD speed factor r (reference unit/s^2), eq. 3-6"),
+              CField("td_h", (g["h"],), comment="TD filter factor h (s)")]
+    fields += _eso_fields(g, model, disc)
+    if kind == "adrc":
+        fields += _nlsef_fields(g)
+    else:
+        smc_defs, smc_fields, options["adaptive"] = _smc_entries(ps, g)
+        defs += smc_defs
+        fields += smc_fields
+    return defs, fields, options
+
+
+def _eso_fields(g, model: str, disc: str) -> list:
+    """The discrete ESO (``Ad``, ``Bd``, ``L``) and the control law's ``m`` and ``1/b0``."""
+    ad = [_scalar(g, f"eso_ad_{i}{j}", "ESO") for i in (1, 2, 3) for j in (1, 2, 3)]
+    return [CField("eso_ad", tuple(ad), (3, 3), "[3][3]",
+                   f"ESO state matrix Ad ({disc}, model {model}), eq. 9/13"),
+            CField("eso_bd", tuple(_scalar(g, f"eso_bd_{i}", "ESO") for i in (1, 2, 3)), (3,), "[3]",
+                   "ESO input vector Bd (includes b0)"),
+            CField("eso_l", tuple(_scalar(g, f"eso_l_{i}", "ESO") for i in (1, 2, 3)), (3,), "[3]",
+                   "ESO gain L (Euler: Ts*[beta01, beta02, beta03])"),
+            CField("ctl_m", tuple(_scalar(g, f"ctl_m{i}", "ESO") for i in (1, 2, 3)), (3,), "[3]",
+                   "F = m1*z1 + m2*z2 + m3*z3 = f0(z1, z2) + z3 (m1 = -a0, m2 = -a1 with the plant model)"),
+            CField("ctl_inv_b", (g["ctl_inv_b"],), comment="1/b0 (actuator unit per output unit/s^2)")]
+
+
+def _nlsef_fields(g) -> list:
+    """Han's nonlinear state-error feedback (``adrc``), with ``dpow = delta^(1 - alpha)``."""
+    fields = [CField(f"nlsef_{nm}", (g[nm],), comment=f"NLSEF {nm}")
+              for nm in ("beta1", "beta2", "alpha1", "alpha2", "delta")]
+    return fields + [CField("nlsef_dpow1", (g["delta"] ** (1.0 - g["alpha1"]),), comment="delta^(1 - alpha1)"),
+                     CField("nlsef_dpow2", (g["delta"] ** (1.0 - g["alpha2"]),), comment="delta^(1 - alpha2)")]
+
+
+def _smc_entries(ps: ParamSet, g):
+    """``(defines, fields, adaptive option)`` of the sliding-mode law (eq. 14-20)."""
+    from ..controllers.smc import adaptive_option
+
+    adaptive = adaptive_option(ps)
+    defs = [("FSM_ADAPTIVE_BOUNDED", "1" if adaptive == "bounded" else "0",
+             "1: D-hat projected onto [0, d_max]; 0: eq. 20 as written")]
+    fields = [CField("smc_c", (g["c"],), comment="sliding surface s = c*e + e' (1/s), eq. 14"),
+              CField("smc_lambda1", (g["lambda1"],), comment="reaching law lambda1 (1/s), eq. 18"),
+              CField("smc_mu1", (g["mu1"],), comment="reaching law mu1, eq. 18"),
+              CField("smc_q_over_p", (g["q1"] / g["p1"],), comment="exponent q1/p1 of sig(s), eq. 15"),
+              CField("smc_gamma1", (g["gamma1"],), comment="adaptation rate gamma1 of eq. 20"),
+              CField("smc_d_max", (g["d_max"],), comment="bound of D-hat (b0*u units)")]
+    return defs, fields, adaptive
+
+
+def _pid_fields(g) -> list:
+    """The PID gains (derivative as a discrete first-order filter)."""
+    return [CField("pid_kp", (g["kp"],), comment="proportional gain"),
+            CField("pid_ki", (g["ki"],), comment="integral gain (1/s)"),
+            CField("pid_kaw", (g["kaw"],), comment="anti-windup tracking rate (1/s)"),
+            CField("pid_d_pole", (g["d_pole"],), comment="tf/(tf + Ts)"),
+            CField("pid_d_gain", (g["d_gain"],), comment="kd/(tf + Ts)")]
+
+
+def _integrator_fields(g) -> list:
+    """The (double) integrator gains."""
+    return [CField("int_g", (g["g"],), comment="integrator gain g"),
+            CField("int_g2", (g["g2"],), comment="double-integrator gain g2 (0: single)"),
+            CField("int_leak", (g["leak"],), comment="leak (1: pure integrator)"),
+            CField("int_inv_k", (g["inv_k"],), comment="1/k, plant static gain normalisation")]
+
+
+def _ilc_entries(ps: ParamSet, g, ilc_trial_len):
+    """``(defines, fields, options, trial length)`` of the ILC (eq. 29) of any kind; nothing
+    and trial length 0 when the set does not learn."""
+    from ..controllers import ilc as _ilc
+
+    if not _ilc.ilc_enabled(ps):
+        return [], [], {}, 0
+    arch = _ilc.ilc_arch(ps)
+    forget = ps.option("ilc_forget", "paper")
+    n_trial = int(ilc_trial_len) if ilc_trial_len else int(float(g["ilc_trial_len"]))
+    if n_trial <= 0:
+        raise ValueError("ILC set without a trial length (ilc_trial_len = 0 means 'the scenario's "
+                         "trial'); firmware needs a fixed one: give --ilc-trial-len N")
+    taps = [float(g[f"ilc_q_{i}"]) for i in range(int(float(g["ilc_q_halfwidth"])) + 1)]
+    options = dict(ilc_arch=arch, ilc_forget=forget)
+    defs = [("FSM_ILC_LEAD", str(int(float(g["ilc_lead"]))), "ILC lead l (samples), eq. 29"),
+            ("FSM_ILC_ARCH_SERIAL", "1" if arch == "serial" else "0",
+             "0: parallel (learned signal at the plant input), 1: serial (added to the reference)"),
+            ("FSM_ILC_FORGET", f"FSM_ILC_FORGET_{forget.upper()}", "forgetting phi(j)"),
+            ("FSM_ILC_Q_LEN", str(len(taps)), "Q-filter taps q0..qm (1: no filter)")]
+    fields = [CField("ilc_p", (g["ilc_p"],), comment="ILC P gain, eq. 29"),
+              CField("ilc_gamma_ts", (g["ilc_gamma"] / ps.ts_s,), comment="ILC Gamma/Ts (1/s), eq. 29"),
+              CField("ilc_phi", (g["ilc_forget_phi"],), comment="constant forgetting (ilc_forget = const)"),
+              CField("ilc_q", tuple(taps), (len(taps),), "[FSM_ILC_Q_LEN]",
+                     "zero-phase Q-filter taps q0..qm (q-k = qk), applied circularly")]
+    return defs, fields, options, n_trial
+
+
+def _check_finite(fields) -> None:
+    """:class:`NonFiniteGain` for the first value of ``fields`` that is not a finite float32."""
+    for f in fields:
         for v in f.values:
             try:
                 c_float(v)
             except ValueError:
                 raise NonFiniteGain(f"constant {f.name} = {float(v)!r} is not a finite float32") from None
-    primary = {k: float(v) for k, v in ps.gains.items()}
-    return GainsLayout(kind, tuple(defs), tuple(fields), options, primary, n_trial)
 
 
 def _ident(prefix: str) -> str:
