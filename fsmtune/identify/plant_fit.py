@@ -106,6 +106,8 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
     ValueError
         Bad options, or fewer points in the band than parameters + 4.
     """
+    from scipy.optimize import least_squares  # before t0: fit_time_s leaves out the import
+
     t0 = time.perf_counter()
     sub = _fit_band(frf, fmin_hz, fmax_hz, fit_delay, n_modes)
     w, H = sub.w_rad_s, sub.H
@@ -114,7 +116,7 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
 
     # 1. delay search with linear starts; 2. nonlinear refinement, then the extra modes
     taus, starts = _starts(w, H, wt, fit_delay, delay_max_s)
-    ref = _Refiner(prob, w, fit_delay, delay_max_s)
+    ref = _Refiner(prob, w, fit_delay, delay_max_s, least_squares)
     best = _add_modes(ref, _refine_starts(ref, starts), w, H, n_modes)
 
     # 3. statistics and 95 % intervals from the Jacobian

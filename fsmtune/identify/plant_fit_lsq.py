@@ -18,12 +18,14 @@ class _Refiner:
     """Bounded trust-region least squares of one :class:`~.plant_fit_model._Problem`.
 
     The box: ``0 <= tau <= delay_max_s``, ``zeta`` in ``[1e-4, 20]``, ``wn`` within a factor 20
-    of the band's ends (``w``, rad/s); ``k`` is free. ``nfev`` counts the residual evaluations
-    of every :meth:`solve`.
+    of the band's ends (``w``, rad/s); ``k`` is free. ``least_squares`` is
+    :func:`scipy.optimize.least_squares`, passed in so that the caller decides when scipy is
+    imported. ``nfev`` counts the residual evaluations of every :meth:`solve`.
     """
 
-    def __init__(self, prob, w, fit_delay, delay_max_s):
+    def __init__(self, prob, w, fit_delay, delay_max_s, least_squares):
         self.prob = prob
+        self.least_squares = least_squares
         self.fit_delay = fit_delay
         self.lo_tau, self.hi_tau = 0.0, max(delay_max_s, 1e-12)
         self.lnz_lo, self.lnz_hi = math.log(1e-4), math.log(20.0)
@@ -49,16 +51,15 @@ class _Refiner:
 
     def solve(self, x0, nm):
         """:func:`scipy.optimize.least_squares` (trf) from ``x0`` with ``nm`` modes."""
-        from scipy.optimize import least_squares
-
         prob = self.prob
         # With extra modes, tr_solver="lsmr" (matrix-vector products only): the "exact" solver
         # takes an SVD of the (2N × p) Jacobian per iteration, which multi-threaded OpenBLAS
         # makes 10–50× slower on a loaded 2-core machine (3 modes, 1400 points: 7.6 s vs 0.95 s).
         # For the 4-parameter default "exact" is faster (less Python work per iteration).
-        res = least_squares(prob.residual, x0, jac=prob.jac, bounds=self.bounds(nm), method="trf",
-                            tr_solver="exact" if nm == 1 else "lsmr", x_scale="jac",
-                            xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100 * nm)
+        res = self.least_squares(prob.residual, x0, jac=prob.jac, bounds=self.bounds(nm),
+                                 method="trf", tr_solver="exact" if nm == 1 else "lsmr",
+                                 x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10,
+                                 max_nfev=100 * nm)
         self.nfev += res.nfev
         return res
 
