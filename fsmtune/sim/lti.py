@@ -1,0 +1,165 @@
+"""Numeric tools on discrete state spaces: excitable spectral radius, frequency response, the
+``Ms`` grid and peak.
+
+One set of tools for the loop analysis (:mod:`fsmtune.sim.analysis`, which re-exports them) and
+the tuner's linear checks (:mod:`fsmtune.tune.constraints`), so that the report, the acceptance
+test and the optimiser compute stability and ``Ms`` the same way
+(docs/model.md#stability, docs/model.md#sensitivity-and-margins). Pure numpy (and
+``scipy.linalg`` for the left eigenvectors).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["EXCITABLE_RTOL", "excitable_radius", "freq_response", "freq_grid", "peak_gain"]
+
+#: relative tolerance of the controllability test in :func:`excitable_radius`
+EXCITABLE_RTOL = 1e-9
+
+
+def excitable_radius(A, B, rtol: float = EXCITABLE_RTOL) -> float:
+    """Spectral radius of ``A`` over the modes that the inputs ``B`` can excite.
+
+    An eigenvalue on or outside the unit circle is left out only when it is simple and its left
+    eigenvector ``w`` is orthogonal to every input, ``|wᴴ·b_j| ≤ rtol·‖w‖·‖b_j‖`` (the Hautus
+    test, insensitive to the very different scales of plant and observer states). Such a mode
+    starts at zero in every run of the loop and stays there (a second integrator with zero gain,
+    a PID integral with ``ki = 0``). Inside the unit circle nothing is left out, so a stable
+    loop's radius is exactly ``max |eig(A)|`` (docs/model.md#stability).
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+        State matrix of a discrete-time system (e.g. a closed loop of
+        :func:`fsmtune.sim.analysis.closed_loop_ss`).
+    B : array_like, shape (n,) or (n, m)
+        Its input columns (all the inputs that drive the loop, e.g. ``[w, r, c]``); zero
+        columns are ignored.
+    rtol : float
+        Relative tolerance of the orthogonality test (:data:`EXCITABLE_RTOL`).
+
+    Returns
+    -------
+    float
+        The radius (< 1: stable over the excitable modes); ``inf`` for non-finite matrices, 0
+        for an empty one. When every mode on or outside the circle is left out, the largest
+        modulus inside it (0 if none).
+    """
+
+    from scipy.linalg import eig
+
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0]
+    if n == 0:
+        return 0.0
+    B = np.asarray(B, dtype=float).reshape(n, -1)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
+        return math.inf
+    lam = np.linalg.eigvals(A)
+    mag = np.abs(lam)
+    if np.max(mag) < 1.0:
+        return float(np.max(mag))
+    lam, W = eig(A, left=True, right=False)
+    mag = np.abs(lam)
+    cols = np.linalg.norm(B, axis=0)
+    Bn = B[:, cols > 0] / cols[cols > 0]
+    keep = np.ones(n, dtype=bool)
+    for i in np.flatnonzero(mag >= 1.0):
+        simple = np.sum(np.abs(lam - lam[i]) <= 1e-8 * max(1.0, mag[i])) == 1
+        w = W[:, i] / np.linalg.norm(W[:, i])
+        if simple and (Bn.shape[1] == 0 or np.max(np.abs(w.conj() @ Bn)) <= rtol):
+            keep[i] = False
+    return float(np.max(mag[keep])) if np.any(keep) else float(np.max(mag[mag < 1.0], initial=0.0))
+
+
+def freq_response(A, b, c, d, z):
+    """``c·(zI − A)⁻¹·b + d`` at the complex points ``z`` (one batched solve).
+
+    Parameters
+    ----------
+    A : numpy.ndarray, shape (n, n)
+        State matrix (discrete time).
+    b : array_like, shape (n,)
+        One input column.
+    c : array_like, shape (n,)
+        One output row.
+    d : float
+        Feedthrough from that input to that output.
+    z : complex or array_like of complex
+        Points of the z-plane, typically ``exp(j·ω·Ts)`` with ``ω`` in rad/s and ``Ts`` in s.
+
+    Returns
+    -------
+    numpy.ndarray of complex
+        The transfer function at each point (shape of ``np.atleast_1d(z)``), in the output's
+        unit per input unit.
+    """
+
+    z = np.atleast_1d(np.asarray(z, dtype=complex))
+    n = A.shape[0]
+    if n == 0:
+        return np.full(z.shape, complex(d))
+    M = z[:, None, None] * np.eye(n)[None] - A[None]
+    rhs = np.ascontiguousarray(np.broadcast_to(np.asarray(b, dtype=complex), (len(z), n)))[..., None]
+    x = np.linalg.solve(M, rhs)[..., 0]
+    # elementwise product, not ``x @ c``: a BLAS call here is slowed badly by thread
+    # contention on a loaded 2-core machine (measured 6x)
+    return (x * np.asarray(c)[None, :]).sum(axis=1) + d
+
+
+def freq_grid(ts_s, n_log=500, n_lin=300):
+    """The frequency grid of the ``Ms`` computation: log-spaced over four decades below
+    Nyquist plus linear, so that both low-frequency and near-Nyquist peaks are sampled.
+
+    Parameters
+    ----------
+    ts_s : float
+        Sampling period (s); Nyquist is ``π/ts_s`` rad/s.
+    n_log : int
+        Log-spaced points from ``1e-4·π/ts_s`` to ``π/ts_s``.
+    n_lin : int
+        Linearly spaced points from ``π/(n_lin·ts_s)`` to ``π/ts_s``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Sorted, unique angular frequencies (rad/s).
+    """
+
+    wn = math.pi / ts_s
+    return np.unique(np.concatenate([np.logspace(math.log10(wn) - 4, math.log10(wn), n_log),
+                                     np.linspace(wn / n_lin, wn, n_lin)]))
+
+
+def peak_gain(A, b, c, d, ts_s, grid=None):
+    """``(max_ω |H(e^{jωTs})|, ω at the peak)``, on :func:`freq_grid` and refined on 41 points
+    between the grid neighbours of the largest sample (sharp peaks of lightly damped loops).
+    The one ``Ms`` computation of the package (docs/model.md#sensitivity-and-margins).
+
+    Parameters
+    ----------
+    A, b, c, d : arrays and a float
+        The single-input single-output system ``H`` (as for :func:`freq_response`): ``A``
+        (n×n), ``b`` (n), ``c`` (n), ``d`` a scalar; for ``Ms``, the map from ``w`` to
+        ``y_true`` of the closed loop.
+    ts_s : float
+        Sampling period (s).
+    grid : array_like, optional
+        Angular frequencies (rad/s, sorted) to use instead of ``freq_grid(ts_s)``.
+
+    Returns
+    -------
+    (float, float)
+        The peak gain (output unit per input unit; for ``S`` dimensionless) and its angular
+        frequency (rad/s).
+    """
+
+    w = freq_grid(ts_s) if grid is None else grid
+    H = np.abs(freq_response(A, b, c, d, np.exp(1j * w * ts_s)))
+    i = int(np.argmax(H))
+    wf = np.linspace(w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)], 41)
+    Hf = np.abs(freq_response(A, b, c, d, np.exp(1j * wf * ts_s)))
+    j = int(np.argmax(Hf))
+    return (float(H[i]), float(w[i])) if H[i] >= Hf[j] else (float(Hf[j]), float(wf[j]))
