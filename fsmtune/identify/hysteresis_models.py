@@ -26,13 +26,61 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["BoucWen", "PrandtlIshlinskii", "play", "bw_z_batch", "model_from_dict",
+__all__ = ["BoucWen", "PrandtlIshlinskii", "play", "bw_z_batch", "bw_rk4", "model_from_dict",
            "mean_slope"]
 
 
 # ---------------------------------------------------------------------------------------------
 # Bouc–Wen
 # ---------------------------------------------------------------------------------------------
+
+class _FloatOps:
+    """``sgn``/``fabs`` on plain Python floats (the per-sample fit loop: no array overhead)."""
+
+    @staticmethod
+    def sgn(x):
+        return 1.0 if x > 0 else -1.0 if x < 0 else 0.0
+
+    fabs = staticmethod(abs)
+
+
+def bw_rk4(ops, z, du, alpha, sB, G, n, steps: int):
+    """The one Bouc–Wen integrator: ``steps`` RK4 steps of ``dz/du = alpha − sB·sgn(z)·|z|^n −
+    G·|z|^n`` over the input increment ``du`` (docs/model.md#bouc-wen).
+
+    Parameters
+    ----------
+    ops : ops namespace
+        ``sgn`` and ``fabs`` for the type of ``z`` (floats, numpy arrays or CasADi symbols).
+    z : float, array or symbol
+        The internal variable before the increment.
+    du : float, array or symbol
+        Input increment (input units).
+    alpha, G, n : float or array
+        Hysteresis fraction, ``gamma``-term and sharpness of the (normalised) model.
+    sB : float, array or symbol
+        ``sgn(du)`` times the ``beta``-term.
+    steps : int
+        Number of RK4 steps the increment is split into.
+
+    Returns
+    -------
+    The internal variable after the increment (same type as ``z``).
+    """
+    h = du / steps
+
+    def f(z):
+        a = ops.fabs(z) ** n
+        return alpha - sB * ops.sgn(z) * a - G * a
+
+    for _ in range(int(steps)):
+        k1 = f(z)
+        k2 = f(z + 0.5 * h * k1)
+        k3 = f(z + 0.5 * h * k2)
+        k4 = f(z + h * k3)
+        z = z + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return z
+
 
 def bw_z_batch(u, alpha, B, G, n, substeps: int = 1, z0=None, max_step: float | None = None):
     """Bouc–Wen internal variable ``z`` (input units) for a batch of parameter sets.
@@ -82,24 +130,11 @@ def bw_z_batch(u, alpha, B, G, n, substeps: int = 1, z0=None, max_step: float | 
             out[:, j] = _bw_z_scalar(dl, nl, float(alpha[j]), float(B[j]), float(G[j]),
                                      float(n[j]), float(z[j]))
         return out
-    abs_ = np.abs
+    from ..controllers.base import NUMPY
+
     for k, (du, ns) in enumerate(zip(dus, nsub), start=1):
-        if du == 0.0:
-            out[k] = z
-            continue
-        sB = B if du > 0 else -B
-        du = du / ns
-
-        def f(z):
-            a = abs_(z) ** n
-            return alpha - sB * np.sign(z) * a - G * a
-
-        for _ in range(ns):
-            k1 = f(z)
-            k2 = f(z + 0.5 * du * k1)
-            k3 = f(z + 0.5 * du * k2)
-            k4 = f(z + du * k3)
-            z = z + du / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if du != 0.0:
+            z = bw_rk4(NUMPY, z, du, alpha, B if du > 0 else -B, G, n, ns)
         out[k] = z
     return out
 
@@ -109,21 +144,7 @@ def _bw_z_scalar(dus, nsub, alpha, B, G, n, z):
     out = [z]
     for du, ns in zip(dus, nsub):
         if du != 0.0:
-            sB = B if du > 0 else -B
-            h = du / ns
-            for _ in range(ns):
-                a = abs(z) ** n
-                k1 = alpha - (sB if z > 0 else -sB if z < 0 else 0.0) * a - G * a
-                zz = z + 0.5 * h * k1
-                a = abs(zz) ** n
-                k2 = alpha - (sB if zz > 0 else -sB if zz < 0 else 0.0) * a - G * a
-                zz = z + 0.5 * h * k2
-                a = abs(zz) ** n
-                k3 = alpha - (sB if zz > 0 else -sB if zz < 0 else 0.0) * a - G * a
-                zz = z + h * k3
-                a = abs(zz) ** n
-                k4 = alpha - (sB if zz > 0 else -sB if zz < 0 else 0.0) * a - G * a
-                z = z + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+            z = bw_rk4(_FloatOps, z, du, alpha, B if du > 0 else -B, G, n, ns)
         out.append(z)
     return out
 
@@ -204,20 +225,10 @@ class BoucWen:
         Returns ``([u_new, h_new], v)`` with ``v = d_p·u_new − h_new``.
         """
         u_prev, h = state[0], state[1]
-        du = (u_new - u_prev) / self.substeps
-        s = ops.sgn(du)
-        a_dp, beta, gamma, n = self.alpha * self.d_p, self.beta, self.gamma, self.n
-
-        def f(h):  # dh/du over a jump of sign s (|du| = s·du)
-            a = ops.fabs(h) ** n
-            return a_dp - s * beta * ops.sgn(h) * a - gamma * a
-
-        for _ in range(self.substeps):
-            k1 = f(h)
-            k2 = f(h + 0.5 * du * k1)
-            k3 = f(h + 0.5 * du * k2)
-            k4 = f(h + du * k3)
-            h = h + du / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        du = u_new - u_prev
+        # dh/du over a jump of sign s: the integrator of the fit, in h = d_p·z
+        h = bw_rk4(ops, h, du, self.alpha * self.d_p, ops.sgn(du) * self.beta, self.gamma, self.n,
+                   self.substeps)
         return [u_new, h], self.d_p * u_new - h
 
     def to_dict(self) -> dict:
