@@ -48,8 +48,6 @@ PENDING = {
     "fsmtune.sim.scenarios.get_scenarios",
     "fsmtune.sim.scenarios.load_scenarios",
     "fsmtune.sim.scenarios.whole_period_samples",
-    "fsmtune.tune.optimize.global_stage",
-    "fsmtune.tune.optimize.solve",
     "fsmtune.tune.space.bandwidth_start",
     "fsmtune.tune.space.feedback_spaces",
     "fsmtune.tune.space.ilc_spaces",

@@ -1,13 +1,13 @@
-"""The optimisation problem and its solver (issue 5): CasADi cost, constraints, global + polish.
+"""The optimisation problem of one tuning space: CasADi cost, constraints, objective.
 
 :class:`Problem` is one continuous sub-problem (a :class:`~fsmtune.tune.space.Space`) on one
 scenario set:
 
 cost
     ``J(p) = mean_i [ mean_{window_i} e_i² + ρ_u · mean_{window_i} (Δu_i)² ]`` — the mean square
-    of the true error over each scenario's metric window (CONTROL.md), plus a small control-rate
-    penalty ``ρ_u`` (µrad²/V², default 1e-4) that discourages chattering without competing with
-    the error. Built by :func:`fsmtune.sim.build_closed_loop` from the same controller
+    of the true error over each scenario's metric window (docs/model.md#metric-error), plus a
+    small control-rate penalty ``ρ_u`` (µrad²/V², default 1e-4) that discourages chattering
+    without competing with the error (docs/tuning.md#cost). Built by :func:`fsmtune.sim.build_closed_loop` from the same controller
     definitions as the simulator: one SX step rolled with ``mapaccum``, ILC trials unrolled,
     smooth surrogates of ``sgn``/``|·|``/``sig`` with width ``eps`` (CasADi gives ``sign`` a
     zero derivative), JIT-compiled with gcc. The solvers see ``log J`` (the cost spans six
@@ -17,7 +17,7 @@ constraints
     closed-loop stability, ESO spectral radius < 1, ILC norm < 1 on every trial length, as a
     quadratic penalty ``ρ·Σ max(0, g_i)²`` on normalised violations; a linearly unstable
     candidate is not simulated at all (it gets a constant bad value).
-solver (:func:`solve`)
+solver (:func:`fsmtune.tune.solver.solve`, importable from here)
     a global stage (scipy differential evolution, Sobol initial population, seeded, on the
     compiled cost) and then a gradient polish of the best DE point and of each given start
     (paper gains, bandwidth rule) with L-BFGS-B on the unit cube (log10 of the gains), exact
@@ -32,12 +32,12 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..controllers.base import ParamSet
 from .constraints import LinearChecks
+from .solver import StartResult, global_stage, solve  # noqa: F401 (re-exported)
 from .space import Space
 
 __all__ = ["Problem", "StartResult", "solve", "global_stage", "BAD", "RATE_WEIGHT", "ILC_NORM_MAX"]
@@ -50,56 +50,6 @@ RATE_WEIGHT = 1e-4
 ILC_NORM_MAX = 0.98
 _PENALTY = 1e3
 _ROBUST = 20.0
-
-
-@dataclass(frozen=True)
-class StartResult:
-    """One start of one space after the polish.
-
-    Attributes
-    ----------
-    name : str
-        ``paper``, ``bandwidth``, ``global`` (best DE point), ...
-    space : str
-        Label of the space (the discrete choice).
-    x : numpy.ndarray
-        Unit-cube point (log10 of the gains, scaled to the bounds).
-    gains : dict
-        All gains (fixed and free).
-    f_start, f_end : float
-        Objective (``log J`` + penalty) at the start and after the polish.
-    cost_start, cost_end : float
-        ``J`` (smooth surrogate, µrad²) at the start and after the polish.
-    feasible : bool
-        No constraint violated at the end (linear checks).
-    iterations, evaluations : int
-    wall_s : float
-    status : str
-    """
-
-    name: str
-    space: str
-    x: np.ndarray = field(repr=False)
-    gains: dict
-    f_start: float
-    f_end: float
-    cost_start: float
-    cost_end: float
-    feasible: bool
-    iterations: int
-    evaluations: int
-    wall_s: float
-    status: str
-
-    def to_dict(self) -> dict:
-        def num(v):
-            return float(v) if math.isfinite(v) else None
-
-        return {"name": self.name, "space": self.space, "cost_before": num(self.cost_start),
-                "cost_after": num(self.cost_end), "objective_before": num(self.f_start),
-                "objective_after": num(self.f_end), "feasible": self.feasible,
-                "iterations": self.iterations, "evaluations": self.evaluations,
-                "wall_s": round(self.wall_s, 3), "status": self.status}
 
 
 class Problem:
@@ -354,93 +304,3 @@ class Problem:
                            method="L-BFGS-B", bounds=[(0.0, 1.0)] * self.space.dim,
                            options={"maxiter": maxiter, "ftol": 1e-9, "gtol": 1e-7, "maxls": 30})
         return np.asarray(res.x), float(res.fun), res
-
-
-def global_stage(problem, starts, seed: int, *, popsize=6, maxiter=15, progress=None):
-    """Differential evolution on ``problem`` (the first give start joins the Sobol population).
-
-    Returns ``(record, x_best, f_best)``; ``record`` is the ``solver.global`` entry."""
-    say = progress or (lambda s: None)
-    label = problem.space.label
-    t0 = time.perf_counter()
-    x0 = starts[0][1] if starts else None
-    xg, fg, res = problem.global_search(seed, popsize=popsize, maxiter=maxiter, x0=x0)
-    rec = {"space": label, "method": "differential_evolution", "iterations": int(res.nit),
-           "evaluations": int(res.nfev), "objective": fg if math.isfinite(fg) else None,
-           "wall_s": round(time.perf_counter() - t0, 3)}
-    say(f"[{label}] global (DE, {res.nit} gen, {res.nfev} evals): objective {fg:.4g}"
-        f" in {time.perf_counter() - t0:.1f} s")
-    return rec, xg, fg
-
-
-def solve(problems, starts, seed: int, *, run_global=True, popsize=6, maxiter_global=15,
-          maxiter_polish=60, keep=2, progress=None):
-    """Global stage on the first problem, then polish the starts through the stages.
-
-    Parameters
-    ----------
-    problems : list of Problem
-        The same space at decreasing smoothing widths (the stages): the global search uses
-        ``problems[0]``; the starts are polished on each problem in turn.
-    starts : list of (name, unit point)
-        Named starts (paper gains, bandwidth rule, ...); ``global`` is added from the DE.
-    seed : int
-    run_global : bool
-        Run :func:`global_stage` first (``False``: the starts already hold its result).
-    maxiter_polish : int or sequence of int
-        L-BFGS-B iterations per stage.
-    keep : int
-        Starts carried into the stages after the first (the best by objective).
-    progress : callable(str) or None
-        Receives one line per start and stage.
-
-    Returns
-    -------
-    list of StartResult, one per start (after its last stage), and the global-stage record.
-    """
-    say = progress or (lambda s: None)
-    P0 = problems[0]
-    label = P0.space.label
-    starts = list(starts)
-    glob = {}
-    if run_global:
-        glob, xg, _ = global_stage(P0, starts, seed, popsize=popsize, maxiter=maxiter_global,
-                                   progress=progress)
-        starts.append(("global", xg))
-    iters = (list(maxiter_polish) if isinstance(maxiter_polish, (list, tuple))
-             else [maxiter_polish] * len(problems))
-    iters += [iters[-1]] * (len(problems) - len(iters))
-    # stage 1 polishes every start; the later (tighter) stages only the best ``keep`` of them
-    runs = []
-    for name, x in starts:
-        x = np.asarray(x, dtype=float)
-        rec = {"name": name, "x": x, "f_start": P0.objective(x), "c_start": P0.cost(x), "iters": 0,
-               "evals": 0, "status": "not started", "wall": 0.0, "f": math.inf,
-               "ok": P0.simulable(x)}
-        if not rec["ok"]:
-            rec.update(f=rec["f_start"], status="start not simulable (unstable or diverging)")
-            say(f"[{label}] start {name}: not simulable, skipped")
-        runs.append(rec)
-    for k, P in enumerate(problems):
-        live = [r for r in runs if r["ok"]]
-        if k > 0:
-            live = sorted(live, key=lambda r: r["f"])[:keep]
-        for r in live:
-            t0 = time.perf_counter()
-            n0 = P.n_grad
-            r["x"], r["f"], res = P.polish(r["x"], maxiter=iters[k])
-            r["iters"] += int(res.nit)
-            r["evals"] += P.n_grad - n0
-            r["status"] = "converged" if res.success else str(res.message)
-            r["wall"] += time.perf_counter() - t0
-            r["stage"] = k
-            eps_s = "exact" if P.eps is None else f"eps={P.eps:g}"
-            say(f"[{label}] start {r['name']}, stage {k + 1}/{len(problems)} ({eps_s}): "
-                f"objective {r['f']:.4g} after {res.nit} it")
-    out = []
-    for r in runs:
-        Pl = problems[r.get("stage", 0)]
-        x = r["x"]
-        out.append(StartResult(r["name"], label, x, Pl.space.gains(x), r["f_start"], r["f"], r["c_start"],
-                               Pl.cost(x), Pl.feasible(x), r["iters"], r["evals"], r["wall"], r["status"]))
-    return out, glob

@@ -1,0 +1,195 @@
+"""The solver of a tuning space: the global stage and the polish through the smoothing stages.
+
+:func:`global_stage` runs differential evolution on one :class:`~fsmtune.tune.optimize.Problem`;
+:func:`solve` polishes named starts with L-BFGS-B on a sequence of problems of decreasing
+smoothing width (the stages) and returns one :class:`StartResult` per start
+(docs/tuning.md#global-stage-and-polish, docs/tuning.md#smoothing-stages). The problems provide
+``objective``, ``cost``, ``simulable``, ``feasible``, ``global_search`` and ``polish``; an
+analytic :class:`~fsmtune.tune.analytic.LinearProblem` is solved the same way. Also importable
+from :mod:`fsmtune.tune.optimize`.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["StartResult", "global_stage", "solve"]
+
+
+@dataclass(frozen=True)
+class StartResult:
+    """One start of one space after the polish.
+
+    Attributes
+    ----------
+    name : str
+        ``paper``, ``bandwidth``, ``global`` (best DE point), ...
+    space : str
+        Label of the space (the discrete choice).
+    x : numpy.ndarray
+        Unit-cube point (log10 of the gains, scaled to the bounds).
+    gains : dict
+        All gains (fixed and free).
+    f_start, f_end : float
+        Objective (``log J`` + penalty) at the start and after the polish.
+    cost_start, cost_end : float
+        ``J`` (smooth surrogate, µrad²) at the start and after the polish.
+    feasible : bool
+        No constraint violated at the end (linear checks).
+    iterations, evaluations : int
+    wall_s : float
+    status : str
+    """
+
+    name: str
+    space: str
+    x: np.ndarray = field(repr=False)
+    gains: dict
+    f_start: float
+    f_end: float
+    cost_start: float
+    cost_end: float
+    feasible: bool
+    iterations: int
+    evaluations: int
+    wall_s: float
+    status: str
+
+    def to_dict(self) -> dict:
+        def num(v):
+            return float(v) if math.isfinite(v) else None
+
+        return {"name": self.name, "space": self.space, "cost_before": num(self.cost_start),
+                "cost_after": num(self.cost_end), "objective_before": num(self.f_start),
+                "objective_after": num(self.f_end), "feasible": self.feasible,
+                "iterations": self.iterations, "evaluations": self.evaluations,
+                "wall_s": round(self.wall_s, 3), "status": self.status}
+
+
+def global_stage(problem, starts, seed: int, *, popsize=6, maxiter=15, progress=None):
+    """Differential evolution on ``problem``, the first of the given starts joining the Sobol
+    initial population (:meth:`~fsmtune.tune.optimize.Problem.global_search`).
+
+    Parameters
+    ----------
+    problem : Problem or LinearProblem
+        The space's first smoothing stage; its :meth:`objective` is minimised on the unit cube.
+    starts : list of (str, numpy.ndarray)
+        Named unit-cube starts; only the first one's point is used (``x0`` of the DE), none
+        when empty.
+    seed : int
+        Seed of the DE's random generator (and its Sobol population).
+    popsize : int
+        DE population factor (``popsize × dim`` individuals).
+    maxiter : int
+        DE generations.
+    progress : callable(str) or None
+        Receives one line with the generations, evaluations, best objective and wall time.
+
+    Returns
+    -------
+    (dict, numpy.ndarray, float)
+        ``record`` (the ``solver.global`` entry: space, method, iterations, evaluations,
+        objective, wall_s), the best unit-cube point and its objective.
+    """
+
+    say = progress or (lambda s: None)
+    label = problem.space.label
+    t0 = time.perf_counter()
+    x0 = starts[0][1] if starts else None
+    xg, fg, res = problem.global_search(seed, popsize=popsize, maxiter=maxiter, x0=x0)
+    rec = {"space": label, "method": "differential_evolution", "iterations": int(res.nit),
+           "evaluations": int(res.nfev), "objective": fg if math.isfinite(fg) else None,
+           "wall_s": round(time.perf_counter() - t0, 3)}
+    say(f"[{label}] global (DE, {res.nit} gen, {res.nfev} evals): objective {fg:.4g}"
+        f" in {time.perf_counter() - t0:.1f} s")
+    return rec, xg, fg
+
+
+def solve(problems, starts, seed: int, *, run_global=True, popsize=6, maxiter_global=15,
+          maxiter_polish=60, keep=2, progress=None):
+    """Global stage on the first problem, then polish the starts through the stages.
+
+    Stage 1 polishes every start whose loop can be simulated; each later stage polishes only
+    the best ``keep`` of them (by objective) from where the previous stage left them.
+
+    Parameters
+    ----------
+    problems : list of Problem
+        The same space at decreasing smoothing widths (the stages): the global search uses
+        ``problems[0]``; the starts are polished on each problem in turn.
+    starts : list of (name, unit point)
+        Named starts (paper gains, bandwidth rule, ...); ``global`` is added from the DE.
+    seed : int
+        Seed of the global stage's DE.
+    run_global : bool
+        Run :func:`global_stage` first (``False``: the starts already hold its result).
+    popsize : int
+        DE population factor of the global stage.
+    maxiter_global : int
+        DE generations of the global stage.
+    maxiter_polish : int or sequence of int
+        L-BFGS-B iterations per stage (a sequence shorter than ``problems`` repeats its last
+        entry).
+    keep : int
+        Starts carried into the stages after the first (the best by objective).
+    progress : callable(str) or None
+        Receives one line per start and stage.
+
+    Returns
+    -------
+    (list of StartResult, dict)
+        One :class:`StartResult` per start (after its last stage; a start that cannot be
+        simulated keeps its start objective and says so in ``status``), and the global-stage
+        record (empty with ``run_global=False``).
+    """
+
+    say = progress or (lambda s: None)
+    P0 = problems[0]
+    label = P0.space.label
+    starts = list(starts)
+    glob = {}
+    if run_global:
+        glob, xg, _ = global_stage(P0, starts, seed, popsize=popsize, maxiter=maxiter_global,
+                                   progress=progress)
+        starts.append(("global", xg))
+    iters = (list(maxiter_polish) if isinstance(maxiter_polish, (list, tuple))
+             else [maxiter_polish] * len(problems))
+    iters += [iters[-1]] * (len(problems) - len(iters))
+    # stage 1 polishes every start; the later (tighter) stages only the best ``keep`` of them
+    runs = []
+    for name, x in starts:
+        x = np.asarray(x, dtype=float)
+        rec = {"name": name, "x": x, "f_start": P0.objective(x), "c_start": P0.cost(x), "iters": 0,
+               "evals": 0, "status": "not started", "wall": 0.0, "f": math.inf,
+               "ok": P0.simulable(x)}
+        if not rec["ok"]:
+            rec.update(f=rec["f_start"], status="start not simulable (unstable or diverging)")
+            say(f"[{label}] start {name}: not simulable, skipped")
+        runs.append(rec)
+    for k, P in enumerate(problems):
+        live = [r for r in runs if r["ok"]]
+        if k > 0:
+            live = sorted(live, key=lambda r: r["f"])[:keep]
+        for r in live:
+            t0 = time.perf_counter()
+            n0 = P.n_grad
+            r["x"], r["f"], res = P.polish(r["x"], maxiter=iters[k])
+            r["iters"] += int(res.nit)
+            r["evals"] += P.n_grad - n0
+            r["status"] = "converged" if res.success else str(res.message)
+            r["wall"] += time.perf_counter() - t0
+            r["stage"] = k
+            eps_s = "exact" if P.eps is None else f"eps={P.eps:g}"
+            say(f"[{label}] start {r['name']}, stage {k + 1}/{len(problems)} ({eps_s}): "
+                f"objective {r['f']:.4g} after {res.nit} it")
+    out = []
+    for r in runs:
+        Pl = problems[r.get("stage", 0)]
+        x = r["x"]
+        out.append(StartResult(r["name"], label, x, Pl.space.gains(x), r["f_start"], r["f"], r["c_start"],
+                               Pl.cost(x), Pl.feasible(x), r["iters"], r["evals"], r["wall"], r["status"]))
+    return out, glob
