@@ -43,6 +43,7 @@ overridden.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -113,6 +114,24 @@ def _num(x, what):
                          "tune w0 and b0, not a0/a1, symbolically") from None
 
 
+@functools.lru_cache(maxsize=64)
+def _zoh(a0, a1, model, ts):
+    """Exact ZOH of the augmented model, ``(Ad, Bd/b0)``: ``[A B; 0 0]`` through the matrix
+    exponential. It depends on the plant model and the period only, not on the gains being
+    tuned, so the tuner's thousands of constraint evaluations compute it once."""
+    from scipy.linalg import expm
+
+    A, Bn = eso_continuous_matrices(a0, a1, model)
+    M = np.zeros((4, 4))
+    M[:3, :3] = A
+    M[:3, 3] = Bn
+    E = expm(M * ts)
+    Ad, gam = E[:3, :3], E[:3, 3]
+    Ad.setflags(write=False)
+    gam.setflags(write=False)
+    return Ad, gam
+
+
 def eso_derive(ops, ps, g) -> dict:
     """The ESO constants of the parameter set ``ps`` from the gains ``g`` (``w0``, ``b0``,
     ``a0``, ``a1``: a dict of scalars), computed with the math namespace ``ops``.
@@ -134,14 +153,7 @@ def eso_derive(ops, ps, g) -> dict:
         gam = ts * Bn
         L = [ts * out["beta01"], ts * out["beta02"], ts * out["beta03"]]
     else:
-        from scipy.linalg import expm
-
-        # exact ZOH of [A B; 0 0]: Ad = e^{A Ts}, Bd = ∫0^Ts e^{A t} dt · B
-        M = np.zeros((4, 4))
-        M[:3, :3] = A
-        M[:3, 3] = Bn
-        E = expm(M * ts)
-        Ad, gam = E[:3, :3], E[:3, 3]
+        Ad, gam = _zoh(a0, a1, model, float(ts))
         # Ackermann for the observer: L = φ(Ad)·O⁻¹·e3, φ(z) = (z − p)³, p = exp(−w0 Ts)
         C = np.array([1.0, 0.0, 0.0])
         # prediction form: eig(Ad − L·C); current form: eig((I − L·C)·Ad) = eig(Ad − L·C·Ad),
