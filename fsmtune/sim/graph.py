@@ -242,7 +242,31 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     nc = law.state_size(ps)
     n_out = len(OUTPUTS) + nc
     p = ca.MX.sym("p", len(free) + (1 if eps_input else 0))
-    # group scenarios by structure
+    results = {}
+    mx_ops = base.casadi_ops(eps=p[len(free)] if eps_input else eps)
+    for key, idx in _group_scenarios(ps, scs, sds, ilc).items():
+        sd0 = sds[idx[0]]
+        sc0 = sd0.scenario
+        D = sc0.delay_frames
+        z0 = init_state(law, ps, sd0.disc, D, hysteresis)
+        F = _step_function(law, ps, const_g, sd0.disc, sc0.topology, D, arch, hysteresis, ops,
+                           free, len(z0), sd0.data.shape[0], eps_input=eps_input)
+        opts = _jit_opts() if jit else {}
+        if not ilc:
+            results.update(_horizon_outputs(F, idx, sds, z0, p, opts))
+        else:
+            gains = {**const_g, **{nm: p[j] for j, nm in enumerate(free)}}
+            results.update(_trial_outputs(F, idx, sds, z0, p, opts, key[5], ps, gains, mx_ops))
+    fun = _loop_function(p, [results[i] for i in range(len(scs))], outputs)
+    return ClosedLoop(fun, free, p0, scs, [sd.mask for sd in sds], [sd.scale for sd in sds],
+                      [trial_length(ps, sc) if ilc else 0 for sc in scs], n_out)
+
+
+def _group_scenarios(ps, scs, sds, ilc) -> dict:
+    """The scenarios that share one step structure — period, delay, topology, sub-steps,
+    length, ILC trial and the plant discretisation's matrices — as ``{key: [indices]}`` in the
+    order of first appearance; ``key[5]`` is the ILC trial length (0 without ILC). A learning
+    set on a scenario without a trial is a ``ValueError``."""
     groups = {}
     for i, (sc, sd) in enumerate(zip(scs, sds)):
         N = trial_length(ps, sc) if ilc else 0
@@ -251,57 +275,68 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
         key = (sc.ts_s, sc.delay_frames, sc.topology, sd.disc.substeps, sd.n, N,
                sd.disc.Ad.tobytes(), sd.disc.G0.tobytes(), sd.disc.G1.tobytes(), sd.disc.Phi.tobytes())
         groups.setdefault(key, []).append(i)
-    results = [None] * len(scs)
-    update = ilc_update
-    mx_ops = base.casadi_ops(eps=p[len(free)] if eps_input else eps)
-    for key, idx in groups.items():
-        sd0 = sds[idx[0]]
-        sc0 = sd0.scenario
-        D = sc0.delay_frames
-        z0 = init_state(law, ps, sd0.disc, D, hysteresis)
-        nz, ndata = len(z0), sd0.data.shape[0]
-        F = _step_function(law, ps, const_g, sd0.disc, sc0.topology, D, arch, hysteresis, ops,
-                           free, nz, ndata, eps_input=eps_input)
-        opts = _jit_opts() if jit else {}
-        if not ilc:
-            H = _mapaccum(F, "horizon", sd0.n, opts)  # z accumulated; dk, c, p mapped
-            S = len(idx)
-            Hm = H.map(S) if S > 1 else H
-            Z0 = ca.DM(np.tile(z0[:, None], (1, S)))
-            Dall = ca.DM(np.hstack([sds[i].data for i in idx]))
-            _, OUT = Hm(Z0, Dall, 0, p)
-            for s, i in enumerate(idx):
-                results[i] = OUT[:, s * sd0.n:(s + 1) * sd0.n]
-        else:
-            N = key[5]
-            T = _mapaccum(F, "trial", N, opts)
-            g_num = law.derive(mx_ops, ps, {**const_g, **{nm: p[j] for j, nm in enumerate(free)}})
-            g_num = ilc_gains(mx_ops, ps, g_num)
-            for i in idx:
-                sd = sds[i]
-                z = ca.DM(z0)
-                c = ca.MX(N, 1)
-                c1 = ca.MX(N, 1)
-                cols = []
-                for j, (s0, L) in enumerate(trial_plan(sd.n, N), start=1):
-                    cseq = mx_ops.circshift(c, 1).T
-                    dtr = sd.data[:, s0:s0 + L]
-                    if L < N:  # a last partial trial: pad, run, keep the first L samples
-                        dtr = np.hstack([dtr, np.zeros((ndata, N - L))])
-                    Zs, OUT = T(z, ca.DM(dtr), cseq, p)
-                    z = Zs[:, -1]
-                    cols.append(OUT[:, :L])
-                    if L == N:
-                        e_seen = OUT[1, :]
-                        c = update(mx_ops, ps, g_num, c, c1, e_seen.T, j)
-                results[i] = ca.horzcat(*cols)
-    e_out = [results[i][0, :] for i in range(len(scs))]
-    u_out = [results[i][2, :] for i in range(len(scs))]
-    outs = e_out + u_out
-    names = [f"e_{i}" for i in range(len(scs))] + [f"u_{i}" for i in range(len(scs))]
+    return groups
+
+
+def _horizon_outputs(F, idx, sds, z0, p, opts) -> dict:
+    """The horizon path of a group without learning: the step ``F`` rolled over the horizon with
+    ``mapaccum`` (the state accumulated; data, correction and gains mapped), one call mapped
+    over the group's scenarios ``idx``. Returns ``{scenario index: output matrix}``."""
+    import casadi as ca
+
+    sd0 = sds[idx[0]]
+    H = _mapaccum(F, "horizon", sd0.n, opts)  # z accumulated; dk, c, p mapped
+    S = len(idx)
+    Hm = H.map(S) if S > 1 else H
+    Z0 = ca.DM(np.tile(z0[:, None], (1, S)))
+    Dall = ca.DM(np.hstack([sds[i].data for i in idx]))
+    _, OUT = Hm(Z0, Dall, 0, p)
+    return {i: OUT[:, s * sd0.n:(s + 1) * sd0.n] for s, i in enumerate(idx)}
+
+
+def _trial_outputs(F, idx, sds, z0, p, opts, N, ps, gains, mx_ops) -> dict:
+    """The unrolled-ILC path of a learning group: the step ``F`` rolled over one trial of ``N``
+    samples, the trials of each scenario of ``idx`` chained in an MX graph with the kind's
+    ``ilc_update`` between them (a vector operation on the correction, from the error the
+    controller saw; a last partial trial is padded, run and cut, without an update). ``gains``
+    are the gains (the free ones entries of ``p``), ``mx_ops`` the MX math. Returns
+    ``{scenario index: output matrix}``."""
+    import casadi as ca
+
+    T = _mapaccum(F, "trial", N, opts)
+    g_num = ilc_gains(mx_ops, ps, ps.law.derive(mx_ops, ps, gains))
+    ndata = sds[idx[0]].data.shape[0]
+    out = {}
+    for i in idx:
+        sd = sds[i]
+        z = ca.DM(z0)
+        c = ca.MX(N, 1)
+        c1 = ca.MX(N, 1)
+        cols = []
+        for j, (s0, L) in enumerate(trial_plan(sd.n, N), start=1):
+            cseq = mx_ops.circshift(c, 1).T
+            dtr = sd.data[:, s0:s0 + L]
+            if L < N:  # a last partial trial: pad, run, keep the first L samples
+                dtr = np.hstack([dtr, np.zeros((ndata, N - L))])
+            Zs, OUT = T(z, ca.DM(dtr), cseq, p)
+            z = Zs[:, -1]
+            cols.append(OUT[:, :L])
+            if L == N:
+                e_seen = OUT[1, :]
+                c = ilc_update(mx_ops, ps, g_num, c, c1, e_seen.T, j)
+        out[i] = ca.horzcat(*cols)
+    return out
+
+
+def _loop_function(p, results, outputs):
+    """``casadi.Function('closed_loop', [p], e_0.., u_0.. [, out_0..])`` from the output
+    matrix of each scenario (rows :data:`OUTPUTS`, then the controller state)."""
+    import casadi as ca
+
+    S = len(results)
+    outs = [results[i][0, :] for i in range(S)] + [results[i][2, :] for i in range(S)]
+    names = [f"e_{i}" for i in range(S)] + [f"u_{i}" for i in range(S)]
     if outputs == "all":
-        outs += [results[i] for i in range(len(scs))]
-        names += [f"out_{i}" for i in range(len(scs))]
-    fun = ca.Function("closed_loop", [p], outs, ["p"], names)
-    return ClosedLoop(fun, free, p0, scs, [sd.mask for sd in sds], [sd.scale for sd in sds],
-                      [trial_length(ps, sc) if ilc else 0 for sc in scs], n_out)
+        outs += [results[i] for i in range(S)]
+        names += [f"out_{i}" for i in range(S)]
+    return ca.Function("closed_loop", [p], outs, ["p"], names)

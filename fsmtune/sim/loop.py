@@ -160,17 +160,8 @@ def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames
     out : list of scalars
         ``[e, e_seen, u, y_seen, v, *controller_state]`` (:data:`OUTPUTS`).
     """
-    n2, nc, nh, D, nvb = state_layout(law, ps, disc, delay_frames, hysteresis)
-    i = 0
-    xp = [z[0], z[1]]
-    i = 2
-    xc = [z[i + j] for j in range(nc)]
-    i += nc
-    xh = [z[i + j] for j in range(nh)]
-    i += nh
-    ybuf = [z[i + j] for j in range(D)]
-    i += D
-    vbuf = [z[i + j] for j in range(nvb)]
+    _, nc, nh, D, nvb = state_layout(law, ps, disc, delay_frames, hysteresis)
+    xp, xc, xh, ybuf, vbuf = _split_state(z, nc, nh, D, nvb)
     r, w, noise = dk[0], dk[1], dk[2]
     M = disc.substeps
     d = [dk[3 + j] for j in range(M)]
@@ -194,6 +185,34 @@ def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames
         xh_next = list(xh_next)
     else:
         xh_next, v = [], u
+    xp_next, vbuf_next = _plant_step(disc, xp, v, vbuf, d)
+    z_next = xp_next + list(xc_next) + xh_next + ybuf_next + vbuf_next
+    out = [r - y_true, r - y_seen, u, y_seen, v] + list(xc_next)
+    return z_next, out
+
+
+def _split_state(z, nc, nh, D, nvb):
+    """The loop state ``z`` as its parts ``(plant, controller, hysteresis, y delay line,
+    v buffer)``, lists of the given sizes (:func:`state_layout`; the plant has 2 states)."""
+    xp = [z[0], z[1]]
+    i = 2
+    xc = [z[i + j] for j in range(nc)]
+    i += nc
+    xh = [z[i + j] for j in range(nh)]
+    i += nh
+    ybuf = [z[i + j] for j in range(D)]
+    i += D
+    vbuf = [z[i + j] for j in range(nvb)]
+    return xp, xc, xh, ybuf, vbuf
+
+
+def _plant_step(disc: PlantDiscretisation, xp, v, vbuf, d):
+    """One period of the exact ZOH plant: ``(x_next, v buffer next)`` from the plant state
+    ``xp``, this sample's plant input ``v``, the buffer of past inputs ``vbuf`` (``v_{k−1}``
+    first) and the disturbance sub-step values ``d``. Terms with a zero coefficient are left
+    out, so the CasADi graph holds only what acts."""
+    nvb = disc.n_vbuf
+    M = disc.substeps
     # plant input after the plant's own delay: v_{k-m} and v_{k-m-1}
     if nvb:
         hist = [v] + vbuf  # hist[i] = v_{k-i}
@@ -212,8 +231,4 @@ def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames
             if Phi[row, j] != 0.0:
                 acc = acc + float(Phi[row, j]) * d[j]
         xp_next.append(acc)
-    z_next = xp_next + list(xc_next) + xh_next + ybuf_next + vbuf_next
-    out = [r - y_true, r - y_seen, u, y_seen, v] + list(xc_next)
-    return z_next, out
-
-
+    return xp_next, vbuf_next

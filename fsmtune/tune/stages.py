@@ -15,7 +15,8 @@ from ..controllers.base import ParamSet
 from ..errors import AcceptanceError
 from .acceptance import _COST_VARIANTS, _VARIANTS, RMSE_RATIO_MAX, acceptance, robustness_variants
 from .analytic import LinearProblem, is_linear_loop
-from .optimize import BAD, Problem, solve
+from .optimize import BAD, Problem
+from .solver import global_stage, solve
 from .space import FEEDBACK_KIND, Space, bandwidth_start, feedback_spaces, ilc_spaces, paper_start
 
 __all__ = []
@@ -81,10 +82,6 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
     ``budget['polish_spaces']`` spaces (by their global objective) through the smoothing stages.
 
     Returns (candidates, starts records, global records, skipped records, iterations)."""
-    from .optimize import global_stage
-
-    cands, starts_rec, glob_rec, skipped = [], [], [], []
-    iters = 0
     lin_var = _lin_variants(plant, D) if robust else []
     ilc = any(bool(sp.options.get("ilc")) for sp in spaces)
     n_set = int(spaces[0].fixed.get("ilc_trial_len", 0)) if ilc else 0
@@ -105,8 +102,24 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
                        variants=lin_var, jit=budget.get("jit", True), cost_variants=cvars,
                        ratio_max=RMSE_RATIO_MAX, variant_radius_max=radius, shared=shared)
 
-    # phase A: screen, first stage, global search — for every space
-    stage_a = []
+    stage_a, glob_rec, skipped, iters = _global_phase(plant, spaces, build, ts=ts, D=D,
+                                                      max_sensitivity=max_sensitivity,
+                                                      lin_var=lin_var, trial_lens=trial_lens,
+                                                      seed=seed, budget=budget, say=say,
+                                                      eps_stages=eps_stages, starts_fn=starts_fn)
+    cands, starts_rec, skipped_b, iters_b = _polish_phase(stage_a, build, seed=seed, budget=budget,
+                                                          say=say, eps_stages=eps_stages)
+    return cands, starts_rec, glob_rec, skipped + skipped_b, iters + iters_b
+
+
+def _global_phase(plant, spaces, build, *, ts, D, max_sensitivity, lin_var, trial_lens, seed,
+                  budget, say, eps_stages, starts_fn):
+    """Phase A of :func:`_solve_spaces`, for every space: the screen (a hopeless space is
+    skipped), the first stage's problem, the starts and the global stage. Returns
+    ``([(global objective, space, first-stage problem, starts)], global records, skipped
+    records, iterations)``."""
+    stage_a, glob_rec, skipped = [], [], []
+    iters = 0
     for sp in spaces:
         frac, xbest, vbest = _screen(plant, sp, ts, D, max_sensitivity, lin_var, trial_lens, seed=seed)
         if frac == 0.0 and vbest > 0.5:
@@ -130,7 +143,16 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
         else:
             fg = min((P1.objective(x) for _, x in starts), default=BAD)
         stage_a.append((fg, sp, P1, starts))
-    # phase B: polish the most promising spaces
+    return stage_a, glob_rec, skipped, iters
+
+
+def _polish_phase(stage_a, build, *, seed, budget, say, eps_stages):
+    """Phase B of :func:`_solve_spaces`: the spaces ranked by their global objective, the
+    most promising polished through the smoothing stages (:func:`~fsmtune.tune.solver.solve`),
+    up to ``budget['per_space']`` distinct end points of each kept as candidates. Returns
+    ``(candidates as (space, StartResult), starts records, skipped records, iterations)``."""
+    cands, starts_rec, skipped = [], [], []
+    iters = 0
     stage_a.sort(key=lambda t: t[0])
     f_best = stage_a[0][0] if stage_a else BAD
     for rank, (fg, sp, P1, starts) in enumerate(stage_a):
@@ -150,18 +172,24 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
                        keep=budget.get("keep", 2), progress=say)
         iters += sum(r.iterations for r in res)
         starts_rec += [r.to_dict() for r in res]
-        ok = sorted((r for r in res if math.isfinite(r.f_end) and r.f_end != BAD and r.f_end != BAD + 1.0),
-                    key=lambda r: (not r.feasible, r.f_end))
-        # distinct candidates only (starts often converge to the same point)
-        seen = []
-        for r in ok:
-            if any(np.allclose(r.x, s.x, atol=1e-4) for s in seen):
-                continue
-            seen.append(r)
-            if len(seen) >= budget["per_space"]:
-                break
-        cands += [(sp, r) for r in seen]
-    return cands, starts_rec, glob_rec, skipped, iters
+        cands += [(sp, r) for r in _distinct_ends(res, budget["per_space"])]
+    return cands, starts_rec, skipped, iters
+
+
+def _distinct_ends(res, per_space):
+    """Up to ``per_space`` of the polished starts ``res`` with a usable objective, feasible ones
+    first, then by objective, skipping any within 1e-4 (unit cube) of one already taken
+    (starts often converge to the same point)."""
+    ok = sorted((r for r in res if math.isfinite(r.f_end) and r.f_end != BAD and r.f_end != BAD + 1.0),
+                key=lambda r: (not r.feasible, r.f_end))
+    seen = []
+    for r in ok:
+        if any(np.allclose(r.x, s.x, atol=1e-4) for s in seen):
+            continue
+        seen.append(r)
+        if len(seen) >= per_space:
+            break
+    return seen
 
 
 def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity, robust, say):
