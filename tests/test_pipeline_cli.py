@@ -11,7 +11,7 @@ import sys
 import numpy as np
 import pytest
 
-from fsmtune.cli.run import expand_inputs
+from fsmtune.batch import expand_inputs
 from fsmtune.data.frf import synthetic_frf
 from fsmtune.plant import PlantModel
 

@@ -63,7 +63,7 @@ def tiny_options(tmp_path, **kw):
 def demo_like(tmp_path_factory):
     """``fsmtune demo`` in reduced size (the bundled FRF + hysteresis logs through
     ``run_unit``), shared by the checks below."""
-    from fsmtune.cli.demo import run_demo
+    from fsmtune.demo import run_demo
 
     tmp = tmp_path_factory.mktemp("unit")
     out = tmp / "out"

@@ -2,10 +2,9 @@
 [--json]`` — loop metrics, Bouc–Wen and Prandtl–Ishlinskii models (SPEC.md)."""
 from __future__ import annotations
 
-import io
 import sys
 
-__all__ = ["add_arguments", "run", "plot_loops"]
+__all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser) -> None:
@@ -21,44 +20,6 @@ def add_arguments(parser) -> None:
     parser.add_argument("--operators", type=int, default=12, metavar="N",
                         help="play operators of the Prandtl–Ishlinskii model (default 12)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
-
-
-def plot_loops(ts, fit, lag: int = 0) -> bytes:
-    """PNG of the measured loops with both models' predictions (matplotlib, Agg backend)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ts = ts.with_output_lag(lag) if lag else ts
-    u, y = ts.input, ts.output
-    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
-    ax.plot(u, y, ".", ms=1.5, color="0.6", label="measured")
-    ax.plot(u, fit.predict(u, "bouc-wen"), "-", lw=0.8, color="C0",
-            label=f"Bouc–Wen ({fit.bw_nrmse_pct:.2f} %)")
-    ax.plot(u, fit.predict(u, "pi"), "--", lw=0.8, color="C3",
-            label=f"Prandtl–Ishlinskii ({fit.pi_nrmse_pct:.2f} %)")
-    iu = f" [{ts.input_unit}]" if ts.input_unit else ""
-    ou = f" [{ts.output_unit}]" if ts.output_unit else ""
-    ax.set_xlabel("input" + iu)
-    ax.set_ylabel("output" + ou)
-    ax.set_title(f"loops; max width {fit.max_width_pct:.1f} % of p-p")
-    ax.legend(loc="upper left", fontsize=8)
-    ax.grid(alpha=0.3)
-    t = ts.time_s
-    ax2.plot(t, y - fit.predict(u, "bouc-wen"), lw=0.6, color="C0", label="Bouc–Wen")
-    ax2.plot(t, y - fit.predict(u, "pi"), lw=0.6, color="C3", alpha=0.7,
-             label="Prandtl–Ishlinskii")
-    ax2.set_xlabel("time [s]")
-    ax2.set_ylabel("measured − model" + ou)
-    ax2.set_title("model error")
-    ax2.legend(fontsize=8)
-    ax2.grid(alpha=0.3)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    return buf.getvalue()
 
 
 def _summary(fit, path) -> str:
@@ -84,6 +45,7 @@ def run(args) -> int:
     from ..data.timeseries import read_timeseries
     from ..errors import InputError
     from ..identify.hysteresis import identify_hysteresis
+    from ..identify.hysteresis_plot import plot_loops
 
     if args.output_lag < 0:
         raise InputError(None, f"--output-lag must be >= 0, got {args.output_lag}")

@@ -1,6 +1,6 @@
 """``fsmtune identify FRF.csv``: fit k, wn, zeta and the delay to an FRF (or time-series) log.
 
-Reads the log, makes one library call (:func:`fsmtune.identify.plant_fit.fit_plant`), then
+Reads the log and fits it with one library call (:func:`fsmtune.identify.files.identify_file`), then
 writes ``plant.json`` (and the plot with ``--plot``) only after everything succeeded.
 matplotlib is imported only with ``--plot``.
 """
@@ -10,7 +10,7 @@ import math
 import sys
 from pathlib import Path
 
-__all__ = ["add_arguments", "run", "identify_file", "describe_columns"]
+__all__ = ["add_arguments", "run", "describe_columns"]
 
 
 def add_arguments(parser) -> None:
@@ -49,30 +49,10 @@ def describe_columns(frf) -> str:
     return f"{s.get('frequency')} [{s.get('frequency_unit')}], {resp}{coh}{ign}"
 
 
-def identify_file(path, fmin_hz=None, fmax_hz=None, fit_delay=True, n_modes=1,
-                  weighting="auto", max_rms_log_error=None):
-    """Read ``path`` and fit it; returns ``(frf, fit)``. Errors are :class:`InputError`."""
-    from ..data.frf import load_frf_log
-    from ..errors import InputError
-    from ..identify.plant_fit import DEFAULT_MAX_RMS_LOG_ERROR, fit_plant
-
-    for name, v in (("--fmin", fmin_hz), ("--fmax", fmax_hz)):
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise InputError(None, f"{name} must be a positive frequency in Hz, got {v:g}")
-    frf = load_frf_log(path)
-    try:
-        fit = fit_plant(frf, fmin_hz=fmin_hz, fmax_hz=fmax_hz, fit_delay=fit_delay,
-                        n_modes=n_modes, weighting=weighting,
-                        max_rms_log_error=(DEFAULT_MAX_RMS_LOG_ERROR if max_rms_log_error is None
-                                           else max_rms_log_error))
-    except ValueError as exc:
-        raise InputError(path, str(exc)) from None
-    return frf, fit
-
-
 def run(args) -> int:
     from .._io import dumps_json, write_json
     from ..errors import AcceptanceError
+    from ..identify.files import identify_file
 
     frf, fit = identify_file(args.frf, args.fmin, args.fmax, not args.no_delay, args.modes,
                              args.weighting, args.max_rms_log_error)

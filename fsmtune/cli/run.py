@@ -3,29 +3,27 @@
 One unit: identify → hysteresis (with a log) → tune the delivered kind and the baselines → export
 → ``report.html``, everything in ``DIR`` (:func:`fsmtune.pipeline.run_unit`). Exit 0, or 2 (bad
 input) / 3 (an acceptance test failed; ``DIR/report.html`` and ``DIR/summary.json`` say why).
+``--workers N`` / ``--scheduler ADDRESS`` run its tunes in parallel.
 
 Batch (a production line): several FRF logs, a folder, or a glob (quote it so the shell leaves
-it alone: ``fsmtune run 'logs/*.csv' --out runs --workers 2``). Each unit runs in its own
-directory ``DIR/<stem>/``; ``DIR/summary.csv`` has one row per unit, and a unit that fails is a
-row with its status and reason, never the end of the batch. ``--workers N`` runs the units in a
-process pool (``concurrent.futures``); the per-unit task is the picklable
-:func:`fsmtune.pipeline.run_unit`, which ``docs/batch.md`` hands to Dask distributed. With
-``--hysteresis-log`` a file applies to every unit; a directory holds one log per unit, named
-like the unit's FRF (``<stem>.csv``). Exit status of a batch: 0 when every unit passed, else 3
-when some unit failed an acceptance test, else 2.
+it alone: ``fsmtune run 'logs/*.csv' --out runs --workers 2``): :func:`fsmtune.batch.run_batch`.
+Each unit runs in its own directory ``DIR/<stem>/``; ``DIR/summary.csv`` has one row per unit,
+and a unit that fails is a row with its status and reason, never the end of the batch.
+``--workers N`` runs the units in a local process pool, ``--scheduler ADDRESS`` on a Dask
+distributed cluster (``pip install 'fsmtune[dask]'``; docs/batch.md). With ``--hysteresis-log``
+a file applies to every unit; a directory holds one log per unit, named like the unit's FRF
+(``<stem>.csv``). Exit status of a batch: 0 when every unit passed, else 3 when some unit failed
+an acceptance test, else 2.
+
+This module only parses the arguments, calls the library and prints.
 """
 from __future__ import annotations
 
-import glob
-import os
+import contextlib
 import sys
-import time
 from pathlib import Path
 
-__all__ = ["add_arguments", "run", "expand_inputs", "run_batch", "write_summary_csv",
-           "options_from_args"]
-
-_GLOB_CHARS = set("*?[")
+__all__ = ["add_arguments", "run", "options_from_args", "finish_unit"]
 
 
 def add_arguments(parser) -> None:
@@ -37,8 +35,13 @@ def add_arguments(parser) -> None:
                         help="time_s,input,output log of the hysteresis loop (a folder in batch "
                              "mode: <stem>.csv per unit)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    parser.add_argument("--workers", type=int, default=1, metavar="N",
-                        help="batch: units run in parallel in a process pool (default 1)")
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=1, metavar="N",
+                       help="run the units of a batch (or the tunes of one unit) in a local "
+                            "pool of N processes (default 1: one after the other)")
+    where.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                       help="run them on the Dask distributed cluster of this scheduler, e.g. "
+                            "tcp://host:8786 (needs pip install 'fsmtune[dask]')")
     parser.add_argument("--controller", default="improved-adrc-ilc", choices=sorted(KINDS),
                         metavar="KIND", help="delivered controller kind (default improved-adrc-ilc)")
     parser.add_argument("--baselines", default="improved-adrc,adrc,pid,integrator", metavar="K,K",
@@ -76,161 +79,18 @@ def options_from_args(args):
                         ("--max-sensitivity", args.max_sensitivity, args.max_sensitivity > 1),
                         ("--delay-frames", args.delay_frames,
                          args.delay_frames is None or args.delay_frames >= 0),
-                        ("--u-max", args.u_max, args.u_max is None or args.u_max > 0)):
+                        ("--u-max", args.u_max, args.u_max is None or args.u_max > 0),
+                        ("--noise-rms", args.noise_rms, args.noise_rms is None or args.noise_rms >= 0)):
         if not ok:
             raise InputError(None, f"{name} {v} is out of range")
     base = tuple(k.strip() for k in args.baselines.split(",") if k.strip())
-    try:
-        return RunOptions(kind=args.controller, baselines=base, scenarios=args.scenarios,
-                          ts_s=args.ts, delay_frames=args.delay_frames, u_max=args.u_max,
-                          noise_rms=args.noise_rms, seed=args.seed,
-                          max_sensitivity=args.max_sensitivity, robust=not args.no_robust,
-                          hysteresis_model=args.hysteresis_model, fmin_hz=args.fmin,
-                          fmax_hz=args.fmax, prefix=args.prefix, budget=args.budget)
-    except ValueError as exc:
-        raise InputError(None, str(exc)) from None
-
-
-def expand_inputs(specs) -> tuple[list, bool]:
-    """The FRF logs named by ``specs`` (files, folders, globs) and whether this is a batch.
-
-    Folders contribute their ``*.csv`` files (sorted); globs are expanded (sorted). A batch is
-    more than one spec, a folder, or a glob. Raises InputError for a spec that names nothing."""
-    from ..errors import InputError
-
-    files, batch = [], len(specs) > 1
-    for s in specs:
-        p = Path(s)
-        if p.is_dir():
-            found = sorted(q for q in p.iterdir() if q.suffix.lower() == ".csv" and q.is_file())
-            if not found:
-                raise InputError(p, "folder holds no .csv FRF logs")
-            files += found
-            batch = True
-        elif _GLOB_CHARS & set(str(s)) and not p.exists():
-            found = sorted(Path(q) for q in glob.glob(str(s)) if Path(q).is_file())
-            if not found:
-                raise InputError(s, "glob matches no file")
-            files += found
-            batch = True
-        elif p.is_file():
-            files.append(p)
-        else:
-            raise InputError(p, "file not found")
-    seen, out = set(), []
-    for f in files:  # the same file named twice runs once
-        r = f.resolve()
-        if r not in seen:
-            seen.add(r)
-            out.append(f)
-    return out, batch
-
-
-def _unit_dirs(files, out: Path) -> list:
-    """``out/<stem>``, made unique when two logs share a stem (``<stem>-2``, ...)."""
-    dirs, used = [], {}
-    for f in files:
-        stem = f.stem
-        n = used.get(stem, 0) + 1
-        used[stem] = n
-        dirs.append(out / (stem if n == 1 else f"{stem}-{n}"))
-    return dirs
-
-
-def _hysteresis_for(log, frf: Path):
-    if log is None:
-        return None
-    p = Path(log)
-    if p.is_dir():
-        return p / f"{frf.stem}.csv"  # a missing one becomes that unit's input error
-    return p
-
-
-def _worker_init():
-    # one BLAS thread per worker: the pool is the parallelism (2 workers on 2 cores must not
-    # run 4 BLAS threads)
-    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(v, "1")
-
-
-def _error_summary(frf, out_dir, exc) -> dict:
-    from ..pipeline import RUN_SCHEMA
-    from .. import __version__
-
-    return {"schema": RUN_SCHEMA, "version": __version__, "unit": Path(frf).stem,
-            "frf": str(frf), "out_dir": str(out_dir), "status": "error", "exit_code": 1,
-            "reason": f"internal error: {type(exc).__name__}: {exc}"}
-
-
-def run_batch(files, out: Path, hysteresis_log, options, workers: int = 1,
-              progress: bool = True) -> list:
-    """Run :func:`~fsmtune.pipeline.run_unit` on every file; returns the summaries in input order.
-
-    ``workers > 1``: a ``ProcessPoolExecutor`` of that size. An exception escaping a unit (a
-    defect, not an input or acceptance failure, which ``run_unit`` reports itself) becomes that
-    unit's summary with ``status = "error"``, ``exit_code = 1``."""
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    from ..pipeline import run_unit
-
-    dirs = _unit_dirs(files, out)
-    jobs = [(f, d, _hysteresis_for(hysteresis_log, f)) for f, d in zip(files, dirs)]
-    results = [None] * len(jobs)
-    t0 = time.perf_counter()
-
-    def report(i, s):
-        results[i] = s
-        if progress:
-            done = sum(r is not None for r in results)
-            extra = f" — {s.get('reason')}" if s.get("status") != "ok" else ""
-            print(f"fsmtune run: [{done}/{len(jobs)}] {s['unit']}: {s['status']} "
-                  f"({s.get('wall_s', float('nan')):.1f} s){extra}", file=sys.stderr, flush=True)
-
-    if workers <= 1:
-        for i, (f, d, h) in enumerate(jobs):
-            try:
-                s = run_unit(f, d, h, options)
-            except Exception as exc:  # noqa: BLE001 - a defect in one unit must not end the batch
-                s = _error_summary(f, d, exc)
-            report(i, s)
-    else:
-        with ProcessPoolExecutor(max_workers=workers, initializer=_worker_init) as pool:
-            futs = {pool.submit(run_unit, f, d, h, options): i for i, (f, d, h) in enumerate(jobs)}
-            for fut in as_completed(futs):
-                i = futs[fut]
-                try:
-                    s = fut.result()
-                except Exception as exc:  # noqa: BLE001
-                    s = _error_summary(jobs[i][0], jobs[i][1], exc)
-                report(i, s)
-    if progress:
-        print(f"fsmtune run: batch of {len(jobs)} unit(s) with {workers} worker(s) in "
-              f"{time.perf_counter() - t0:.1f} s", file=sys.stderr)
-    return results
-
-
-def write_summary_csv(path, summaries) -> Path:
-    """One row per unit (:func:`fsmtune.pipeline.summary_row`), columns the union in order."""
-    import csv
-    import io
-    import math
-
-    from .._io import atomic_write_text
-    from ..pipeline import summary_row
-
-    rows = [summary_row(s) for s in summaries]
-    cols = []
-    for r in rows:
-        cols += [c for c in r if c not in cols]
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({c: ("" if r.get(c) is None else
-                        ("inf" if isinstance(r.get(c), float) and math.isinf(r[c]) else
-                         (f"{r[c]:.6g}" if isinstance(r.get(c), float) else r[c])))
-                    for c in cols})
-    return atomic_write_text(path, buf.getvalue())
+    # RunOptions rejects unknown kinds and a bad prefix as bad input (OptionError, exit 2)
+    return RunOptions(kind=args.controller, baselines=base, scenarios=args.scenarios,
+                      ts_s=args.ts, delay_frames=args.delay_frames, u_max=args.u_max,
+                      noise_rms=args.noise_rms, seed=args.seed,
+                      max_sensitivity=args.max_sensitivity, robust=not args.no_robust,
+                      hysteresis_model=args.hysteresis_model, fmin_hz=args.fmin,
+                      fmax_hz=args.fmax, prefix=args.prefix, budget=args.budget)
 
 
 def finish_unit(summary, doc=None, extra_lines=()) -> int:
@@ -265,9 +125,36 @@ def _print_unit(s) -> None:
           f"{s['wall_s']:.1f} s", file=sys.stderr)
 
 
+@contextlib.contextmanager
+def _executor(args, batch: bool):
+    """Where the work runs: ``None`` (here), a local pool (a factory for a batch, so that a
+    broken pool is replaced; a pool for one unit's tunes) or a Dask client's executor."""
+    from ..batch import dask_executor, local_pool
+
+    if args.scheduler:
+        client, ex = dask_executor(args.scheduler)
+        print(f"fsmtune run: Dask scheduler {args.scheduler}: "
+              f"{len(client.nthreads())} worker(s), {sum(client.nthreads().values())} thread(s)",
+              file=sys.stderr)
+        try:
+            yield ex
+        finally:
+            client.close()
+    elif args.workers > 1:
+        factory = local_pool(args.workers)
+        if batch:
+            yield factory
+        else:
+            with factory() as pool:
+                yield pool
+    else:
+        yield None
+
+
 def run(args) -> int:
     from .._io import dumps_json
-    from ..errors import FsmtuneError, InputError
+    from ..batch import expand_inputs, run_batch, write_summary_csv
+    from ..errors import InputError
     from ..pipeline import run_unit
 
     opts = options_from_args(args)
@@ -277,12 +164,13 @@ def run(args) -> int:
         raise InputError(out, "--out must be a directory")
     if args.hysteresis_log is not None and not Path(args.hysteresis_log).exists():
         raise InputError(args.hysteresis_log, "file not found")
-    if not batch:
-        if args.hysteresis_log is not None and Path(args.hysteresis_log).is_dir():
-            raise InputError(args.hysteresis_log, "a folder of logs needs a batch of FRF logs")
-        s = run_unit(files[0], out, args.hysteresis_log, opts, progress=True)
-        return finish_unit(s, s if args.json else None)
-    summaries = run_batch(files, out, args.hysteresis_log, opts, args.workers)
+    if not batch and args.hysteresis_log is not None and Path(args.hysteresis_log).is_dir():
+        raise InputError(args.hysteresis_log, "a folder of logs needs a batch of FRF logs")
+    with _executor(args, batch) as ex:
+        if not batch:
+            s = run_unit(files[0], out, args.hysteresis_log, opts, progress=True, executor=ex)
+            return finish_unit(s, s if args.json else None)
+        summaries = run_batch(files, out, args.hysteresis_log, opts, ex)
     csv_path = write_summary_csv(out / "summary.csv", summaries)
     n_ok = sum(s["status"] == "ok" for s in summaries)
     print(f"fsmtune run: {n_ok}/{len(summaries)} unit(s) ok; wrote {csv_path}", file=sys.stderr)

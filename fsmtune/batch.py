@@ -1,0 +1,497 @@
+"""Batches of units (a production line) on this machine's cores or a Dask distributed cluster.
+
+:func:`run_batch` runs the pipeline on every FRF log of a batch with any
+``concurrent.futures.Executor`` — a local process pool (:func:`local_pool`, ``fsmtune run
+--workers N``), the executor of a Dask client (:func:`dask_executor`, ``fsmtune run
+--scheduler ADDRESS``), or none (one unit after the other in this process) — and writes every
+unit into ``DIR/<stem>/`` and one row per unit into ``DIR/summary.csv``
+(:func:`write_summary_csv`).
+
+Workers need no shared file system. The client reads each unit's inputs (FRF log, hysteresis
+log) and ships their bytes in a :class:`UnitJob`, with the scenarios read once; the worker
+(:func:`run_job`) writes them into a temporary directory, runs the unit there
+(:func:`fsmtune.pipeline.compute_unit`) and returns its summary and files (bytes, paths relative
+to the unit's directory); the client writes them atomically into the unit's directory
+(:func:`fsmtune.pipeline.write_unit_output`). Messages and summaries name the client's paths.
+
+A unit that fails — bad input, a failed acceptance test, a defect (an exception: ``exit_code``
+1), a worker lost twice — is a row saying why; the batch goes on. A unit whose worker is lost
+(``BrokenProcessPool``, ``distributed.KilledWorker``, a cancelled future) is run once more; a
+broken process pool is replaced (when the executor was given as a factory, as
+:func:`local_pool` makes). Units are handed out no faster than the workers take them, so a
+unit's "started" line on stderr is when it starts, and a lost worker costs only the units that
+were running on the executor.
+"""
+from __future__ import annotations
+
+import glob
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import FIRST_COMPLETED, Executor, wait
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["expand_inputs", "unit_dirs", "hysteresis_log_for", "InputFile", "UnitJob",
+           "make_job", "run_job", "run_batch", "write_summary_csv", "local_pool",
+           "dask_executor", "is_lost_worker", "DASK_HINT"]
+
+_GLOB_CHARS = set("*?[")
+#: how to get the optional Dask dependency
+DASK_HINT = "pip install 'fsmtune[dask]'"
+
+
+# ------------------------------------------------------------------------------ inputs
+
+def expand_inputs(specs) -> tuple[list, bool]:
+    """The FRF logs named by ``specs`` (files, folders, globs) and whether this is a batch.
+
+    Folders contribute their ``*.csv`` files (sorted); globs are expanded (sorted). A batch is
+    more than one spec, a folder, or a glob. Raises InputError for a spec that names nothing."""
+    from .errors import InputError
+
+    files, batch = [], len(specs) > 1
+    for s in specs:
+        p = Path(s)
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() == ".csv" and q.is_file())
+            if not found:
+                raise InputError(p, "folder holds no .csv FRF logs")
+            files += found
+            batch = True
+        elif _GLOB_CHARS & set(str(s)) and not p.exists():
+            found = sorted(Path(q) for q in glob.glob(str(s)) if Path(q).is_file())
+            if not found:
+                raise InputError(s, "glob matches no file")
+            files += found
+            batch = True
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise InputError(p, "file not found")
+    seen, out = set(), []
+    for f in files:  # the same file named twice runs once
+        r = f.resolve()
+        if r not in seen:
+            seen.add(r)
+            out.append(f)
+    return out, batch
+
+
+def unit_dirs(files, out) -> list:
+    """``out/<stem>``, made unique when two logs share a stem (``<stem>-2``, ...)."""
+    dirs, used = [], {}
+    for f in files:
+        stem = Path(f).stem
+        n = used.get(stem, 0) + 1
+        used[stem] = n
+        dirs.append(Path(out) / (stem if n == 1 else f"{stem}-{n}"))
+    return dirs
+
+
+def hysteresis_log_for(log, frf):
+    """The hysteresis log of the unit ``frf``: ``log`` itself, or ``log/<stem>.csv`` when
+    ``log`` is a folder (a missing one becomes that unit's input error)."""
+    if log is None:
+        return None
+    p = Path(log)
+    if p.is_dir():
+        return p / f"{Path(frf).stem}.csv"
+    return p
+
+
+@dataclass(frozen=True)
+class InputFile:
+    """An input file as it travels to a worker: the path the client knows it by and its bytes
+    (``None``: missing or unreadable on the client; the worker then reports it not found)."""
+
+    path: str
+    data: bytes | None
+
+    @classmethod
+    def read(cls, path) -> "InputFile":
+        try:
+            return cls(str(path), Path(path).read_bytes())
+        except OSError:
+            return cls(str(path), None)
+
+    def materialise(self, folder: Path) -> Path:
+        """Write the bytes into ``folder`` under the file's own name; returns that path."""
+        folder.mkdir(parents=True, exist_ok=True)
+        p = folder / Path(self.path).name
+        if self.data is not None:
+            p.write_bytes(self.data)
+        return p
+
+
+@dataclass(frozen=True)
+class UnitJob:
+    """Everything a worker needs for one unit (picklable; no path of the client is opened).
+
+    ``unit_dir`` is where the client writes the unit (named in the summary and the report's
+    commands); ``scenarios`` the run's scenarios, read once on the client
+    (:func:`fsmtune.pipeline.run_scenarios`)."""
+
+    unit_dir: str
+    frf: InputFile
+    hysteresis_log: InputFile | None
+    options: object
+    scenarios: tuple
+    progress: bool = False
+
+    @property
+    def unit(self) -> str:
+        return Path(self.frf.path).stem
+
+
+def make_job(frf, unit_dir, hysteresis_log, options, scenarios, progress=False) -> UnitJob:
+    """Read a unit's inputs into a :class:`UnitJob`."""
+    return UnitJob(str(unit_dir), InputFile.read(frf),
+                   None if hysteresis_log is None else InputFile.read(hysteresis_log),
+                   options, tuple(scenarios), progress)
+
+
+def run_job(job: UnitJob):
+    """The task of one unit on any worker: the inputs into a temporary directory, the unit
+    computed there (:func:`fsmtune.pipeline.compute_unit`); returns its
+    :class:`~fsmtune.pipeline.UnitOutput` (summary and files as bytes). Writes nothing that
+    outlives the call."""
+    from .pipeline import compute_unit
+
+    with tempfile.TemporaryDirectory(prefix="fsmtune-unit-") as tmp:
+        frf = job.frf.materialise(Path(tmp) / "frf")
+        shown = {str(frf): job.frf.path}
+        log = None
+        if job.hysteresis_log is not None:
+            log = job.hysteresis_log.materialise(Path(tmp) / "hysteresis")
+            shown[str(log)] = job.hysteresis_log.path
+        return compute_unit(frf, log, job.options, out_dir=job.unit_dir, progress=job.progress,
+                            scenarios=job.scenarios, shown=shown)
+
+
+# ------------------------------------------------------------------------------ executors
+
+def _worker_init():
+    # one BLAS thread per worker: the pool is the parallelism (2 workers on 2 cores must not
+    # run 4 BLAS threads). Effective because the workers are spawned: numpy is imported after.
+    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(v, "1")
+
+
+def local_pool(workers: int):
+    """A factory of the local process pool of ``fsmtune run --workers N``: ``workers`` spawned
+    processes with one BLAS thread each. Give the factory (not a pool) to :func:`run_batch` so
+    that a pool broken by a dying worker is replaced; call it for a pool
+    (``with local_pool(2)() as ex: run_unit(..., executor=ex)``)."""
+    import functools
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return functools.partial(ProcessPoolExecutor, max_workers=int(workers),
+                             mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_worker_init)
+
+
+def dask_executor(address: str, **client_kw):
+    """Connect to the Dask scheduler at ``address``; returns ``(client, executor)``, the
+    executor being ``client.get_executor(pure=False)`` (every unit runs; none is cached).
+
+    Dask is imported here only. Raises :class:`~fsmtune.errors.FsmtuneError` (exit 2) when it
+    is not installed (with the install hint) or the scheduler cannot be reached."""
+    from .errors import FsmtuneError
+
+    try:
+        from distributed import Client
+    except ImportError as exc:
+        raise FsmtuneError(f"--scheduler needs Dask distributed, which is not installed "
+                           f"({exc}); install it with: {DASK_HINT}") from None
+    try:
+        client = Client(address, **client_kw)
+    except (OSError, TimeoutError) as exc:
+        raise FsmtuneError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    return client, client.get_executor(pure=False)
+
+
+def is_lost_worker(exc) -> bool:
+    """Whether ``exc`` says the worker running a task was lost (not that the task failed):
+    a broken process pool, a cancelled future, Dask's ``KilledWorker`` or a closed comm."""
+    from concurrent.futures import BrokenExecutor, CancelledError
+
+    if isinstance(exc, (BrokenExecutor, CancelledError)):
+        return True
+    kinds = []
+    if "distributed" in sys.modules:
+        kinds.append(getattr(sys.modules["distributed"], "KilledWorker", None))
+        core = sys.modules.get("distributed.comm.core")
+        kinds.append(getattr(core, "CommClosedError", None) if core else None)
+    kinds = tuple(k for k in kinds if isinstance(k, type))
+    return bool(kinds) and isinstance(exc, kinds)
+
+
+class _Workers:
+    """The executor of a batch: submits, says how many units it takes at once, and replaces
+    itself when broken (if made by a factory). ``generation`` counts the replacements."""
+
+    def __init__(self, executor, max_running=None):
+        self.factory = None if executor is None or isinstance(executor, Executor) else executor
+        self.executor = self.factory() if self.factory is not None else executor
+        self.max_running = max_running
+        self.generation = 0
+
+    def slots(self) -> int:
+        if self.executor is None:
+            return 1
+        if self.max_running:
+            return int(self.max_running)
+        n = getattr(self.executor, "_max_workers", None)  # process/thread pools
+        if n:
+            return int(n)
+        client = getattr(self.executor, "_client", None)  # distributed's ClientExecutor
+        if client is not None:
+            try:
+                return max(1, sum(client.nthreads().values()))
+            except Exception:  # noqa: BLE001 - a scheduler that does not answer: one at a time
+                return 1
+        return os.cpu_count() or 1
+
+    def describe(self) -> str:
+        if self.executor is None:
+            return "in this process"
+        client = getattr(self.executor, "_client", None)
+        if client is not None:
+            addr = getattr(getattr(client, "scheduler", None), "address", "")
+            return f"on the Dask cluster {addr} ({self.slots()} thread(s))"
+        return f"with {self.slots()} worker(s)"
+
+    def submit(self, fn, *args):
+        """A future of ``fn(*args)``; without an executor it is computed here, now."""
+        from concurrent.futures import BrokenExecutor, Future
+
+        if self.executor is None:
+            fut = Future()
+            try:
+                fut.set_result(fn(*args))
+            except Exception as exc:  # noqa: BLE001 - the batch records it as the unit's failure
+                fut.set_exception(exc)
+            return fut
+        try:
+            return self.executor.submit(fn, *args)
+        except BrokenExecutor:
+            if not self.replace():
+                raise
+            return self.executor.submit(fn, *args)
+
+    def replace(self) -> bool:
+        """A new executor for a broken one (``False``: there is no factory to make one)."""
+        if self.factory is None:
+            return False
+        self.executor.shutdown(wait=False, cancel_futures=True)
+        self.executor = self.factory()
+        self.generation += 1
+        return True
+
+    def close(self, cancel: bool = False) -> None:
+        """Shut down an executor made here (``cancel``: without waiting for its work)."""
+        if self.factory is not None:
+            self.executor.shutdown(wait=not cancel, cancel_futures=cancel)
+
+
+# ------------------------------------------------------------------------------ the batch
+
+def _failed(job: UnitJob, reason: str):
+    """The output of a unit that produced none (a defect, a lost worker): its summary only,
+    ``exit_code`` 1."""
+    from . import __version__
+    from ._io import dumps_json
+    from .pipeline import RUN_SCHEMA, UnitOutput
+
+    s = {"schema": RUN_SCHEMA, "version": __version__, "unit": job.unit, "frf": job.frf.path,
+         "hysteresis_log": job.hysteresis_log.path if job.hysteresis_log else None,
+         "out_dir": job.unit_dir, "status": "error", "exit_code": 1, "reason": reason}
+    return UnitOutput(s, (("summary.json", dumps_json(s).encode()),))
+
+
+class _Progress:
+    def __init__(self, enabled, n):
+        self.enabled, self.n, self.done = bool(enabled), n, 0
+
+    def say(self, msg):
+        if self.enabled:
+            print(f"fsmtune run: {msg}", file=sys.stderr, flush=True)
+
+    def started(self, job, attempt):
+        self.say(f"{job.unit}: started" + (f" (attempt {attempt})" if attempt > 1 else ""))
+
+    def ended(self, s, wall):
+        self.done += 1
+        extra = f" — {s.get('reason')}" if s.get("status") != "ok" else ""
+        self.say(f"[{self.done}/{self.n}] {s['unit']}: {s['status']} "
+                 f"({s.get('wall_s', wall):.1f} s){extra}")
+
+
+def _outcome(job, fut):
+    """``(UnitOutput, None)`` of a finished future, or ``(None, exception)`` when the worker
+    running it was lost. A defect in the unit is its output (``exit_code`` 1)."""
+    try:
+        return fut.result(), None
+    except Exception as exc:  # noqa: BLE001 - one unit's failure is its row, not the batch's end
+        if is_lost_worker(exc):
+            return None, exc
+        return _failed(job, f"internal error: {type(exc).__name__}: {exc}"), None
+
+
+class _Batch:
+    """The loop of :func:`run_batch`: hand the jobs out no faster than the workers take them,
+    write each finished unit, run a unit whose worker was lost once more.
+
+    A process pool that loses a worker fails every unit it was running, not only the one that
+    killed it. Those units are run again one at a time (``isolated``), free of charge; a unit
+    that loses its worker while it runs alone (or, on Dask, whose own worker was lost) has
+    lost it, and is run once more (``retries``) before its row says so. So a unit that always
+    kills its worker fails alone, and the others pass."""
+
+    def __init__(self, jobs, workers: _Workers, task, retries, prog):
+        self.jobs, self.workers, self.task, self.retries, self.prog = jobs, workers, task, retries, prog
+        self.waiting = list(range(len(jobs)))
+        self.attempts = [0] * len(jobs)
+        self.losses = [0] * len(jobs)
+        self.results = [None] * len(jobs)
+        self.running = {}  # future -> (index, job, start time, executor generation, alone)
+        self.isolated = set()
+
+    def run(self) -> list:
+        while self.waiting or self.running:
+            self._hand_out()
+            done, _ = wait(self.running, timeout=10, return_when=FIRST_COMPLETED)
+            for fut in done:
+                i, job, t0, gen, alone = self.running.pop(fut)
+                out, lost = _outcome(job, fut)
+                if lost is not None:
+                    out = self._lost(i, job, gen, alone, lost)
+                if out is not None:
+                    self._finish(i, job, out, t0)
+            self.waiting.sort(key=lambda j: (self.attempts[j] == 0, j))  # retries first
+        return self.results
+
+    def _hand_out(self) -> None:
+        while self.waiting and len(self.running) < self.workers.slots():
+            if any(v[4] for v in self.running.values()):
+                return  # an isolated unit runs alone
+            if self.waiting[0] in self.isolated and self.running:
+                return
+            i = self.waiting.pop(0)
+            self.attempts[i] += 1
+            job = self.jobs[i]()
+            self.prog.started(job, self.attempts[i])
+            t0 = time.perf_counter()
+            try:
+                fut = self.workers.submit(self.task, job)
+            except Exception as exc:  # noqa: BLE001 - an executor that takes no more work
+                self._finish(i, job, _failed(job, f"not run: {type(exc).__name__}: {exc}"), t0)
+                continue
+            self.running[fut] = (i, job, t0, self.workers.generation, i in self.isolated)
+
+    def _lost(self, i, job, gen, alone, exc):
+        """Retry (``None``) or the failed output of a unit whose worker was lost; a broken pool
+        is replaced (once per breakage: its other futures come from the same generation)."""
+        from concurrent.futures import BrokenExecutor
+
+        broken = isinstance(exc, BrokenExecutor)
+        if broken and gen == self.workers.generation:
+            self.workers.replace()
+        what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        if broken and not alone:  # one of the units the pool was running: which, we do not know
+            self.isolated.add(i)
+            self.prog.say(f"{job.unit}: the pool lost a worker ({what}); running it again alone")
+            self.waiting.insert(0, i)
+            return None
+        self.losses[i] += 1
+        if self.losses[i] <= self.retries:
+            self.prog.say(f"{job.unit}: its worker was lost ({what}); running it again")
+            self.waiting.insert(0, i)
+            return None
+        return _failed(job, f"worker lost {self.losses[i]} time(s) running this unit ({what})")
+
+    def _finish(self, i, job, out, t0) -> None:
+        from .pipeline import write_unit_output
+
+        write_unit_output(job.unit_dir, out)
+        self.results[i] = out.summary
+        self.prog.ended(out.summary, time.perf_counter() - t0)
+
+
+def run_batch(files, out, hysteresis_log=None, options=None, executor=None, *,
+              progress: bool = True, retries: int = 1, max_running: int | None = None,
+              task=None) -> list:
+    """Run every unit of a batch; write ``out/<stem>/`` per unit; return the summaries in input
+    order (:func:`write_summary_csv` writes the table).
+
+    Parameters
+    ----------
+    files : list of path
+        FRF logs (:func:`expand_inputs`).
+    out : path
+        The batch's directory.
+    hysteresis_log : path, optional
+        One log for every unit, or a folder of ``<stem>.csv`` (:func:`hysteresis_log_for`).
+    options : RunOptions, optional
+    executor : Executor, callable or None
+        Where the units run: ``None`` here, one after the other; a
+        ``concurrent.futures.Executor`` (e.g. ``dask.distributed.Client.get_executor()``); or a
+        callable making one (:func:`local_pool`), called again to replace a broken pool.
+    progress : bool
+        A line on stderr as each unit starts and ends (with its wall time).
+    retries : int
+        Runs more of a unit whose worker was lost (default 1).
+    max_running : int, optional
+        Units handed out at once (default: the executor's workers or threads).
+    task : callable, optional
+        The per-unit task (default :func:`run_job`; picklable, ``UnitJob -> UnitOutput``).
+
+    Raises InputError for a bad scenario file (read once, here, for every unit).
+    """
+    from .pipeline import RunOptions, run_scenarios
+
+    opts = options or RunOptions()
+    scenarios = run_scenarios(opts)
+    dirs = unit_dirs(files, out)
+    jobs = [lambda f=f, d=d: make_job(f, d, hysteresis_log_for(hysteresis_log, f), opts,
+                                      scenarios)
+            for f, d in zip(files, dirs)]
+    prog = _Progress(progress, len(jobs))
+    t0 = time.perf_counter()
+    workers = _Workers(executor, max_running)
+    try:
+        results = _Batch(jobs, workers, task or run_job, retries, prog).run()
+    except BaseException:
+        workers.close(cancel=True)
+        raise
+    workers.close()
+    prog.say(f"batch of {len(jobs)} unit(s) {workers.describe()} in "
+             f"{time.perf_counter() - t0:.1f} s")
+    return results
+
+
+def write_summary_csv(path, summaries) -> Path:
+    """One row per unit (:func:`fsmtune.pipeline.summary_row`), columns the union in order."""
+    import csv
+    import io
+    import math
+
+    from ._io import atomic_write_text
+    from .pipeline import summary_row
+
+    rows = [summary_row(s) for s in summaries]
+    cols = []
+    for r in rows:
+        cols += [c for c in r if c not in cols]
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({c: ("" if r.get(c) is None else
+                        ("inf" if isinstance(r.get(c), float) and math.isinf(r[c]) else
+                         (f"{r[c]:.6g}" if isinstance(r.get(c), float) else r[c])))
+                    for c in cols})
+    return atomic_write_text(path, buf.getvalue())
