@@ -52,16 +52,28 @@ def discretise_plant(plant, ts_s: float, substeps: int = 1, dx1: float = 0.0, dx
                      ) -> PlantDiscretisation:
     """Discretise ``ẍ + a1·ẋ + a0·x = b·v(t − delay) + dx1·x + dx2·ẋ + d(t)`` exactly.
 
+    See docs/model.md#plant-discretisation and docs/model.md#fractional-plant-delay.
+
     Parameters
     ----------
     plant : PlantModel
+        Gives ``a0 = wn²`` (1/s²), ``a1 = 2·ζ·wn`` (1/s), ``b = k·wn²`` and the plant's own
+        delay ``delay_s`` (s), discretised as ``m`` whole periods plus a fraction.
     ts_s : float
         Period (s).
     substeps : int
-        Number of piecewise-constant values of ``d`` per period.
-    dx1, dx2 : float
-        State-feedback part of the input disturbance (CONTROL.md paper-sim: ``dx2 = −25``),
-        folded into the system matrix so it is integrated exactly.
+        Number of piecewise-constant values of ``d`` per period (evaluated by the caller at the
+        sub-step midpoints, docs/model.md#input-disturbance-sub-steps).
+    dx1 : float
+        Position feedback of the input disturbance, ``d += dx1·x`` (1/s²), folded into the
+        system matrix so it is integrated exactly.
+    dx2 : float
+        Velocity feedback of the input disturbance, ``d += dx2·ẋ`` (1/s; ``paper-sim``:
+        ``dx2 = −25``, docs/model.md#paper-sim), folded in the same way.
+
+    Returns
+    -------
+    PlantDiscretisation
     """
     A = np.array([[0.0, 1.0], [-plant.a0 + dx1, -plant.a1 + dx2]])
     Bv = np.array([[0.0], [plant.b]])
@@ -86,10 +98,24 @@ def discretise_plant(plant, ts_s: float, substeps: int = 1, dx1: float = 0.0, dx
     return PlantDiscretisation(Ad, G0[:, 0], G1[:, 0], Phi, m, M)
 
 
-
 def plant_ss(plant, ts_s):
     """Discrete plant ``v → x(t_k)`` as ``(A, B, C, D)`` (exact ZOH; a plant delay as extra
-    input-buffer states), in the convention of :func:`fsmtune.sim.loop.step`."""
+    input-buffer states), in the convention of :func:`fsmtune.sim.loop.step`.
+
+    Parameters
+    ----------
+    plant : PlantModel
+        The plant, discretised by :func:`discretise_plant` without input disturbance.
+    ts_s : float
+        Period (s).
+
+    Returns
+    -------
+    (A, B, C, D) : numpy.ndarray
+        ``A`` (n×n) with the states ``[x, ẋ]`` and, when the plant has a delay, the buffer of
+        past inputs ``v_{k−1} … v_{k−m−1}``; ``B`` (n×1), ``C`` (1×n, the position), ``D``
+        (1×1, zero).
+    """
     disc = discretise_plant(plant, ts_s)
     nvb = disc.n_vbuf
     n = 2 + nvb

@@ -1,8 +1,13 @@
 """The closed loop as a CasADi graph of the free gains (the tuner's fast path).
 
-One SX ``Function`` of a loop period (:func:`fsmtune.sim.loop.step` on CasADi ops), rolled over
-the horizon or one ILC trial with ``mapaccum``, mapped over structurally identical scenarios,
-ILC trials unrolled with the learning update between them; optionally JIT-compiled with gcc.
+:func:`build_closed_loop` makes one SX step ``Function`` of a loop period
+(:func:`fsmtune.sim.loop.step` on CasADi ops) per group of structurally identical scenarios
+(:func:`_group_scenarios`). A group without ILC rolls it over the horizon with ``mapaccum`` and
+evaluates it with ``map`` over its scenarios (:func:`_horizon_outputs`); a learning group rolls
+it over one trial and unrolls the trials in an MX graph with the kind's ``ilc_update`` between
+them as a vector operation (:func:`_trial_outputs`). The scenario data are embedded as ``DM``
+constants once, so a call converts nothing; the rolled functions are optionally JIT-compiled
+with gcc (docs/model.md#the-sampled-loop, docs/tuning.md#compiled-cost-and-the-cache).
 """
 from __future__ import annotations
 
@@ -186,10 +191,14 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     Parameters
     ----------
     plant : PlantModel
+        The plant, discretised exactly per scenario (its data are constants of the graph).
     ps : ParamSet
         Controller kind, options and the values of all gains (the non-free ones are constants).
     scenarios : sequence of Scenario, or a set name / file (see :func:`~.scenarios.get_scenarios`)
-    hysteresis : optional hysteresis model (protocol in the module docstring of ``loop``)
+        The runs; scenarios of one structure share a step function.
+    hysteresis : object, optional
+        Hysteresis model in front of the plant (``init_state()``, ``step(ops, state, u)``; see
+        :func:`fsmtune.sim.loop.step`).
     free : sequence of str
         Names of the gains that become the entries of the symbolic vector ``p``. Gains named here
         but absent from ``ps.gains`` take the law's default or 0.
@@ -212,14 +221,6 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     Returns
     -------
     ClosedLoop
-
-    Notes
-    -----
-    Structure: one SX step Function per group of structurally identical scenarios; rolled over
-    the horizon (or over one ILC trial) with ``mapaccum``; a group of scenarios without ILC is
-    evaluated with ``map`` over the scenarios; ILC trials are unrolled in an MX graph with the
-    kind's ``ilc_update`` between trials as a vector operation. The scenario data are embedded
-    as ``DM`` constants once, so a call converts nothing.
     """
     import casadi as ca
     from .scenarios import get_scenarios

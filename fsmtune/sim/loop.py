@@ -1,7 +1,8 @@
 """The sampled closed loop, written once as an ops-generic step (docs/model.md#the-sampled-loop).
 
-Sampling convention (the one the reference figures of CONTROL.md were reproduced with)
---------------------------------------------------------------------------------------
+Sampling convention (docs/model.md#timing-convention; the one the reference results of
+docs/model.md#reference-results were reproduced with)
+-------------------------------------------------------------------------------------------
 At each sample instant ``t_k = k·Ts``:
 
 1. the sensor samples the plant *at* ``t_k``: ``y_k = x(t_k)`` (``tracking``) or
@@ -30,14 +31,16 @@ Implementations
   step, rolled with ``mapaccum``, mapped over scenarios, ILC trials unrolled; optionally
   JIT-compiled with gcc.
 
-ILC (CONTROL.md eq. 29 and item 4 of "Measured")
-------------------------------------------------
-Trials of ``N = scenario.trial_len`` samples run back to back from ``t = 0``. The controller call
-at in-trial sample ``t`` uses the correction ``c[(t+1) mod N]`` (the correction is indexed by the
-sample at which its effect on the plant starts). Between trials ``c`` is updated as one vector
-operation with the kind's ``ilc_update(ops, ps, g, c_j, c_1, e_j, j)`` from the error the
-controller saw, ``e_seen = r − y_{k−D}``. ILC is active when the ParamSet option ``ilc_arch`` is
-``serial`` or ``parallel`` (``improved-adrc-ilc`` defaults to ``parallel``).
+ILC (eq. 29; docs/controllers.md#ilc-timing, docs/controllers.md#ilc-update)
+-------------------------------------------------------------------------------
+Trials of ``N = trial_length(ps, scenario)`` samples run back to back from ``t = 0``. The
+controller call at in-trial sample ``t`` uses the correction ``c[(t+1) mod N]`` (the correction
+is indexed by the sample at which its effect on the plant starts). Between trials ``c`` is
+updated as one vector operation with the kind's ``ilc_update(ops, ps, g, c_j, c_1, e_j, j)``
+from the error the controller saw, ``e_seen = r − y_{k−D}``. ILC is active when the ParamSet
+learns (option ``ilc``, on by default for ``improved-adrc-ilc``); option ``ilc_arch``
+(``parallel`` by default, or ``serial``) says where the correction enters
+(:func:`fsmtune.controllers.ilc.learning_arch`).
 """
 from __future__ import annotations
 
@@ -92,7 +95,26 @@ class ScenarioData:
 
 
 def scenario_data(plant, sc, seed: int = 0) -> ScenarioData:
-    """Generate the seeded data of scenario ``sc`` for ``plant`` (noise drawn here, once)."""
+    """Generate the seeded data of scenario ``sc`` for ``plant`` (noise drawn here, once).
+
+    Parameters
+    ----------
+    plant : PlantModel
+        The plant, discretised at the scenario's period with its sub-steps and
+        state-feedback disturbance terms (:func:`~fsmtune.sim.discretise.discretise_plant`).
+    sc : Scenario
+        The run: reference, beam, noise, input disturbance, horizon and metric window.
+    seed : int
+        Run seed; the measurement noise is drawn from ``SeedSequence([seed, sc.seed, 1])``, the
+        disturbance noise from ``[seed, sc.seed, 2]`` (docs/model.md#noise-and-seeds).
+
+    Returns
+    -------
+    ScenarioData
+        Rows ``r, w, n`` (output unit) and the disturbance sub-step values ``d_0..d_{M−1}``
+        (output unit/s², at the sub-step midpoints), the metric mask, the discretisation and the
+        signal scale ``max(max|r|, max|w|, noise_rms, 1e-6)`` of the divergence test.
+    """
     n, ts, M = sc.n_samples, sc.ts_s, sc.n_substeps
     t = np.arange(n) * ts
     r = sc.reference_at(t)
@@ -120,13 +142,53 @@ def scenario_data(plant, sc, seed: int = 0) -> ScenarioData:
 # the step
 # --------------------------------------------------------------------------------------------
 def state_layout(law, ps, disc: PlantDiscretisation, delay_frames: int, hysteresis=None):
-    """Sizes of the loop state ``[plant(2), controller, hysteresis, y delay line, v buffer]``."""
+    """Sizes of the loop state ``[plant(2), controller, hysteresis, y delay line, v buffer]``.
+
+    Parameters
+    ----------
+    law : law object
+        The controller law (``law.state_size(ps)`` states).
+    ps : ParamSet
+        Its parameter set.
+    disc : PlantDiscretisation
+        Gives the buffer of past plant inputs (``disc.n_vbuf``, non-zero with a plant delay).
+    delay_frames : int
+        Length of the measurement delay line (periods).
+    hysteresis : object, optional
+        Hysteresis model (its ``init_state()`` gives the size); ``None``: no states.
+
+    Returns
+    -------
+    tuple of int
+        ``(2, controller, hysteresis, delay_frames, v buffer)``.
+    """
     nc = law.state_size(ps)
     nh = 0 if hysteresis is None else len(np.asarray(hysteresis.init_state()))
     return 2, nc, nh, int(delay_frames), disc.n_vbuf
 
 
 def init_state(law, ps, disc, delay_frames, hysteresis=None) -> np.ndarray:
+    """The loop state at ``t = 0``: plant at rest, the law's own initial state, the
+    hysteresis model's initial state, an empty (zero) delay line and input buffer.
+
+    Parameters
+    ----------
+    law : law object
+        The controller law (``law.init_state(ps)``).
+    ps : ParamSet
+        Its parameter set.
+    disc : PlantDiscretisation
+        Gives the length of the buffer of past plant inputs.
+    delay_frames : int
+        Length of the measurement delay line (periods).
+    hysteresis : object, optional
+        Hysteresis model (``init_state()``); ``None``: none.
+
+    Returns
+    -------
+    numpy.ndarray
+        The state vector in the layout of :func:`state_layout`.
+    """
     parts = [np.zeros(2), np.asarray(law.init_state(ps), dtype=float)]
     if hysteresis is not None:
         parts.append(np.asarray(hysteresis.init_state(), dtype=float))
@@ -140,19 +202,34 @@ def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames
 
     Parameters
     ----------
-    ops : base ops namespace (numpy or CasADi)
-    law, ps, g : the controller law, its ParamSet and derived gains (``law.derive``)
+    ops : ops namespace
+        The math: :data:`fsmtune.controllers.base.NUMPY` or a
+        :func:`~fsmtune.controllers.base.casadi_ops` namespace (then ``z``, ``dk``, ``c`` and
+        ``g`` may be CasADi symbols).
+    law : law object
+        The controller law (``law.step(ops, ps, g, x, r, y, u_ff)``).
+    ps : ParamSet
+        Its parameter set (period, delay it was designed for, ``u_max``, options).
+    g : dict
+        Derived gains (``law.derive``; with the ILC constants when learning).
     disc : PlantDiscretisation
+        The plant over one period (:func:`~fsmtune.sim.discretise.discretise_plant`).
     topology : {'tracking', 'ccd'}
+        ``tracking``: the sensor sees ``x``; ``ccd``: it sees ``x + w``.
     delay_frames : int
+        The loop's measurement delay (periods).
     z : sequence
         Loop state (see :func:`state_layout`).
     dk : sequence
-        This sample's data ``[r, w, n, d_0..d_{M−1}]``.
+        This sample's data ``[r, w, n, d_0..d_{M−1}]`` (output unit; ``d`` in output unit/s²).
     c : scalar
         ILC correction for this call (0 without ILC).
     arch : {None, 'serial', 'parallel'}
-    hysteresis : object with ``init_state()`` and ``step(ops, state, u_new) -> (state, v)``
+        Where ``c`` enters: added to ``r`` (``serial``), as ``u_ff`` (``parallel``), nowhere.
+    hysteresis : object, optional
+        Model in front of the plant with ``init_state()`` and
+        ``step(ops, state, u_new) -> (state, v)`` (docs/model.md#hysteresis-in-the-loop);
+        ``None``: ``v = u``.
 
     Returns
     -------

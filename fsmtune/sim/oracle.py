@@ -27,7 +27,21 @@ class RawRun:
 
 
 def trial_plan(n, N):
-    """Start indices and lengths of the ILC trials of an ``n``-sample run."""
+    """Start indices and lengths of the ILC trials of an ``n``-sample run.
+
+    Parameters
+    ----------
+    n : int
+        Samples of the run.
+    N : int
+        Trial length (samples, positive).
+
+    Returns
+    -------
+    list of (int, int)
+        ``(start, length)`` of each trial, back to back from 0; the last one is shorter than
+        ``N`` when ``N`` does not divide ``n`` (it runs without a learning update).
+    """
     starts = list(range(0, n, N))
     return [(s, min(N, n - s)) for s in starts]
 
@@ -36,7 +50,24 @@ def run_numpy(plant, ps, sd: ScenarioData, hysteresis=None) -> RawRun:
     """The oracle: a plain Python loop over :func:`step` with numpy floats.
 
     Stops at the first sample whose |e| is non-finite or beyond ``DIVERGENCE_FACTOR·scale``;
-    the remaining outputs are NaN and ``diverged`` is set."""
+    the remaining outputs are NaN and ``diverged`` is set. A learning set updates its
+    correction after every whole trial (docs/controllers.md#ilc-timing).
+
+    Parameters
+    ----------
+    plant : PlantModel
+        Not read: the plant is already discretised in ``sd.disc``.
+    ps : ParamSet
+        The controller; its gains are derived once (``law.derive``).
+    sd : ScenarioData
+        The scenario's data and plant discretisation (:func:`~fsmtune.sim.loop.scenario_data`).
+    hysteresis : object, optional
+        Hysteresis model in front of the plant (see :func:`~fsmtune.sim.loop.step`).
+
+    Returns
+    -------
+    RawRun
+    """
     law = ps.law
     g = law.derive(base.NUMPY, ps, dict(ps.gains))
     sc = sd.scenario

@@ -1,4 +1,4 @@
-"""Simulation scenarios in the terms of CONTROL.md ("The sampled loop", "Scenario sets").
+"""Simulation scenarios (docs/model.md#the-sampled-loop, docs/model.md#scenario-sets).
 
 A :class:`Scenario` says everything about one closed-loop run that is *not* the controller or the
 plant: topology, reference ``r(t)``, beam disturbance ``w(t)`` (``ccd``), input disturbance
@@ -6,8 +6,9 @@ plant: topology, reference ``r(t)``, beam disturbance ``w(t)`` (``ccd``), input 
 window, ILC trial length and seed.
 
 Built-in sets (:data:`SETS`): ``paper-table1`` (the default; ccd, 5/10/15/20 Hz) and
-``paper-sim`` (tracking, ``r = sin t``). A scenario FILE (TOML or JSON) holds a list of
-scenarios in the same terms::
+``paper-sim`` (tracking, ``r = sin t``). A scenario FILE (TOML or JSON; read by
+:func:`load_scenarios`, :mod:`fsmtune.sim.scenario_file`) holds a list of scenarios in the same
+terms::
 
     # scenarios.toml
     [[scenario]]
@@ -23,13 +24,13 @@ Keys: ``name`` (required), ``topology`` (``tracking``|``ccd``), ``reference`` / 
 ``disturbance_x1`` / ``disturbance_x2`` (state-feedback terms of ``d``), ``disturbance_noise``
 (half-width of the uniform noise in ``d``), ``disturbance_noise_hold_s``, ``duration_s``,
 ``ts_s``, ``delay_frames``, ``noise_rms``, ``metric_start_s``, ``ilc_trial_len`` (0: derive from
-the beam/reference periods when whole), ``seed``, ``substeps``. Unknown keys are errors.
+the beam/reference periods when whole), ``seed``, ``substeps``. Unknown keys are errors
+(docs/formats.md#scenario-files).
 """
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, fields, replace
 from fractions import Fraction
 from pathlib import Path
 from typing import Literal, Mapping, Sequence
@@ -37,6 +38,7 @@ from typing import Literal, Mapping, Sequence
 import numpy as np
 
 from ..errors import InputError
+from .scenario_file import load_scenarios  # re-exported
 
 __all__ = ["Sine", "Scenario", "SETS", "get_scenarios", "load_scenarios", "paper_table1",
            "paper_sim", "whole_period_samples"]
@@ -79,8 +81,21 @@ def whole_period_samples(sines: Sequence[Sine], ts_s: float) -> int:
     """The shortest number of samples holding a whole number of periods of every sine.
 
     ``f·Ts`` is read as an exact decimal fraction ``p/q``; the answer is the lcm of the ``q``
-    (CONTROL.md: 200, 100, 200, 50 samples for 5, 10, 15, 20 Hz at 1 ms). 0 when there is no
-    sine or the result would exceed 10^6 samples (not periodic in samples for practical use).
+    (200, 100, 200, 50 samples for 5, 10, 15, 20 Hz at 1 ms; docs/model.md#ilc-trial-length).
+
+    Parameters
+    ----------
+    sines : sequence of Sine
+        The periodic signal's sines (frequencies in Hz); those of zero frequency or amplitude
+        are skipped.
+    ts_s : float
+        Sampling period (s).
+
+    Returns
+    -------
+    int
+        The number of samples; 0 when there is no such sine or the result would exceed 10^6
+        samples (not periodic in samples for practical use).
     """
     n = 1
     any_ = False
@@ -97,7 +112,7 @@ def whole_period_samples(sines: Sequence[Sine], ts_s: float) -> int:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One closed-loop run (CONTROL.md, "The sampled loop").
+    """One closed-loop run (docs/model.md#the-sampled-loop, docs/formats.md#scenario-files).
 
     Parameters
     ----------
@@ -259,7 +274,7 @@ class Scenario:
 
 
 def paper_table1() -> tuple[Scenario, ...]:
-    """CONTROL.md ``paper-table1``: ccd, ``w = 50·sin(2π·f·t)`` µrad, f = 5/10/15/20 Hz, 1 ms,
+    """The set ``paper-table1`` (docs/model.md#paper-table1): ccd, ``w = 50·sin(2π·f·t)`` µrad, f = 5/10/15/20 Hz, 1 ms,
     1 frame, 0.1 µrad rms noise, 4 s, metrics over the last 1 s."""
     return tuple(
         Scenario(name=f"ccd-{f}hz", topology="ccd", beam=(Sine(50.0, float(f)),), duration_s=4.0,
@@ -268,7 +283,7 @@ def paper_table1() -> tuple[Scenario, ...]:
 
 
 def paper_sim() -> tuple[Scenario, ...]:
-    """CONTROL.md ``paper-sim``: tracking ``r = sin t`` µm, ``d = −25·x2 + 33·sin(π·t) + N``
+    """The set ``paper-sim`` (docs/model.md#paper-sim): tracking ``r = sin t`` µm, ``d = −25·x2 + 33·sin(π·t) + N``
     with ``N`` uniform in [−5, 5] held 1 ms, no delay, no measurement noise, 10 s, metrics
     after 5 s."""
     return (Scenario(name="paper-sim", topology="tracking", reference=(Sine(1.0, 1.0 / (2 * np.pi)),),
@@ -281,67 +296,35 @@ def paper_sim() -> tuple[Scenario, ...]:
 SETS = {"paper-table1": paper_table1, "paper-sim": paper_sim}
 
 
-def _parse_file(path: Path) -> list:
-    suffix = path.suffix.lower()
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise InputError(path, "file not found") from None
-    except (IsADirectoryError, PermissionError) as exc:
-        raise InputError(path, f"cannot read ({type(exc).__name__})") from None
-    if suffix == ".toml":
-        import tomllib
-
-        try:
-            data = tomllib.loads(raw.decode("utf-8"))
-        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-            raise InputError(path, f"invalid TOML: {exc}") from None
-    elif suffix == ".json":
-        try:
-            data = json.loads(raw.decode("utf-8"))
-        except UnicodeDecodeError:
-            raise InputError(path, "invalid JSON: not UTF-8 text") from None
-        except json.JSONDecodeError as exc:
-            raise InputError(path, f"invalid JSON: {exc.msg}", row=exc.lineno, column=exc.colno) from None
-    else:
-        raise InputError(path, "scenario file must end in .toml or .json")
-    if isinstance(data, dict):
-        items = data.get("scenario", data.get("scenarios"))
-        extra = set(data) - {"scenario", "scenarios", "schema", "version"}
-        if extra:
-            raise InputError(path, f"unknown top-level key(s) {sorted(extra)}; expected 'scenario'")
-    else:
-        items = data
-    if not isinstance(items, list) or not items:
-        raise InputError(path, "expected a non-empty list of scenarios under 'scenario'")
-    return items
-
-
-def load_scenarios(path) -> tuple[Scenario, ...]:
-    """Read a TOML or JSON scenario file; any defect is an :class:`InputError` naming the file
-    and the scenario (by index and name)."""
-    path = Path(path)
-    out = []
-    for i, item in enumerate(_parse_file(path), start=1):
-        label = f"scenario {i}"
-        if not isinstance(item, dict):
-            raise InputError(path, f"{label}: expected a table/object")
-        if "name" in item:
-            label += f" ({item['name']!r})"
-        try:
-            out.append(Scenario.from_dict(item))
-        except (TypeError, ValueError, KeyError) as exc:
-            raise InputError(path, f"{label}: {exc}") from None
-    names = [s.name for s in out]
-    if len(set(names)) != len(names):
-        raise InputError(path, f"duplicate scenario names in {names}")
-    return tuple(out)
-
-
 def get_scenarios(spec="paper-table1", *, ts_s=None, delay_frames=None, noise_rms=None
                   ) -> tuple[Scenario, ...]:
     """Scenarios from a set name, a file path, a :class:`Scenario` or a sequence of them, with
-    optional overrides of ``ts_s`` (s), ``delay_frames`` and ``noise_rms`` applied to all."""
+    optional overrides applied to all (:meth:`Scenario.with_overrides`).
+
+    Parameters
+    ----------
+    spec : str, Path, Scenario or sequence of Scenario
+        A name of :data:`SETS` (``paper-table1``, ``paper-sim``), a ``.toml``/``.json`` scenario
+        file (:func:`load_scenarios`), one scenario or several.
+    ts_s : float, optional
+        Controller period (s) for every scenario (an explicit ``ilc_trial_len`` is rescaled to
+        the same time span).
+    delay_frames : int, optional
+        Camera delay (periods) for every scenario.
+    noise_rms : float, optional
+        Measurement noise rms (output unit) for every scenario.
+
+    Returns
+    -------
+    tuple of Scenario
+
+    Raises
+    ------
+    InputError
+        For an unknown set name that is not a scenario file, or a defective file.
+    TypeError
+        For a sequence holding something other than :class:`Scenario` objects.
+    """
     if isinstance(spec, Scenario):
         scs = (spec,)
     elif isinstance(spec, (list, tuple)):

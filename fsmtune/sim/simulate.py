@@ -1,7 +1,8 @@
-"""``simulate``: closed-loop metrics of a parameter set over a scenario set (SPEC.md).
+"""``simulate``: closed-loop metrics of a parameter set over a scenario set (docs/cli.md#simulate).
 
-The result serialises to the simulation JSON of SPEC.md (``schema: fsmtune.simulation/1``);
-the time series stay on the object (for plots) and are not written.
+The result serialises to the simulation JSON (``schema: fsmtune.simulation/1``,
+docs/formats.md#simulation-json); the time series stay on the object (for plots) and are not
+written.
 """
 from __future__ import annotations
 
@@ -87,7 +88,8 @@ class ScenarioResult:
 
 @dataclass(frozen=True)
 class SimResult:
-    """Per-scenario results of one :func:`simulate` call; ``to_dict`` is SPEC.md's JSON."""
+    """Per-scenario results of one :func:`simulate` call; ``to_dict`` is the simulation JSON
+    (docs/formats.md#simulation-json)."""
 
     scenarios: tuple
     controller: str = field(default="", compare=False)
@@ -157,14 +159,19 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
              engine: Literal["auto", "numpy", "casadi"] = "auto", trials: int | None = None,
              ts_s: float | None = None, delay_frames: int | None = None,
              noise_rms: float | None = None, jit: bool = False, analysis: bool = True) -> SimResult:
-    """Simulate the sampled closed loop of CONTROL.md for a parameter set.
+    """Simulate the sampled closed loop (docs/model.md#the-sampled-loop) for a parameter set.
 
     Parameters
     ----------
     plant : PlantModel, ``'paper'`` or path of a plant.json
+        The plant (:func:`fsmtune.plant.load_plant`).
     params : ParamSet, preset name (``paper:improved-adrc``) or path of a params.json
+        The controller (:func:`fsmtune.controllers.presets.load_params`).
     scenarios : set name, scenario file, Scenario or sequence of them (default ``paper-table1``)
-    hysteresis : optional hysteresis model in front of the plant (protocol in ``loop``)
+        See :func:`~fsmtune.sim.scenarios.get_scenarios`.
+    hysteresis : object, optional
+        Hysteresis model in front of the plant (``init_state()``, ``step(ops, state, u)``; see
+        :func:`fsmtune.sim.loop.step`).
     seed : int
         Run seed for the noise (combined with each scenario's own seed).
     engine : {'auto', 'numpy', 'casadi'}
@@ -173,7 +180,12 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
     trials : int, optional
         ILC only: run this many trials per scenario instead of ``duration_s``; the metric
         window is then the last trial.
-    ts_s, delay_frames, noise_rms : optional overrides applied to every scenario.
+    ts_s : float, optional
+        Controller period (s) for every scenario instead of its own.
+    delay_frames : int, optional
+        Camera delay (periods) for every scenario instead of its own.
+    noise_rms : float, optional
+        Measurement noise rms (output unit) for every scenario instead of its own.
     jit : bool
         Compile the CasADi path with gcc (worth it for repeated calls, not for one).
     analysis : bool
@@ -199,14 +211,27 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
     if engine not in ("auto", "numpy", "casadi"):
         raise ValueError(f"engine must be 'auto', 'numpy' or 'casadi', got {engine!r}")
     eng = "casadi" if engine == "auto" else engine
-    def trials_of(sc):
-        return trial_length(ps, sc) if ilc else 0
-
     norms = [None] * len(scs)
     if ilc:
         from .analysis import ilc_norm
 
         norms = [ilc_norm(plant, ps, sc) for sc in scs]
+    results = _run(eng, plant, ps, scs, hysteresis, seed, jit, norms, ilc)
+    summary = None
+    if analysis:
+        from .analysis import analyse_loop
+
+        summary = analyse_loop(plant, ps, scs).summary()
+    return SimResult(tuple(results), ps.controller, eng, summary)
+
+
+def _run(eng, plant, ps, scs, hysteresis, seed, jit, norms, ilc) -> list:
+    """The :class:`ScenarioResult` of each scenario from the engine ``eng``: the oracle loop
+    per scenario (``numpy``) or one evaluation of the closed-loop graph of all of them
+    (``casadi``); ``norms`` are the scenarios' ILC norms (``None`` without learning)."""
+    def trials_of(sc):
+        return trial_length(ps, sc) if ilc else 0
+
     results = []
     if eng == "numpy":
         for sc, nrm in zip(scs, norms):
@@ -215,19 +240,14 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
             results.append(_metrics(sc, run.out, run.diverged, sd.scale, trials_of(sc), nrm))
     else:
         cl = build_closed_loop(plant, ps, scs, hysteresis=hysteresis, free=(), jit=jit,
-                                     seed=seed, outputs="all")
+                               seed=seed, outputs="all")
         with np.errstate(all="ignore"):
             res = cl.function(np.zeros(0))
         S = len(scs)
         for i, (sc, nrm) in enumerate(zip(scs, norms)):
             out = np.asarray(res[2 * S + i], dtype=float)
             results.append(_metrics(sc, out, False, cl.scales[i], trials_of(sc), nrm))
-    summary = None
-    if analysis:
-        from .analysis import analyse_loop
-
-        summary = analyse_loop(plant, ps, scs).summary()
-    return SimResult(tuple(results), ps.controller, eng, summary)
+    return results
 
 
 def check_trials(ps: ParamSet, scenarios) -> None:
