@@ -39,13 +39,6 @@ PENDING = {
     "fsmtune.identify.hysteresis_plot.plot_loops",
     "fsmtune.pipeline.summary_row",
     "fsmtune.report.html.build_figures",
-    "fsmtune.tune.space.bandwidth_start",
-    "fsmtune.tune.space.feedback_spaces",
-    "fsmtune.tune.space.ilc_spaces",
-    "fsmtune.tune.space.paper_start",
-    "fsmtune.tune.tuner.acceptance",
-    "fsmtune.tune.tuner.baseline_params",
-    "fsmtune.tune.tuner.robustness_variants",
 }
 
 

@@ -18,7 +18,7 @@ from ..controllers.base import ParamSet
 
 __all__ = ["Acceptance", "acceptance", "robustness_variants", "VARIANT_NAMES", "RMSE_RATIO_MAX"]
 
-#: robustness variants of CONTROL.md: (name, k factor, wn factor, extra frames)
+#: robustness variants (docs/model.md#robustness-variants): (name, k factor, wn factor, extra frames)
 _VARIANTS = (("k x0.7", 0.7, 1.0, 0), ("k x1.3", 1.3, 1.0, 0), ("wn x0.8", 1.0, 0.8, 0),
              ("wn x1.2", 1.0, 1.2, 0), ("delay +1 frame", 1.0, 1.0, 1))
 VARIANT_NAMES = tuple(v[0] for v in _VARIANTS)
@@ -36,7 +36,22 @@ def _f(x):
 
 
 def robustness_variants(plant, scenarios):
-    """``[(name, plant_variant, scenarios_variant)]`` for the CONTROL.md robustness variants."""
+    """The five robustness variants of a loop (docs/model.md#robustness-variants).
+
+    Parameters
+    ----------
+    plant : PlantModel
+        The nominal plant; a variant scales its static gain ``k`` (×0.7, ×1.3) or its natural
+        frequency ``wn`` (×0.8, ×1.2; ``ζ`` kept).
+    scenarios : sequence of Scenario
+        The nominal scenarios; the ``delay +1 frame`` variant adds one frame to each one's
+        ``delay_frames`` (the controller stays designed for the nominal delay).
+
+    Returns
+    -------
+    list of (str, PlantModel, tuple of Scenario)
+        ``(name, plant_variant, scenarios_variant)`` in the order of :data:`VARIANT_NAMES`.
+    """
     out = []
     for name, kf, wf, extra in _VARIANTS:
         pv = plant.scaled(k=kf, wn=wf)
@@ -91,7 +106,32 @@ class Acceptance:
 def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_sensitivity=2.0,
                robust=True) -> Acceptance:
     """Simulate ``ps`` exactly on the nominal plant and (``robust``) every robustness variant,
-    and say whether it may be written as a success (see the module docstring)."""
+    and say whether it may be written as a success (see the module docstring and
+    docs/tuning.md#acceptance).
+
+    Parameters
+    ----------
+    plant : PlantModel
+        The nominal plant.
+    ps : ParamSet
+        The candidate set (its ``u_max`` enables the saturation check).
+    scenarios : sequence of Scenario
+        The run's scenarios; the first one's ``delay_frames`` and ``ts_s`` (s) are the loop's
+        for the ``Ms`` check.
+    hysteresis : object, optional
+        Hysteresis model in front of the plant, in every simulation.
+    seed : int
+        Noise seed of every simulation.
+    max_sensitivity : float
+        Bound on ``Ms`` of the linear part of the nominal loop (dimensionless).
+    robust : bool
+        Simulate the robustness variants (only when the nominal run does not diverge): no
+        divergence and RMSE at most :data:`RMSE_RATIO_MAX` × nominal on every scenario.
+
+    Returns
+    -------
+    Acceptance
+    """
     from ..controllers.eso import eso_form, eso_spectral_radius
     from ..sim.analysis import sensitivity_peak
     from ..sim.simulate import simulate

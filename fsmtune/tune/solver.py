@@ -175,17 +175,7 @@ def solve(problems, starts, seed: int, *, run_global=True, popsize=6, maxiter_gl
         if k > 0:
             live = sorted(live, key=lambda r: r["f"])[:keep]
         for r in live:
-            t0 = time.perf_counter()
-            n0 = P.n_grad
-            r["x"], r["f"], res = P.polish(r["x"], maxiter=iters[k])
-            r["iters"] += int(res.nit)
-            r["evals"] += P.n_grad - n0
-            r["status"] = "converged" if res.success else str(res.message)
-            r["wall"] += time.perf_counter() - t0
-            r["stage"] = k
-            eps_s = "exact" if P.eps is None else f"eps={P.eps:g}"
-            say(f"[{label}] start {r['name']}, stage {k + 1}/{len(problems)} ({eps_s}): "
-                f"objective {r['f']:.4g} after {res.nit} it")
+            _polish_run(P, r, k, iters[k], len(problems), label, say)
     out = []
     for r in runs:
         Pl = problems[r.get("stage", 0)]
@@ -193,3 +183,20 @@ def solve(problems, starts, seed: int, *, run_global=True, popsize=6, maxiter_gl
         out.append(StartResult(r["name"], label, x, Pl.space.gains(x), r["f_start"], r["f"], r["c_start"],
                                Pl.cost(x), Pl.feasible(x), r["iters"], r["evals"], r["wall"], r["status"]))
     return out, glob
+
+
+def _polish_run(P, r, k, maxiter, n_stages, label, say):
+    """Polish the start record ``r`` on the problem ``P`` of stage ``k`` (``maxiter`` L-BFGS-B
+    iterations) in place: its point, objective, iteration and evaluation counts, status, wall
+    time and last stage; one progress line."""
+    t0 = time.perf_counter()
+    n0 = P.n_grad
+    r["x"], r["f"], res = P.polish(r["x"], maxiter=maxiter)
+    r["iters"] += int(res.nit)
+    r["evals"] += P.n_grad - n0
+    r["status"] = "converged" if res.success else str(res.message)
+    r["wall"] += time.perf_counter() - t0
+    r["stage"] = k
+    eps_s = "exact" if P.eps is None else f"eps={P.eps:g}"
+    say(f"[{label}] start {r['name']}, stage {k + 1}/{n_stages} ({eps_s}): "
+        f"objective {r['f']:.4g} after {res.nit} it")

@@ -6,7 +6,8 @@ searched in ``log10``), the gains held fixed, and one combination of the kind's 
 choices are enumerated (:func:`feedback_spaces`, :func:`ilc_spaces`) and each space is solved on its
 own; the tuner keeps the best accepted one.
 
-Bounds and why (paper plant units: µrad, V, s; ``Ts`` the controller period):
+Bounds and why (paper plant units: µrad, V, s; ``Ts`` the controller period;
+docs/tuning.md#search-spaces, docs/tuning.md#bounds):
 
 * ESO bandwidth ``w0`` in ``[1, 1.9/Ts]`` rad/s: the Euler observer's error poles sit at
   ``1 − w0·Ts`` (``f0 = 0``), Schur-stable only for ``w0·Ts < 2`` — the discrete stability limit
@@ -117,7 +118,28 @@ def feedback_spaces(kind: str, plant, ts_s: float = 1e-3, delay_frames: int = 1)
     """The continuous sub-problems of a feedback kind, one per discrete choice.
 
     ``improved-adrc-ilc`` gives the spaces of its feedback part (``improved-adrc`` gains with
-    the ILC kind's options); :func:`ilc_spaces` adds the learning gains afterwards.
+    the ILC kind's options, learning off); :func:`ilc_spaces` adds the learning gains
+    afterwards. See the module docstring for the bounds.
+
+    Parameters
+    ----------
+    kind : str
+        The controller kind (:data:`KIND_NAMES`).
+    plant : PlantModel
+        Its static gain ``k`` scales the PID bounds and the integrator's fixed ``k``; ``b``,
+        ``a0``, ``a1`` give the plant-model observer's ``b0`` range and fixed model.
+    ts_s : float
+        Controller period (s); bounds ``w0 ≤ 1.9/Ts``, ``ki·k ≤ 2/Ts``, ``tf_s``, the PID's
+        ``kaw = 1/(10·Ts)``.
+    delay_frames : int
+        The loop's camera delay (periods); the ADRC kinds' delay-compensated observer is on
+        when it exceeds 1.
+
+    Returns
+    -------
+    list of Space
+        One for ``integrator`` and ``pid``; four for the ADRC kinds (observer model
+        ``none``/``plant`` × discretisation ``euler``/``zoh``).
     """
     kind_fb = FEEDBACK_KIND.get(kind, kind)
     k = abs(plant.k)
@@ -152,16 +174,41 @@ def feedback_spaces(kind: str, plant, ts_s: float = 1e-3, delay_frames: int = 1)
 #: Q-filter half-widths enumerated (samples). The wide ones (7, 10: Hann low-passes with their
 #: first null at ~125 and ~90 Hz for Ts = 1 ms) let the learning gain stay high with a frame of
 #: extra delay — the phase error grows with frequency, and only the passband must converge —
-#: at a residual of 1 − Q(f) at the disturbance (a few % at 20 Hz; 20 was tried: 11 %, too much).
+#: at the price of a residual 1 − Q(f) at the disturbance: at 20 Hz and Ts = 1 ms 0.9, 3.7, 6.4
+#: and 11.9 % for 2, 5, 7 and 10; the list stops at 10 because a half-width of 20 would leave
+#: 38 % (docs/controllers.md#q-filter).
 ILC_Q_HALFWIDTHS = (0, 2, 5, 7, 10)
 
 
 def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, delay_frames: int = 1,
                trial_len: int = 0) -> list:
     """ILC sub-problems on top of tuned feedback gains: one per architecture, lead, Q-filter and
-    forgetting choice. Free: ``ilc_p``, ``ilc_gamma`` (and ``ilc_forget_phi`` with constant
-    forgetting); the feedback gains and the trial length ``trial_len`` (samples; 0: each
-    scenario's own) are held."""
+    forgetting choice (docs/tuning.md#ilc-stage). Free: ``ilc_p``, ``ilc_gamma`` (and
+    ``ilc_forget_phi`` with constant forgetting); the feedback gains and the trial length are
+    held.
+
+    Parameters
+    ----------
+    kind : str
+        The learning kind (``improved-adrc-ilc``).
+    feedback_gains : mapping of str to float
+        The tuned feedback gains, held fixed.
+    feedback_options : mapping of str to object
+        The feedback part's options; ``ilc`` is set to true and ``ilc_arch``, ``ilc_forget``
+        added per space.
+    delay_frames : int
+        The loop's camera delay (periods); the leads enumerated are ``D``, ``D + 1``, ``D + 2``
+        samples.
+    trial_len : int
+        The trial length (samples) written as the gain ``ilc_trial_len``; 0: each scenario's
+        own.
+
+    Returns
+    -------
+    list of Space
+        60 spaces: ``serial``/``parallel`` × 3 leads × :data:`ILC_Q_HALFWIDTHS` ×
+        ``none``/``const`` forgetting.
+    """
     out = []
     base_opts = {**dict(feedback_options), "ilc": True}
     for arch in ("serial", "parallel"):
@@ -183,9 +230,27 @@ def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, de
 
 def bandwidth_start(space: Space, plant, ts_s: float, delay_frames: int) -> dict:
     """A bandwidth-rule start: crossover ``wc`` a fraction of the delay-limited bandwidth
-    (``wc ≈ 0.25/((D + 1.5)·Ts)``), observer ``w0 = 4·wc``, ``c = λ1 = wc`` (critically damped
-    sliding dynamics), ``b0`` the plant's high-frequency gain ``b`` (plant model) or
-    ``k·wn²``-scaled for ``f0 = 0``; integrator/PID gains giving the same crossover."""
+    (``wc ≈ 0.25/((D + 1.5)·Ts)``), observer ``w0 = 4·wc`` (at most ``1.5/Ts``),
+    ``c = λ1 = wc`` (critically damped sliding dynamics), ``b0`` the plant's high-frequency
+    gain ``b`` (plant model) or ``4·wc²·k`` for ``f0 = 0``; integrator/PID gains giving the same
+    crossover (docs/tuning.md#starts).
+
+    Parameters
+    ----------
+    space : Space
+        The space; only its free gains get a value.
+    plant : PlantModel
+        Gives ``k`` (output unit per input unit) and ``b``.
+    ts_s : float
+        Controller period (s).
+    delay_frames : int
+        The loop's camera delay ``D`` (periods).
+
+    Returns
+    -------
+    dict
+        Gain values (not clipped to the bounds) for the free gains the rule covers.
+    """
     wc = 0.25 / ((delay_frames + 1.5) * ts_s)
     k = plant.k
     g = {}
@@ -207,9 +272,20 @@ def bandwidth_start(space: Space, plant, ts_s: float, delay_frames: int) -> dict
 
 
 def paper_start(space: Space) -> dict | None:
-    """The paper's gains (CONTROL.md) mapped into the space (clipped to its bounds), where the
-    paper gives them; ``None`` for kinds without paper gains (PID, integrator use the law's
-    defaults as their "paper" start)."""
+    """The paper's gains (docs/controllers.md#presets) clipped to the bounds of the space
+    (docs/tuning.md#starts): the ``paper:improved-adrc-ilc`` preset, with the NLSEF defaults
+    for ``adrc``; the law's defaults for ``pid`` and ``integrator``.
+
+    Parameters
+    ----------
+    space : Space
+        The space; its free gains are looked up.
+
+    Returns
+    -------
+    dict or None
+        The start's free gains; ``None`` when the source lacks one of them.
+    """
     from ..controllers.presets import PRESETS
 
     kind = space.kind

@@ -1,19 +1,19 @@
-"""``tune``: robust auto-tuning of a controller kind over simulated closed loops (issue 5).
+"""``tune``: robust auto-tuning of a controller kind over simulated closed loops (docs/tuning.md).
 
 Procedure (one call of :func:`tune`):
 
 1. The kind's discrete choices are enumerated as :class:`~fsmtune.tune.space.Space` objects
    (observer model/discretisation for the ADRC kinds). A space whose linear constraints cannot
    be met anywhere (a Sobol screen of the linear checks) is skipped, with the reason recorded.
-2. Each space is solved by :func:`fsmtune.tune.optimize.solve`: differential evolution on the
+2. Each space is solved by :func:`fsmtune.tune.solver.solve`: differential evolution on the
    smoothed cost, then L-BFGS-B polish of the DE point, the paper's gains and a bandwidth-rule
    start, through the smoothing stages (``eps`` tightened).
 3. The best candidates are simulated *exactly* (non-smooth :func:`~fsmtune.sim.simulate.simulate`)
    and accepted or rejected (:func:`acceptance`): no divergence, ``Ms ≤ max_sensitivity`` of the
    linear part, ESO spectral radius < 1, ILC norm < 1 on every trial, steady state not riding
-   the actuator limit, and on each robustness variant (CONTROL.md: ``k ×0.7``, ``×1.3``,
-   ``wn ×0.8``, ``×1.2``, one extra frame of delay) no divergence and RMSE at most 3× nominal on
-   every scenario. The best accepted candidate (by exact nominal mean square) is the result.
+   the actuator limit, and on each robustness variant (docs/model.md#robustness-variants:
+   ``k ×0.7``, ``×1.3``, ``wn ×0.8``, ``×1.2``, one extra frame of delay) no divergence and RMSE
+   at most 3× nominal on every scenario. The best accepted candidate (by exact nominal mean square) is the result.
 4. ``improved-adrc-ilc``: steps 1–3 tune the feedback part (``improved-adrc`` gains), its polish
    with a stability margin on every robustness variant (linear spectral radius ≤ 0.98, budget key
    ``variant_radius_ilc``: a variant pole at 0.999 — typically at Nyquist with one extra frame —
@@ -65,7 +65,26 @@ def baseline_params(kind, plant, ts_s, delay_frames, u_max) -> ParamSet:
     """The baseline of a kind: the paper's gains where they exist (``paper:improved-adrc``,
     ``paper:improved-adrc-ilc``; ``adrc`` with the paper's TD/ESO and the NLSEF defaults), else
     the law's defaults (``integrator``/``pid``; ``k`` set to the plant's static gain, which the
-    integrator normalises by). ``Ts``, delay and actuator limit those of the run."""
+    integrator normalises by). ``Ts``, delay and actuator limit those of the run
+    (docs/tuning.md#baseline).
+
+    Parameters
+    ----------
+    kind : str
+        The controller kind.
+    plant : PlantModel
+        The plant (its static gain ``k`` for the integrator).
+    ts_s : float
+        Controller period (s).
+    delay_frames : int
+        Camera delay the set is designed for (periods).
+    u_max : float
+        Actuator limit (input unit; ``inf``: none).
+
+    Returns
+    -------
+    ParamSet
+    """
     from ..controllers.base import get_law
     from ..controllers.presets import PRESETS
 
@@ -205,20 +224,54 @@ def _resolve_budget(budget, fb_kind) -> dict:
     return bud
 
 
+def _shared_loop(scs):
+    """``(ts_s, delay_frames)`` that all scenarios of a tuning run share (``ValueError`` when
+    they do not)."""
+    ts = {sc.ts_s for sc in scs}
+    Ds = {sc.delay_frames for sc in scs}
+    if len(ts) != 1 or len(Ds) != 1:
+        raise ValueError("all scenarios of a tuning run must share ts_s and delay_frames "
+                         f"(got ts {sorted(ts)}, delay {sorted(Ds)}); override with ts_s/delay_frames")
+    return ts.pop(), Ds.pop()
+
+
+def _solver_record(run, acc, sp_best, r_best, stage_rec, cost_before, cost_after, wall, budget):
+    """The ``solver`` block of ``params.json`` (docs/formats.md#parameter-solver)."""
+    return {"status": "accepted" if acc.accepted else "rejected",
+            "iterations": int(run.iters), "wall_s": round(wall, 3),
+            "cost_before": _f(cost_before), "cost_after": _f(cost_after),
+            "space": sp_best.label, "start": r_best.name if r_best else None, "seed": int(run.seed),
+            "rate_weight": run.rate_weight, "eps_stages": [e for e in run.eps_stages],
+            "budget": budget if isinstance(budget, str) else "custom",
+            "starts": run.starts, "global": run.glob, "skipped_spaces": run.skipped,
+            "candidates": stage_rec,
+            "acceptance": {"accepted": acc.accepted, "reasons": list(acc.reasons),
+                           "robust": bool(run.robust)}}
+
+
 def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1", hysteresis=None, *,
          ts_s: float | None = None, delay_frames: int | None = None, u_max: float | None = None,
          noise_rms: float | None = None, seed: int = 0, max_sensitivity: float = 2.0,
          robust: bool = True, rate_weight: float = RATE_WEIGHT, budget="default", progress=None,
          on_reject: str = "raise", feedback=None, ilc_trial_len: int | None = None) -> TuneResult:
-    """Tune a controller kind for robust performance on a scenario set (issue 5).
+    """Tune a controller kind for robust performance on a scenario set (docs/tuning.md).
 
     Parameters
     ----------
     plant : PlantModel, ``'paper'`` or path of a plant.json
+        The plant the loop is tuned on (its own delay plus the scenarios' camera delay).
     controller : {'improved-adrc-ilc', 'improved-adrc', 'adrc', 'pid', 'integrator'}
+        The kind to tune.
     scenarios : set name, scenario file, Scenario or sequence (default ``paper-table1``)
-    hysteresis : optional hysteresis model in front of the plant
-    ts_s, delay_frames, noise_rms : optional overrides of every scenario (s, frames, output unit)
+        They must share ``ts_s`` and ``delay_frames`` (after the overrides).
+    hysteresis : object, optional
+        Hysteresis model in front of the plant.
+    ts_s : float, optional
+        Controller period (s) for every scenario instead of its own.
+    delay_frames : int, optional
+        Camera delay (periods) for every scenario instead of its own.
+    noise_rms : float, optional
+        Measurement noise rms (output unit) for every scenario instead of its own.
     u_max : float, optional
         Actuator limit ``|u| ≤ u_max`` (input unit); ``None``: none.
     seed : int
@@ -227,7 +280,8 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     max_sensitivity : float
         Bound on ``Ms`` of the linear part (default 2, a modulus margin of 0.5).
     robust : bool
-        Check the robustness variants (CONTROL.md); ``False`` skips them (``--no-robust``).
+        Check the robustness variants (docs/model.md#robustness-variants); ``False`` skips
+        them (``--no-robust``).
     rate_weight : float
         ``ρ_u`` of the cost (control-rate penalty).
     budget : {'default', 'fast'} or dict
@@ -250,6 +304,11 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     Returns
     -------
     TuneResult
+
+    Notes
+    -----
+    The function is long for its parameter documentation; the body only checks the inputs and
+    runs the steps of the module docstring in order (:mod:`fsmtune.tune.stages`).
     """
     from ..plant import load_plant
     from ..sim.scenarios import get_scenarios
@@ -263,12 +322,7 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     t_start = time.perf_counter()
     plant = load_plant(plant)
     scs = get_scenarios(scenarios, ts_s=ts_s, delay_frames=delay_frames, noise_rms=noise_rms)
-    ts = {sc.ts_s for sc in scs}
-    Ds = {sc.delay_frames for sc in scs}
-    if len(ts) != 1 or len(Ds) != 1:
-        raise ValueError("all scenarios of a tuning run must share ts_s and delay_frames "
-                         f"(got ts {sorted(ts)}, delay {sorted(Ds)}); override with ts_s/delay_frames")
-    ts, D = ts.pop(), Ds.pop()
+    ts, D = _shared_loop(scs)
     umax = math.inf if u_max is None else float(u_max)
     is_ilc = controller == "improved-adrc-ilc"
     N_trial = ilc_trial_for(scs, ilc_trial_len) if is_ilc else 0
@@ -305,16 +359,8 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     except ValueError:
         baseline = None
     wall = time.perf_counter() - t_start
-    solver = {"status": "accepted" if acc.accepted else "rejected",
-              "iterations": int(run.iters), "wall_s": round(wall, 3),
-              "cost_before": _f(cost_before), "cost_after": _f(cost_after),
-              "space": sp_best.label, "start": r_best.name if r_best else None, "seed": int(seed),
-              "rate_weight": rate_weight, "eps_stages": [e for e in eps_stages],
-              "budget": budget if isinstance(budget, str) else "custom",
-              "starts": run.starts, "global": run.glob, "skipped_spaces": run.skipped,
-              "candidates": stage_rec,
-              "acceptance": {"accepted": acc.accepted, "reasons": list(acc.reasons),
-                             "robust": bool(robust)}}
+    solver = _solver_record(run, acc, sp_best, r_best, stage_rec, cost_before, cost_after, wall,
+                            budget)
     result = TuneResult(ps, acc.accepted, acc.reasons, acc.nominal, baseline,
                         acc.robustness_dict(max_sensitivity), solver, int(seed))
     say(f"done in {wall:.1f} s: {'accepted' if acc.accepted else 'rejected'}")
