@@ -86,8 +86,10 @@ def test_acceptance_rejects_a_fragile_set():
 
 
 def test_rejected_tune_is_exit_3_with_reasons_and_no_file(tmp_path, capsys, monkeypatch):
-    import fsmtune.tune.acceptance as acceptance_mod
-    import fsmtune.tune.stages as stages
+    import importlib
+
+    acceptance_mod = importlib.import_module("fsmtune.tune.acceptance")
+    stages = importlib.import_module("fsmtune.tune.stages")
 
     # no variant may exceed half the nominal RMSE: every set fails the robustness test
     monkeypatch.setattr(acceptance_mod, "RMSE_RATIO_MAX", 0.5)
