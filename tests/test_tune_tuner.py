@@ -143,3 +143,19 @@ def test_ilc_learning_on_a_robust_loop_converges(full_size):
         assert tr[-1] < 0.5 * tr[0]
         assert s.rmse < 0.5 * f.rmse
     assert r.solver["candidates"]["learning"]
+
+
+@pytest.mark.long
+def test_the_ilc_kind_learns_on_the_improved_adrc_set_of_the_same_run(full_size):
+    """improved-adrc and the ILC kind's feedback part are one problem, and the learning goes on
+    the chosen feedback set: learning on a given improved-adrc result is the same computation
+    as the ILC kind's own tune, so a run tunes the feedback once (reduced: short scenarios)."""
+    scs = paper_table1() if full_size else _short(1.4, 1.0)
+    kw = dict(seed=1, budget="default" if full_size else "fast", robust=full_size, on_reject="return")
+    fb = tune(PAPER_PLANT, "improved-adrc", scs, **kw)
+    own = tune(PAPER_PLANT, "improved-adrc-ilc", scs, **kw)
+    reused = tune(PAPER_PLANT, "improved-adrc-ilc", scs, feedback=fb.params, **kw)
+    assert own.params.gains == reused.params.gains and own.params.options == reused.params.options
+    assert [s.rmse for s in own.predicted.scenarios] == [s.rmse for s in reused.predicted.scenarios]
+    for name in fb.params.gains:  # the feedback gains are the improved-adrc set's
+        assert own.params.gains[name] == fb.params.gains[name]

@@ -352,20 +352,14 @@ def _feedback_stage(run: _Run, feedback):
     return ps, acc, sp_best, r_best, records, fb_cands, r_best.cost_start, r_best.cost_end
 
 
-def _learning_stage(run: _Run, ps, r_best, fb_cands):
+def _learning_stage(run: _Run, ps):
     """Step 4 of :func:`tune`: the learning on top of the feedback set ``ps``. Returns what
     :func:`_pick` returns for the learning candidates (``ps`` is ``None`` when none)."""
     D, bud = run.D, run.bud
-    # the feedback candidates close to the chosen one (surrogate cost at most 2x) are
-    # screened — a far worse loop leaves a larger residual for the learning and its screen
-    # costs ~10 s; the learning goes on the one whose best learning choice has the smallest
-    # lifted norm (fastest monotone convergence), the accepted feedback set winning ties
-    c_ref = r_best.cost_end if r_best is not None and math.isfinite(r_best.cost_end) else math.inf
-    fb_list = [ps] + [ParamSet(run.fb_kind, run.ts, D, run.umax, r.gains, dict(sp.options))
-                      for sp, r in fb_cands if dict(r.gains) != dict(ps.gains)
-                      and not r.cost_end > 2.0 * c_ref]
+    # the learning goes on the chosen feedback set alone — the one an improved-adrc tune of the
+    # same run gives — so that tune(..., feedback=<that set>) is this very computation
     best = None
-    for fb_ps in fb_list[:3]:
+    for fb_ps in [ps]:
         fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
         lspaces = ilc_spaces(run.controller, dict(fb_ps.gains), fb_opts, D, trial_len=run.n_trial)
         rk, n_ok = _ilc_screen(run.plant, lspaces, run.ts, D, [run.n_trial], run.max_sensitivity,

@@ -334,13 +334,13 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
                rate_weight, bud, say, eps_stages, N_trial)
 
     # -- 1-3: the feedback part -------------------------------------------------------------
-    ps, acc, sp_best, r_best, records, fb_cands, cost_before, cost_after = _feedback_stage(run, feedback)
+    ps, acc, sp_best, r_best, records, _, cost_before, cost_after = _feedback_stage(run, feedback)
     stage_rec = {"feedback": records}
     # -- 4: learning on top ----------------------------------------------------------------
     if is_ilc:
         if acc is not None and not acc.accepted:
             say("feedback part not accepted; learning is tuned on the best candidate anyway")
-        ps2, acc2, sp2, r2, rec2 = _learning_stage(run, ps, r_best, fb_cands)
+        ps2, acc2, sp2, r2, rec2 = _learning_stage(run, ps)
         if rec2:
             stage_rec["learning"] = rec2
         if ps2 is not None:
