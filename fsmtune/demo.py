@@ -4,8 +4,8 @@
 paper's plant with a 1 ms camera delay and measurement noise) and the bundled hysteresis loop
 log: identify → hysteresis → tune ``improved-adrc-ilc`` and the baselines → export →
 ``report.html``. Besides the files of ``fsmtune run`` it writes ``fit.png``, the identification
-plot of ``fsmtune identify --plot``. It tunes with the ``fast`` solver budget by default so that
-it finishes in minutes.
+plot of ``fsmtune identify --plot``. It runs the full tune (the ``default`` solver budget), the
+kinds' tunes in parallel when given an executor (``fsmtune demo`` uses a process pool).
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ def demo_command(out_dir, options) -> str | None:
             and options == RunOptions(budget=options.budget, seed=options.seed)):
         return None
     return (f"fsmtune demo --out {shlex.quote(str(out_dir))}"
-            + ("" if options.budget == "fast" else f" --budget {options.budget}")
+            + ("" if options.budget == "default" else f" --budget {options.budget}")
             + ("" if options.seed == 0 else f" --seed {options.seed}"))
 
 
@@ -41,7 +41,7 @@ def run_demo(out_dir, options=None, progress: bool = False, plot: bool = True,
         Created if missing; receives the files of :func:`fsmtune.pipeline.run_unit` and, with
         ``plot``, ``fit.png``.
     options : RunOptions, optional
-        Default ``RunOptions(budget="fast")``.
+        Default ``RunOptions()`` (the full tune).
     progress : bool
         Progress lines on stderr.
     plot : bool
@@ -62,7 +62,7 @@ def run_demo(out_dir, options=None, progress: bool = False, plot: bool = True,
 
     out = Path(out_dir)
     frf, log = example_inputs()
-    opts = options or RunOptions(budget="fast")
+    opts = options or RunOptions()
     summary = run_unit(frf, out, log, opts, progress=progress,
                        commands_prefix=demo_command(out, opts), executor=executor)
     files = {}

@@ -6,8 +6,8 @@ loop log: identify → hysteresis → tune ``improved-adrc-ilc`` and the baselin
 ``report.html``. Besides the files of ``fsmtune run`` it writes ``fit.png``, the identification
 plot of ``fsmtune identify --plot``. The library function is :func:`fsmtune.demo.run_demo`.
 
-The demo tunes with the ``fast`` solver budget by default so that it finishes in minutes;
-``--budget default`` runs the full tuner (as ``fsmtune run`` does).
+The demo runs the full tune (as ``fsmtune run`` does), the kinds in a pool of ``--workers``
+processes (default: 2, or 1 on a one-core machine); ``--budget fast`` is a shorter, weaker tune.
 """
 from __future__ import annotations
 
@@ -16,8 +16,10 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(parser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="directory for the results")
-    parser.add_argument("--budget", default="fast", choices=("default", "fast"),
-                        help="tuner effort (default: fast, a few minutes; 'default' is the full tune)")
+    parser.add_argument("--budget", default="default", choices=("default", "fast"),
+                        help="tuner effort (default: the full tune; 'fast' is shorter and weaker)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="processes for the kinds' tunes (default: 2, or 1 on a one-core machine)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="tuner and noise seed")
     parser.add_argument("--json", action="store_true", help="print a summary document to stdout")
 
@@ -27,6 +29,19 @@ def run(args) -> int:
     from ..pipeline import RunOptions
     from .run import finish_unit
 
-    res = run_demo(args.out, RunOptions(budget=args.budget, seed=args.seed), progress=True)
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from ..errors import InputError
+
+    n = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
+    if n < 1:
+        raise InputError(None, f"--workers must be at least 1, got {n}")
+    opts = RunOptions(budget=args.budget, seed=args.seed)
+    if n == 1:
+        res = run_demo(args.out, opts, progress=True)
+    else:
+        with ProcessPoolExecutor(max_workers=n) as pool:
+            res = run_demo(args.out, opts, progress=True, executor=pool)
     extra = [f"  and {res['files']['fit_plot']}"] if "fit_plot" in res["files"] else []
     return finish_unit(res["summary"], res if args.json else None, extra)
