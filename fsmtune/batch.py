@@ -80,7 +80,22 @@ def expand_inputs(specs) -> tuple[list, bool]:
 
 
 def unit_dirs(files, out) -> list:
-    """``out/<stem>``, made unique when two logs share a stem (``<stem>-2``, ...)."""
+    """The directory of each unit of a batch: ``out/<stem>``, made unique when two logs share a
+    stem (``<stem>-2``, ``<stem>-3``, ... in input order; docs/batch.md).
+
+    Parameters
+    ----------
+    files : list of str or Path
+        The units' FRF logs, in input order (:func:`expand_inputs`); only their stems are used
+        (nothing is read).
+    out : str or Path
+        The batch's directory (``fsmtune run --out DIR``).
+
+    Returns
+    -------
+    list of Path
+        One directory per file, in the order of ``files`` (not created here).
+    """
     dirs, used = [], {}
     for f in files:
         stem = Path(f).stem
@@ -146,7 +161,34 @@ class UnitJob:
 
 
 def make_job(frf, unit_dir, hysteresis_log, options, scenarios, progress=False) -> UnitJob:
-    """Read a unit's inputs into a :class:`UnitJob`."""
+    """Read a unit's inputs into a :class:`UnitJob`, on the client: the worker opens no file of
+    the client (docs/batch.md#where-the-results-go--no-shared-file-system-needed).
+
+    Parameters
+    ----------
+    frf : str or Path
+        The unit's FRF log (docs/formats.md#frf-csv; a time-series log also works), read as
+        bytes. A missing or unreadable file is carried as ``None`` and becomes the unit's input
+        error on the worker (exit 2), not an exception here.
+    unit_dir : str or Path
+        Where the client writes the unit (:func:`unit_dirs`); only named on the worker (in the
+        summary and the report's commands).
+    hysteresis_log : str or Path or None
+        The unit's ``time_s,input,output`` hysteresis loop log (:func:`hysteresis_log_for`),
+        read as bytes like ``frf``; ``None``: the unit runs without hysteresis.
+    options : RunOptions
+        The run's options (:class:`fsmtune.pipeline.RunOptions`).
+    scenarios : iterable of fsmtune.sim.scenarios.Scenario
+        The run's scenarios as :func:`fsmtune.pipeline.run_scenarios` gives them (read once on
+        the client for every unit).
+    progress : bool
+        Whether the worker prints the unit's step-by-step progress on stderr (default
+        ``False``; the batch prints its own start and end lines).
+
+    Returns
+    -------
+    UnitJob
+    """
     return UnitJob(str(unit_dir), InputFile.read(frf),
                    None if hysteresis_log is None else InputFile.read(hysteresis_log),
                    options, tuple(scenarios), progress)
@@ -156,7 +198,21 @@ def run_job(job: UnitJob):
     """The task of one unit on any worker: the inputs into a temporary directory, the unit
     computed there (:func:`fsmtune.pipeline.compute_unit`); returns its
     :class:`~fsmtune.pipeline.UnitOutput` (summary and files as bytes). Writes nothing that
-    outlives the call."""
+    outlives the call (docs/batch.md#where-the-results-go--no-shared-file-system-needed).
+
+    Parameters
+    ----------
+    job : UnitJob
+        The unit's inputs as bytes, its options and scenarios (:func:`make_job`); messages and
+        the summary name the client's paths it holds, not the temporary copies.
+
+    Returns
+    -------
+    UnitOutput
+        What :func:`fsmtune.pipeline.write_unit_output` writes on the client. A bad input or a
+        failed acceptance test is a result (``status``, ``exit_code``, ``reason``); any other
+        exception propagates (a defect).
+    """
     from .pipeline import compute_unit
 
     with tempfile.TemporaryDirectory(prefix="fsmtune-unit-") as tmp:
@@ -198,7 +254,24 @@ def dask_executor(address: str, **client_kw):
     executor being ``client.get_executor(pure=False)`` (every unit runs; none is cached).
 
     Dask is imported here only. Raises :class:`~fsmtune.errors.FsmtuneError` (exit 2) when it
-    is not installed (with the install hint) or the scheduler cannot be reached."""
+    is not installed (with the install hint) or the scheduler cannot be reached
+    (docs/batch.md#on-a-dask-distributed-cluster---scheduler-address).
+
+    Parameters
+    ----------
+    address : str
+        The scheduler's address, e.g. ``tcp://A:8786`` (``fsmtune run --scheduler ADDRESS``).
+    **client_kw
+        Keyword arguments (``client_kw``) passed on to ``distributed.Client`` (e.g.
+        ``timeout="10s"``, the timeout of the connection to the scheduler).
+        Nothing is swallowed: ``Client`` rejects a keyword it does not know (a ``ValueError``
+        naming it, raised before it connects). Close the client when the batch is done
+        (``client.close()``).
+
+    Returns
+    -------
+    (distributed.Client, concurrent.futures.Executor)
+    """
     from .errors import FsmtuneError
 
     try:
@@ -474,7 +547,26 @@ def run_batch(files, out, hysteresis_log=None, options=None, executor=None, *,
 
 
 def write_summary_csv(path, summaries) -> Path:
-    """One row per unit (:func:`fsmtune.pipeline.summary_row`), columns the union in order."""
+    """Write the batch table: one row per unit (:func:`fsmtune.pipeline.summary_row`), columns
+    the union of the rows' in order of appearance (docs/formats.md#batch-table).
+
+    Floats are written with 6 significant digits, infinity as ``inf``, a missing value
+    (``None`` or a column a row lacks) as an empty cell. The file is written atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV file to write (``DIR/summary.csv`` for ``fsmtune run``); missing folders are
+        created.
+    summaries : iterable of dict
+        The units' summaries (``summary.json``, docs/formats.md#run-summary), e.g. as
+        :func:`run_batch` returns them; one row each, in this order.
+
+    Returns
+    -------
+    Path
+        ``path``.
+    """
     import csv
     import io
     import math

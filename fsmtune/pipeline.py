@@ -55,7 +55,7 @@ from .errors import AcceptanceError, InputError
 
 __all__ = ["RunOptions", "OptionError", "UnitFailed", "run_unit", "compute_unit",
            "write_unit_output", "UnitOutput", "identify_plant", "identify_unit_hysteresis",
-           "prepare_loop", "submit_tunes", "tune_delivered", "tune_baselines", "export_firmware",
+           "prepare_loop", "learning_feedback_kind", "submit_tunes", "tune_delivered", "tune_baselines", "export_firmware",
            "build_report", "PlantResult", "HysteresisResult", "LoopSetup", "KindResult",
            "FirmwareResult", "ReportResult", "run_scenarios", "example_inputs", "split_delay",
            "summary_row", "DEFAULT_KIND", "BASELINE_KINDS", "PAPER_REFERENCE", "RUN_SCHEMA"]
@@ -187,7 +187,20 @@ def example_inputs() -> tuple[Path, Path]:
 
 def run_scenarios(options: RunOptions) -> tuple:
     """The scenarios of a run (``options.scenarios`` at ``ts_s``, with ``noise_rms``); the
-    delay is set per unit by :func:`prepare_loop`. Raises InputError for a bad scenario file."""
+    delay is set per unit by :func:`prepare_loop`. Raises InputError for a bad scenario file
+    (docs/formats.md#scenario-files).
+
+    Parameters
+    ----------
+    options : RunOptions
+        The run's options; read here: ``scenarios`` (a set name, docs/model.md#scenario-sets,
+        or a scenario file), ``ts_s`` (controller period, s, applied to every scenario) and
+        ``noise_rms`` (camera noise override, output units rms; ``None``: the scenarios').
+
+    Returns
+    -------
+    tuple of fsmtune.sim.scenarios.Scenario
+    """
     from .sim.scenarios import get_scenarios
 
     return tuple(get_scenarios(options.scenarios, ts_s=options.ts_s, noise_rms=options.noise_rms))
@@ -473,6 +486,27 @@ def identify_plant(frf_path, options: RunOptions, *, prog=None, shown=None) -> P
 
     Raises :class:`UnitFailed`: bad input (exit 2), or a fit that is not accepted (exit 3,
     ``partial`` the result, for the report's Bode plot).
+
+    Parameters
+    ----------
+    frf_path : str or Path
+        The unit's FRF log (docs/formats.md#frf-csv; a time-series log also works, as for
+        ``fsmtune identify``).
+    options : RunOptions
+        The run's options; read here: ``fmin_hz``, ``fmax_hz`` (the fit band, Hz; ``None``:
+        the whole log).
+    prog : optional
+        The unit's progress reporter (internal: :func:`compute_unit` makes it), which prints
+        the step's start and end on stderr when enabled and records its wall time (s) in the
+        summary's ``timings``; ``None``: silent, not timed.
+    shown : dict, optional
+        ``{path read: path shown}`` (str -> str): the inputs were read from copies (a batch
+        worker), so messages name the client's originals instead.
+
+    Returns
+    -------
+    PlantResult
+        The accepted fit.
     """
     from ._io import source_info
     from .identify.files import identify_file
@@ -496,10 +530,30 @@ def identify_plant(frf_path, options: RunOptions, *, prog=None, shown=None) -> P
 def identify_unit_hysteresis(log_path, options: RunOptions, *, prog=None,
                              shown=None) -> HysteresisResult:
     """Stage 2: read the ``time_s,input,output`` loop log and fit both hysteresis models
-    (:func:`fsmtune.identify.hysteresis.identify_hysteresis`).
+    (:func:`fsmtune.identify.hysteresis.identify_hysteresis`, docs/model.md#hysteresis).
 
     Raises :class:`UnitFailed`: bad input (exit 2) or a fit that failed its test (exit 3); the
     ``partial`` result holds what was read (and the rejected fit) for the report.
+
+    Parameters
+    ----------
+    log_path : str or Path
+        The unit's hysteresis loop log (docs/formats.md#time-series-csv).
+    options : RunOptions
+        The run's options; read here: ``hysteresis_model`` (``"bouc-wen"`` or ``"pi"``, the
+        model the fit marks for the simulator; both are fitted).
+    prog : optional
+        The unit's progress reporter (internal: :func:`compute_unit` makes it), which prints
+        the step's start and end on stderr when enabled and records its wall time (s) in the
+        summary's ``timings``; ``None``: silent, not timed.
+    shown : dict, optional
+        ``{path read: path shown}`` (str -> str): the inputs were read from copies (a batch
+        worker), so messages name the client's originals instead.
+
+    Returns
+    -------
+    HysteresisResult
+        The accepted fit.
     """
     from ._io import source_info
     from .data.timeseries import read_timeseries
@@ -551,7 +605,32 @@ def prepare_loop(plant: PlantResult, options: RunOptions, *, scenarios=None,
     """Stage 3: the sampled loop of the unit — the scenarios (``scenarios``, as
     :func:`run_scenarios` gives them, or read here) at the unit's camera delay, and the plant
     the loop is tuned on (:func:`split_delay` of the fit, or the whole delay in the plant when
-    ``options.delay_frames`` is given). Raises :class:`UnitFailed` for a bad scenario file."""
+    ``options.delay_frames`` is given; docs/cli.md#run). Raises :class:`UnitFailed` for a bad
+    scenario file.
+
+    Parameters
+    ----------
+    plant : PlantResult
+        The unit's plant fit (:func:`identify_plant`). Without ``options.delay_frames`` its
+        delay (s) and the half-width of the delay's 95 % interval give the camera frames.
+    options : RunOptions
+        The run's options; read here: ``delay_frames`` (camera delay in controller periods;
+        ``None``: from the identified delay), ``ts_s`` (controller period, s), ``kind`` and
+        ``baselines`` (the kinds checked against the scenarios), and through them ``tune``,
+        ``tune_kw`` and ``u_max``; ``scenarios``, ``noise_rms`` when ``scenarios`` is not
+        given.
+    scenarios : tuple of fsmtune.sim.scenarios.Scenario, optional
+        The run's scenarios as :func:`run_scenarios` gives them (a batch reads them once);
+        default: read here.
+    shown : dict, optional
+        ``{path read: path shown}`` (str -> str): the inputs were read from copies (a batch
+        worker), so messages name the client's originals instead.
+
+    Returns
+    -------
+    LoopSetup
+        With ``problems``: the kinds that cannot run on these scenarios, and why.
+    """
     if scenarios is None:
         try:
             scenarios = run_scenarios(options)
@@ -574,7 +653,7 @@ def prepare_loop(plant: PlantResult, options: RunOptions, *, scenarios=None,
     return LoopSetup(loop_plant, D, note, scs, fit.source, problems)
 
 
-def _tune(plant, kind, scenarios, hyst, ts_s, delay_frames, opts: RunOptions, say):
+def _tune(plant, kind, scenarios, hyst, ts_s, delay_frames, opts: RunOptions, say, feedback=None):
     """Tune one kind with the library tuner (:func:`fsmtune.tune.tuner.tune`); returns the
     :class:`~fsmtune.tune.tuner.TuneResult` whether accepted or not (the caller decides)."""
     from .tune.tuner import tune
@@ -583,7 +662,7 @@ def _tune(plant, kind, scenarios, hyst, ts_s, delay_frames, opts: RunOptions, sa
     return tune(plant, kind, scenarios, hyst, ts_s=ts_s, delay_frames=delay_frames,
                 u_max=opts.u_max, seed=opts.seed, max_sensitivity=opts.max_sensitivity,
                 robust=opts.robust, budget=budget, progress=say, on_reject="return",
-                **dict(opts.tune_kw))
+                feedback=feedback, **dict(opts.tune_kw))
 
 
 def _untuned(kind, ts_s, delay_frames, opts):
@@ -629,7 +708,7 @@ def _ps_fields(ps) -> tuple:
     return (ps.controller, ps.ts_s, ps.delay_frames, ps.u_max, dict(ps.gains), dict(ps.options))
 
 
-def _tune_or_simulate(kind, role, loop: LoopSetup, hysteresis, options, prog) -> _Outcome:
+def _tune_or_simulate(kind, role, loop: LoopSetup, hysteresis, options, prog, feedback=None) -> _Outcome:
     """The expensive part of one kind; raises for the kind's own failures."""
     plant, D, scs = loop.plant, loop.delay_frames, loop.scenarios
     problem = loop.problem(kind)
@@ -642,7 +721,7 @@ def _tune_or_simulate(kind, role, loop: LoopSetup, hysteresis, options, prog) ->
         return _Outcome(kind, role, False, _ps_fields(ps), doc,
                         simulate(plant, ps, scs, hysteresis, seed=options.seed))
     tr = _tune(plant, kind, scs, hysteresis, options.ts_s, D, options,
-               lambda line: prog.say(f"  {kind}: {line}"))
+               lambda line: prog.say(f"  {kind}: {line}"), feedback)
     return _Outcome(kind, role, True, _ps_fields(tr.params), tr.to_dict(), tr.predicted,
                     rejected=None if tr.accepted else "; ".join(tr.reasons),
                     baseline_sim=tr.baseline)
@@ -668,7 +747,7 @@ def _reference_run(kind, loop: LoopSetup, options, baseline_sim):
 
 
 def _tune_kind(kind, role, index, count, loop: LoopSetup, hysteresis, options: RunOptions,
-               progress=False, unit="") -> _Outcome:
+               progress=False, unit="", feedback=None) -> _Outcome:
     """Tune (or simulate) one kind: the task of one tune, in this process or on a worker.
 
     Its own failures (this input, the tuner giving up) are results; anything else raises."""
@@ -677,7 +756,7 @@ def _tune_kind(kind, role, index, count, loop: LoopSetup, hysteresis, options: R
     what = "tune" if options.tune else "simulate (untuned)"
     try:
         with prog.step(name, f"{what} {kind} ({index}/{count})"):
-            out = _tune_or_simulate(kind, role, loop, hysteresis, options, prog)
+            out = _tune_or_simulate(kind, role, loop, hysteresis, options, prog, feedback)
     except AcceptanceError as exc:  # the tuner found no set to judge at all
         out = _Outcome(kind, role, options.tune, error=_tuning_message(kind, exc), error_code=3,
                        payload=exc.payload)
@@ -704,22 +783,71 @@ def _complete(out: _Outcome, loop: LoopSetup, options: RunOptions) -> KindResult
                       reference=reference, tuned=out.tuned, seconds=out.seconds)
 
 
+def learning_feedback_kind(options: RunOptions) -> str | None:
+    """The baseline kind whose tuned set the delivered kind learns on, or ``None``.
+
+    ``improved-adrc-ilc`` learns on the ``improved-adrc`` set of the same run when that is one
+    of the baselines: the tuner's ``improved-adrc`` problem is the ILC kind's feedback problem,
+    so the feedback is tuned once and the delivered set is exactly what ``fsmtune tune
+    --controller improved-adrc-ilc`` gives (docs/tuning.md#ilc-stage).
+
+    Parameters
+    ----------
+    options : RunOptions
+        The run's options: the delivered ``kind``, the ``baselines`` and ``tune``.
+    """
+    from .tune.space import FEEDBACK_KIND
+
+    fb = FEEDBACK_KIND.get(options.kind)
+    return fb if options.tune and fb in options.baselines else None
+
+
 def submit_tunes(loop: LoopSetup, hysteresis, options: RunOptions, executor, *, progress=False,
-                 unit="", kinds=None) -> dict:
+                 unit="", kinds=None, feedback=None) -> dict:
     """Start the tunes of ``kinds`` (default the delivered kind, then the baselines) on
     ``executor``; returns ``{kind: future}`` for :func:`tune_delivered` and
     :func:`tune_baselines`. The task and its arguments and result are picklable (a process
-    pool, Dask)."""
+    pool, Dask; docs/batch.md#on-this-machine---workers-n).
+
+    Parameters
+    ----------
+    loop : LoopSetup
+        The unit's sampled loop (:func:`prepare_loop`): the plant, ``delay_frames``, the
+        scenarios.
+    hysteresis : object or None
+        The hysteresis model put in front of the plant (:meth:`HysteresisResult.model`,
+        normalised, input units), or ``None`` (a unit without a hysteresis log).
+    options : RunOptions
+        The run's options: the delivered ``kind``, the ``baselines`` and every tuning option.
+    executor : concurrent.futures.Executor
+        Where the tunes run (a process pool, ``dask.distributed.Client.get_executor()``).
+    progress : bool
+        Each tune prints its progress lines on the stderr of the process it runs in (default
+        ``False``).
+    unit : str
+        The unit's name in those lines (the FRF log's stem).
+    kinds : sequence of str, optional
+        The kinds to start (each ``options.kind`` or one of ``options.baselines``); default
+        all of them, the delivered kind first.
+    feedback : ParamSet, optional
+        The feedback set the delivered (learning) kind learns on (``tune(feedback=…)``).
+
+    Returns
+    -------
+    dict
+        ``{kind: concurrent.futures.Future}``, each of the tune's (picklable) outcome.
+    """
     all_kinds = (options.kind, *options.baselines)
     out = {}
     for kind in kinds or all_kinds:
         role = "tuned" if kind == options.kind else "baseline"
         out[kind] = executor.submit(_tune_kind, kind, role, all_kinds.index(kind) + 1,
-                                    len(all_kinds), loop, hysteresis, options, progress, unit)
+                                    len(all_kinds), loop, hysteresis, options, progress, unit,
+                                    feedback if kind == options.kind else None)
     return out
 
 
-def _kind_result(kind, loop, hysteresis, options, prog, pending) -> KindResult:
+def _kind_result(kind, loop, hysteresis, options, prog, pending, feedback=None) -> KindResult:
     """The result of one kind: from its future in ``pending``, else tuned here."""
     prog = _silent(prog)
     fut = (pending or {}).get(kind)
@@ -729,20 +857,48 @@ def _kind_result(kind, loop, hysteresis, options, prog, pending) -> KindResult:
         all_kinds = (options.kind, *options.baselines)
         out = _tune_kind(kind, "tuned" if kind == options.kind else "baseline",
                          all_kinds.index(kind) + 1, len(all_kinds), loop, hysteresis, options,
-                         prog.enabled, prog.unit)
+                         prog.enabled, prog.unit, feedback)
     prog.timings[f"tune {kind}"] = out.seconds
     return _complete(out, loop, options)
 
 
 def tune_delivered(loop: LoopSetup, hysteresis, options: RunOptions, *, prog=None,
-                   pending=None) -> KindResult:
+                   pending=None, feedback=None) -> KindResult:
     """Stage 4: tune the delivered kind (``options.kind``) on the unit's loop.
 
     ``hysteresis`` is the model in front of the plant (:meth:`HysteresisResult.model`) or
     ``None``; ``pending`` the futures of :func:`submit_tunes` (else the tune runs here).
-    Raises :class:`UnitFailed` when there is no accepted set (``partial`` the result).
+    Raises :class:`UnitFailed` when there is no accepted set (``partial`` the result): exit 2
+    when the kind cannot run on this input, else exit 3 (docs/tuning.md#acceptance).
+
+    Parameters
+    ----------
+    loop : LoopSetup
+        The unit's sampled loop (:func:`prepare_loop`): the plant, ``delay_frames``, the
+        scenarios.
+    hysteresis : object or None
+        The hysteresis model put in front of the plant (:meth:`HysteresisResult.model`,
+        normalised, input units), or ``None`` (a unit without a hysteresis log).
+    options : RunOptions
+        The run's options: ``kind`` (the delivered kind) and every tuning option (``ts_s``,
+        ``u_max``, ``seed``, ``max_sensitivity``, ``robust``, ``budget``, ``tune_kw``;
+        ``tune`` False: simulate its preset/default gains instead).
+    prog : optional
+        The unit's progress reporter (internal: :func:`compute_unit` makes it), which prints
+        the step's start and end on stderr when enabled and records its wall time (s) in the
+        summary's ``timings``; ``None``: silent, not timed.
+    pending : dict, optional
+        ``{kind: future}`` of :func:`submit_tunes`; the delivered kind's is waited for.
+    feedback : ParamSet, optional
+        A tuned feedback set (the run's ``improved-adrc``) the learning kind learns on instead
+        of tuning its feedback part again (:func:`learning_feedback_kind`).
+
+    Returns
+    -------
+    KindResult
+        The accepted set, its simulation and linear analysis, and the reference row.
     """
-    res = _kind_result(options.kind, loop, hysteresis, options, prog, pending)
+    res = _kind_result(options.kind, loop, hysteresis, options, prog, pending, feedback)
     if res.error is not None:
         raise UnitFailed("rejected" if res.error_code == 3 else "error", res.error_code,
                          res.error, partial=res)
@@ -753,17 +909,43 @@ def tune_delivered(loop: LoopSetup, hysteresis, options: RunOptions, *, prog=Non
 
 
 def tune_baselines(loop: LoopSetup, hysteresis, options: RunOptions, *, prog=None,
-                   pending=None, executor=None) -> tuple:
+                   pending=None, executor=None, known=None) -> tuple:
     """Stage 5: tune every baseline kind (``options.baselines``); their failures are results
     (:attr:`KindResult.error`, ``rejected``), never the end of the unit.
 
     ``pending``: futures of :func:`submit_tunes`; else with ``executor`` they are submitted
     here, all at once, else they run here one after the other.
+
+    Parameters
+    ----------
+    loop : LoopSetup
+        The unit's sampled loop (:func:`prepare_loop`): the plant, ``delay_frames``, the
+        scenarios.
+    hysteresis : object or None
+        The hysteresis model put in front of the plant (:meth:`HysteresisResult.model`,
+        normalised, input units), or ``None`` (a unit without a hysteresis log).
+    options : RunOptions
+        The run's options: ``baselines`` (the kinds) and every tuning option, as for
+        :func:`tune_delivered`.
+    prog : optional
+        The unit's progress reporter (internal: :func:`compute_unit` makes it), which prints
+        the step's start and end on stderr when enabled and records its wall time (s) in the
+        summary's ``timings``; ``None``: silent, not timed.
+    pending : dict, optional
+        ``{kind: future}`` of :func:`submit_tunes`; a kind without one is tuned here.
+    executor : concurrent.futures.Executor, optional
+        Used only without ``pending``: the baselines are submitted to it.
+
+    Returns
+    -------
+    tuple of KindResult
+        One per baseline kind, in the order of ``options.baselines``.
     """
     if pending is None and executor is not None:
         pending = submit_tunes(loop, hysteresis, options, executor, kinds=options.baselines,
                                progress=_silent(prog).enabled, unit=_silent(prog).unit)
-    return tuple(_kind_result(k, loop, hysteresis, options, prog, pending)
+    known = known or {}
+    return tuple(known[k] if k in known else _kind_result(k, loop, hysteresis, options, prog, pending)
                  for k in options.baselines)
 
 
@@ -785,7 +967,30 @@ def export_firmware(delivered: KindResult, loop: LoopSetup, options: RunOptions,
                     prog=None) -> FirmwareResult:
     """Stage 6: the C files of the delivered set, rendered from ``params.json`` read back as
     ``fsmtune export params.json`` reads it (so they are byte for byte what the reproduce
-    command writes). Raises :class:`UnitFailed` (exit 3) when the export refuses the set."""
+    command writes; docs/formats.md#firmware-c). Raises :class:`UnitFailed` (exit 3) when the
+    export refuses the set.
+
+    Parameters
+    ----------
+    delivered : KindResult
+        The accepted delivered set (:func:`tune_delivered`); its ``document`` is the
+        ``params.json`` exported.
+    loop : LoopSetup
+        The unit's sampled loop (:func:`prepare_loop`). When the delivered set leaves the ILC
+        trial length to the scenario, the firmware's is the least common multiple of its
+        scenarios' trials (samples).
+    options : RunOptions
+        The run's options; read here: ``prefix`` (of the C files and identifiers,
+        docs/formats.md#prefix).
+    prog : optional
+        The unit's progress reporter (internal: :func:`compute_unit` makes it), which prints
+        the step's start and end on stderr when enabled and records its wall time (s) in the
+        summary's ``timings``; ``None``: silent, not timed.
+
+    Returns
+    -------
+    FirmwareResult
+    """
     import hashlib
     import json
     import tempfile
@@ -938,7 +1143,38 @@ def build_report(unit: str, stages: _Stages, options: RunOptions, *, status="ok"
     ``stages`` holds the results so far (the composition's record); ``files`` are the unit's
     other files (the figures and ``report.html``/``summary.json`` are added to the list it
     shows); the page shows the step times of ``prog`` and, with ``started`` (a
-    ``time.perf_counter()``), the ``total`` until the figures are drawn."""
+    ``time.perf_counter()``), the ``total`` until the figures are drawn.
+
+    Parameters
+    ----------
+    unit : str
+        The unit's name (the FRF log's stem), the report's title.
+    stages : _Stages
+        The stage results the unit got to (internal: :func:`compute_unit` fills it).
+    options : RunOptions
+        The run's options; read here: ``figures`` (draw the figures, matplotlib) and
+        ``max_sensitivity`` (the ``Ms`` bound the report and its sensitivity plot show).
+    status : {"ok", "rejected", "error"}
+        The unit's status (docs/formats.md#run-summary); a failed unit's report says why.
+    reason : str, optional
+        Why the unit failed (``None`` for ``"ok"``).
+    commands : sequence of str
+        The "Reproduce" block's lines (:func:`reproduce_commands`).
+    files : sequence of str
+        The unit's other files (paths relative to its directory), listed on the page.
+    prog : optional
+        The unit's progress reporter (internal: :func:`compute_unit` makes it): its step times
+        (s) are shown on the page, and drawing the figures is one more step; ``None``: silent,
+        no step times.
+    started : float, optional
+        ``time.perf_counter()`` (s) at the start of the unit; the page's ``total`` time runs
+        from it until the figures are drawn. ``None``: no total.
+
+    Returns
+    -------
+    ReportResult
+        ``report.html`` and its figures (name -> PNG bytes).
+    """
     from .report import ReportData, build_figures, render_report
 
     h = stages.hysteresis
@@ -1008,11 +1244,23 @@ def _run_stages(frf, log, opts, stages: _Stages, prog, executor, scenarios, show
             stages.hysteresis = identify_unit_hysteresis(log, opts, prog=prog, shown=shown)
         stages.loop = prepare_loop(stages.plant, opts, scenarios=scenarios, shown=shown)
         hyst = stages.hysteresis.model() if stages.hysteresis else None
+        fb_kind = learning_feedback_kind(opts)
+        kinds = [k for k in (opts.kind, *opts.baselines) if not (fb_kind and k == opts.kind)]
+        kinds.sort(key=lambda k: k != fb_kind)  # the feedback the learning waits for first
         if executor is not None:
             pending = submit_tunes(stages.loop, hyst, opts, executor, progress=prog.enabled,
-                                   unit=prog.unit)
-        stages.delivered = tune_delivered(stages.loop, hyst, opts, prog=prog, pending=pending)
-        stages.baselines = tune_baselines(stages.loop, hyst, opts, prog=prog, pending=pending)
+                                   unit=prog.unit, kinds=kinds)
+        known, feedback = {}, None
+        if fb_kind:
+            known[fb_kind] = fb = _kind_result(fb_kind, stages.loop, hyst, opts, prog, pending)
+            feedback = fb.params if fb.error is None else None
+            if executor is not None:
+                pending.update(submit_tunes(stages.loop, hyst, opts, executor, progress=prog.enabled,
+                                            unit=prog.unit, kinds=[opts.kind], feedback=feedback))
+        stages.delivered = tune_delivered(stages.loop, hyst, opts, prog=prog, pending=pending,
+                                          feedback=feedback)
+        stages.baselines = tune_baselines(stages.loop, hyst, opts, prog=prog, pending=pending,
+                                          known=known)
         if opts.tune:
             stages.firmware = export_firmware(stages.delivered, stages.loop, opts, prog=prog)
     except UnitFailed as failure:
@@ -1032,6 +1280,38 @@ def compute_unit(frf_path, hysteresis_log=None, options: RunOptions | None = Non
     the reproduce commands). ``scenarios``: the run's scenarios as :func:`run_scenarios` gives
     them (read once for a batch; default read here). ``shown``: ``{path read: path shown}`` for
     inputs read from a copy (a batch worker), so messages and the summary name the originals.
+
+    Parameters
+    ----------
+    frf_path : str or Path
+        FRF log of the unit (docs/formats.md#frf-csv; a time-series log also works).
+    hysteresis_log : str or Path, optional
+        ``time_s,input,output`` log of the actuator's hysteresis loop
+        (docs/formats.md#time-series-csv); ``None``: no hysteresis in the loop.
+    options : RunOptions, optional
+        Default ``RunOptions()``, the defaults of ``fsmtune run`` (docs/cli.md#run).
+    out_dir : str or Path
+        The unit's directory, only named (nothing is written).
+    progress : bool
+        Print progress of the long steps on stderr (default ``False``).
+    commands_prefix : str, optional
+        How the run itself is invoked, for the report's "Reproduce" block (default a
+        ``fsmtune run`` command built from the arguments).
+    executor : concurrent.futures.Executor, optional
+        Runs the tunes of the delivered kind and the baselines in parallel (:func:`submit_tunes`);
+        the results are those of the serial run. Default: one after the other here.
+    scenarios : tuple of fsmtune.sim.scenarios.Scenario, optional
+        The run's scenarios (:func:`run_scenarios`); default read here.
+    shown : dict, optional
+        ``{path read: path shown}`` (str or Path): the names messages and the summary give the
+        inputs.
+
+    Returns
+    -------
+    UnitOutput
+        The summary (docs/formats.md#run-summary) and every file as bytes, for
+        :func:`write_unit_output`. A bad input or a failed acceptance test is a result
+        (``status``, ``exit_code``, ``reason``), not an exception.
     """
     from ._io import dumps_json
 
@@ -1066,7 +1346,27 @@ def compute_unit(frf_path, hysteresis_log=None, options: RunOptions | None = Non
 
 def write_unit_output(out_dir, output: UnitOutput) -> Path:
     """Write a unit's files into ``out_dir`` (created), each atomically, ``summary.json`` last.
-    Paths must be relative and stay inside ``out_dir``."""
+    Paths must be relative and stay inside ``out_dir`` (docs/formats.md#conventions).
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The unit's directory (created with its parents).
+    output : UnitOutput
+        What :func:`compute_unit` (or :func:`fsmtune.batch.run_job` on a worker) returned:
+        ``(relative path, bytes)`` pairs, written in their order.
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+
+    Raises
+    ------
+    ValueError
+        For a file path that is absolute, empty or leaves ``out_dir`` (``..``); the files
+        before it are written.
+    """
     from ._io import atomic_write_bytes
 
     out = Path(out_dir)
@@ -1121,7 +1421,29 @@ def run_unit(frf_path, out_dir, hysteresis_log=None, options: RunOptions | None 
 
 
 def summary_row(summary: dict) -> dict:
-    """One flat row of the batch CSV from a unit's summary (see ``fsmtune run`` batch mode)."""
+    """One flat row of the batch CSV from a unit's summary (see ``fsmtune run`` batch mode,
+    docs/formats.md#batch-table).
+
+    Parameters
+    ----------
+    summary : dict
+        A unit's summary (``summary.json``, docs/formats.md#run-summary), as :func:`run_unit`
+        returns it; the blocks a failed unit lacks give ``None`` values.
+
+    Returns
+    -------
+    dict
+        ``unit``, ``status``, ``exit_code``, ``reason``, ``wall_s`` (s), ``controller``, ``k``
+        (output units per input unit), ``fn_hz`` (Hz), ``zeta``, ``delay_us`` (µs),
+        ``rms_log_error``, ``hysteresis_max_width_pct`` (% of the loop's peak-to-peak),
+        ``ms`` (``Ms`` of the delivered set's linear loop, infinity if unstable),
+        ``ilc_norm_max`` (the largest ILC convergence norm over the scenarios),
+        ``rmse_<scenario>`` and ``max_<scenario>`` of the delivered set (output units),
+        ``rmse_mean_<kind>`` per baseline kind (the mean of its scenario RMSEs, output
+        units; ``"error"`` when it failed, infinity when one of its RMSEs is missing or not
+        finite, e.g. diverged), ``out_dir``. A value that is not known is ``None`` (``reason``
+        ``""``).
+    """
     row = {"unit": summary.get("unit"), "status": summary.get("status"),
            "exit_code": summary.get("exit_code"), "reason": summary.get("reason") or "",
            "wall_s": summary.get("wall_s"), "controller": summary.get("controller")}

@@ -34,12 +34,7 @@ PACKAGE_DIR = Path(fsmtune.__file__).resolve().parent
 #: Functions whose parameters are not all documented yet (the modules' owners are completing
 #: their docstrings). This list must be emptied: an entry is removed as soon as its function
 #: documents every parameter (:func:`test_pending_list_is_current` fails until it is).
-PENDING = {
-    "fsmtune.identify.files.min_fit_points",
-    "fsmtune.identify.hysteresis_plot.plot_loops",
-    "fsmtune.pipeline.summary_row",
-    "fsmtune.report.html.build_figures",
-}
+PENDING: set = set()
 
 
 def _module_names() -> list:
@@ -147,6 +142,7 @@ def _exists(qual: str) -> bool:
 
 #: every public function or method with a ``**kwargs`` parameter; each has a rejection test below.
 KWARGS_ALLOWED = {
+    "fsmtune.batch.dask_executor",
     "fsmtune.controllers.base.ParamSet.with_gains",
     "fsmtune.controllers.base.ParamSet.with_options",
     "fsmtune.controllers.presets.params_document",
@@ -234,6 +230,22 @@ def test_load_frf_log_rejects_unknown_estimator_keywords(tmp_path):
     with pytest.raises(TypeError, match="npreseg"):
         load_frf_log(log, npreseg=256)
     assert load_frf_log(log, method="welch", nperseg=512).summary["nperseg"] == 512
+
+
+def test_dask_executor_rejects_unknown_client_keywords():
+    """``**client_kw`` goes to ``distributed.Client``, which rejects an unknown keyword (a
+    ValueError naming it) before it connects, so no scheduler is needed; a known keyword
+    reaches it (the connection timeout it sets is in the error message, after 1 s)."""
+    pytest.importorskip("dask.distributed")
+    from fsmtune.batch import dask_executor
+    from fsmtune.errors import FsmtuneError
+
+    nowhere = "tcp://127.0.0.1:1"  # nothing listens on port 1
+    with pytest.raises(ValueError, match="timout"):
+        dask_executor(nowhere, timout="1s")
+    with pytest.raises(FsmtuneError, match=r"cannot reach the Dask scheduler at tcp://127\.0\.0\.1:1"
+                                           r".* after 1 s"):
+        dask_executor(nowhere, timeout="1s")
 
 
 @pytest.mark.xfail(strict=True, raises=pytest.fail.Exception,

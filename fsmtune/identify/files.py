@@ -16,7 +16,22 @@ __all__ = ["identify_file", "min_fit_points"]
 
 def min_fit_points(n_modes: int = 1, fit_delay: bool = True) -> int:
     """Fewest points in the band :func:`~fsmtune.identify.plant_fit.fit_plant` fits: the
-    number of parameters (3 per mode, plus the delay) + 4."""
+    number of parameters (3 per mode, plus the delay) + 4 (docs/model.md#plant-identification).
+
+    Parameters
+    ----------
+    n_modes : int
+        Resonant modes fitted (``k, wn, zeta`` each): 1 (default, the plant), 2 or 3
+        (``fsmtune identify --modes``).
+    fit_delay : bool
+        Whether the pure delay is a fitted parameter (default ``True``; ``--no-delay``
+        fixes it at 0).
+
+    Returns
+    -------
+    int
+        The number of FRF points (frequencies) the band must hold.
+    """
     return 3 * n_modes + (1 if fit_delay else 0) + 4
 
 
@@ -63,12 +78,19 @@ def identify_file(path, fmin_hz=None, fmax_hz=None, fit_delay=True, n_modes=1,
     path : str or Path
         FRF log, or a ``time_s,input,output`` log (its FRF is estimated first):
         :func:`fsmtune.data.frf.load_frf_log`.
-    fmin_hz, fmax_hz : float, optional
-        Fit band (Hz).
+    fmin_hz : float, optional
+        Lower end of the fit band (Hz, inclusive, > 0); default the log's first frequency.
+    fmax_hz : float, optional
+        Upper end of the fit band (Hz, inclusive, > ``fmin_hz``); default the log's last
+        frequency.
     fit_delay : bool
         Fit the pure delay (default) or fix it at 0.
     n_modes : {1, 2, 3}
+        Resonant modes fitted; modes 2 and 3 are only reported beside the plant (mode 1)
+        (docs/model.md#plant-identification).
     weighting : {"auto", "none", "coherence"}
+        Weights of the log residual: ``"coherence"`` by the log's coherence, ``"auto"`` so
+        when the log has one, ``"none"`` uniform.
     max_rms_log_error : float, optional
         Acceptance limit (default
         :data:`~fsmtune.identify.plant_fit.DEFAULT_MAX_RMS_LOG_ERROR`).

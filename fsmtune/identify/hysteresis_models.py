@@ -56,8 +56,13 @@ def bw_rk4(ops, z, du, alpha, sB, G, n, steps: int):
         The internal variable before the increment.
     du : float, array or symbol
         Input increment (input units).
-    alpha, G, n : float or array
-        Hysteresis fraction, ``gamma``-term and sharpness of the (normalised) model.
+    alpha : float or array
+        Hysteresis fraction of the (normalised) model (dimensionless, in ``[0.01, 0.99]``).
+    G : float or array
+        ``gamma``-term of the normalised model, ``gamma·|d_p|^(n−1)`` ((input unit)^(1−n)).
+    n : float or array
+        Sharpness exponent of the loop (dimensionless, fitted in ``[1, 4]``): the power of
+        ``|z|`` in both terms.
     sB : float, array or symbol
         ``sgn(du)`` times the ``beta``-term.
     steps : int

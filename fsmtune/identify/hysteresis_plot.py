@@ -12,7 +12,29 @@ __all__ = ["plot_loops"]
 
 
 def plot_loops(ts, fit, lag: int = 0) -> bytes:
-    """PNG of the measured loops with both models' predictions (matplotlib, Agg backend)."""
+    """PNG of the measured loops with both models' predictions (matplotlib, Agg backend).
+
+    Left: output against input, measured and as each model predicts it (with its NRMSE);
+    right: measured minus model over time (docs/cli.md#hysteresis, ``--plot``).
+
+    Parameters
+    ----------
+    ts : fsmtune.data.timeseries.TimeSeries
+        The ``time_s,input,output`` loop log as read (docs/formats.md#time-series-csv), before
+        any lag is removed; its units label the axes.
+    fit : fsmtune.identify.hysteresis.HysteresisFit
+        Both models fitted to that log (:func:`fsmtune.identify.hysteresis.identify_hysteresis`,
+        docs/model.md#hysteresis), in the log's units.
+    lag : int
+        Samples by which the sensor reads late (``--output-lag``; default 0), removed from
+        ``ts`` before plotting (:meth:`~fsmtune.data.timeseries.TimeSeries.with_output_lag`).
+        Give the lag the fit was made with (``fit.output_lag_samples``).
+
+    Returns
+    -------
+    bytes
+        The PNG (11 x 4.5 in at 120 dpi).
+    """
     import matplotlib
 
     matplotlib.use("Agg")

@@ -136,7 +136,19 @@ def build_figures(data: ReportData, dpi: int = 90) -> dict:
     """Draw the report's figures for ``data``; returns ``{name: PNG bytes}``.
 
     Names: ``bode``, ``hysteresis``, ``responses``, ``ilc``, ``sensitivity`` (each only when
-    its inputs exist).
+    its inputs exist; docs/formats.md#run-summary).
+
+    Parameters
+    ----------
+    data : ReportData
+        What the report shows (the fit, the hysteresis log and fit, the runs, the scenarios).
+    dpi : int
+        Resolution of every PNG (dots per inch; default 90).
+
+    Returns
+    -------
+    dict
+        ``{name: PNG bytes}``.
     """
     from . import figures as F
 
