@@ -3,7 +3,7 @@
     /work/venv/bin/python benchmarks/bench_c_step.py [--steps N] [--trials T] [--cc gcc] [--opt -O2]
                                                     [--c-src DIR] [--only TEXT]
 
-For each kind a parameter set is exported, compiled with the SPEC.md warning flags and ``-O2``
+For each kind a parameter set is exported, compiled with the warning flags of docs/formats.md#firmware-c and ``-O2``
 together with a small C timing harness (written here), and run as a native program.
 ``--c-src DIR`` times another ``fsm_ctrl.c``/``fsm_ctrl.h`` (e.g. an older revision, checked
 out into DIR) with the same generated header, for before/after tables.
@@ -25,8 +25,8 @@ to NaN, whose arithmetic takes other times).
   shared machine: up to milliseconds), so it is an upper bound, not the controller's cost;
 * ``sizeof``: ``sizeof(fsm_ctrl_t)`` and ``sizeof(fsm_gains_t)`` in bytes.
 
-Targets: under 200 ns per step for improved ADRC-ILC on this machine (issue 6); the trial-end
-call within 3x the median call at every trial length (issue 15).
+Targets: under 200 ns per step for improved ADRC-ILC on this machine; the trial-end
+call within 3x the median call at every trial length.
 """
 from __future__ import annotations
 
@@ -188,7 +188,7 @@ int main(int argc, char **argv)
 
 
 def _plant_header():
-    """Exact ZOH of the paper plant (CONTROL.md: k = 1.59, wn = 3768 rad/s, zeta = 0.8), 1 ms."""
+    """Exact ZOH of the paper plant (docs/model.md#the-plant: k = 1.59, wn = 3768 rad/s, zeta = 0.8), 1 ms."""
     import numpy as np
     from scipy.linalg import expm
 
@@ -209,7 +209,7 @@ def bench(params, trial, cc, opt, steps, trials, workdir, c_src=None):
             (workdir / name).write_text((Path(c_src) / name).read_text())
     (workdir / "bench.c").write_text(BENCH_C)
     (workdir / "plant.h").write_text(_plant_header())
-    # the controller under the SPEC.md flags; the harness (POSIX clock, printf) with plain -std=c99
+    # the controller under the firmware's warning flags; the harness (POSIX clock, printf) with plain -std=c99
     subprocess.run([cc, *WARN_FLAGS, opt, "-c", "fsm_ctrl.c", "-o", "fsm_ctrl.o"], cwd=workdir, check=True)
     subprocess.run([cc, "-std=c99", opt, "bench.c", "fsm_ctrl.o", "-o", "bench", "-lm"], cwd=workdir, check=True)
     out = subprocess.run([str(workdir / "bench"), str(steps), str(trials)], capture_output=True, text=True,

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Benchmark and accuracy figures of plant identification (issue 2 "Must show").
+"""Benchmark and accuracy figures of plant identification.
 
 Measures, from the repository root with the project venv:
 

@@ -6,7 +6,7 @@ with gcc; beside it the plain Python loop (the oracle, ``run_numpy``). Run::
 
     /work/venv/bin/python benchmarks/bench_simulate.py [--repeat N] [--kinds a,b,...]
 
-Target (issue 4): over 1 million steps/s for improved ADRC on the fast path.
+Target: over 1 million steps/s for improved ADRC on the fast path.
 """
 from __future__ import annotations
 

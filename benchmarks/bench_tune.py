@@ -1,7 +1,7 @@
 """Tuning cost by CasADi gradients against derivative-free search, and against the horizon.
 
 One cost for every method: ``f(x) = log J`` with ``J`` the mean over the scenarios of the window
-mean square of the error (CONTROL.md ``paper-table1``: ccd, 1 ms, 1 frame, 0.1 µrad noise) of the
+mean square of the error (docs/model.md ``paper-table1``: ccd, 1 ms, 1 frame, 0.1 µrad noise) of the
 ``pid`` baseline, its four gains (``kp, ki, kd, tf``) free in log10 space inside the tuner's
 bounds, exact ops, no constraints (the PID's cost is finite from both starts; the ADRC kinds'
 paper and bandwidth starts are unstable at 1 frame, which would make the comparison one of

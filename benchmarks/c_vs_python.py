@@ -1,4 +1,4 @@
-"""C against Python per case of tests/test_export_c.py: the figures of issue 6's "Must show".
+"""C against Python per case of tests/test_export_c.py: max |Δu| and the scenario RMSE per case.
 
     /work/venv/bin/python benchmarks/c_vs_python.py
 

@@ -935,6 +935,9 @@ def tune_baselines(loop: LoopSetup, hysteresis, options: RunOptions, *, prog=Non
         ``{kind: future}`` of :func:`submit_tunes`; a kind without one is tuned here.
     executor : concurrent.futures.Executor, optional
         Used only without ``pending``: the baselines are submitted to it.
+    known : dict, optional
+        ``{kind: KindResult}`` of baselines already tuned in this run (the feedback the
+        delivered kind learned on), used as they are.
 
     Returns
     -------
@@ -1215,12 +1218,23 @@ def _summary(unit, frf, log, out, opts, stages: _Stages, failure) -> dict:
          "scenarios": ({sc.name: _scenario_summary(sc) for sc in d.sim.scenarios}
                        if d is not None and d.sim is not None else {}),
          "ms": (d.loop.ms if d.loop.stable else math.inf) if d is not None and d.loop else None,
-         "baselines": {b.kind: b.baseline_summary() for b in stages.baselines}, "files": [],
+         "baselines": {b.kind: b.baseline_summary() for b in stages.baselines},
+         "outperformed_by": _outperformed(stages), "files": [],
          "options": opts.to_dict()}
     if stages.loop is not None:
         s["delay_frames"] = stages.loop.delay_frames
         s["plant_loop_delay_s"] = stages.loop.plant.delay_s
     return s
+
+
+def _outperformed(stages: _Stages) -> dict:
+    """``{scenario: {kind: rmse}}`` of the tuned baselines that beat the delivered set."""
+    from .report.html import outperformed_by
+
+    d = stages.delivered
+    return outperformed_by(d.sim if d is not None else None,
+                           [(b.kind, b.sim) for b in stages.baselines
+                            if b.error is None and not b.rejected and b.tuned])
 
 
 def _deliverables(stages: _Stages, failure) -> dict:

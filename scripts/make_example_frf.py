@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Make the bundled example FRF of the paper's plant: ``fsmtune/data/examples/paper_plant_frf.csv``.
 
-The plant is the paper's identified one (CONTROL.md: a0 = 1.42e7, a1 = 6.03e3, b = 2.26e7, i.e.
+The plant is the paper's identified one (docs/model.md#the-plant: a0 = 1.42e7, a1 = 6.03e3, b = 2.26e7, i.e.
 k = 1.59 µrad/V, wn = 3768 rad/s = 600 Hz, zeta = 0.80) with a 1 ms pure delay (a camera frame at
 1 kHz). "Realistic" noise, as a swept-sine or multisine measurement would show it:
 
@@ -54,7 +54,7 @@ def main() -> int:
     mag_db = 20 * np.log10(np.abs(Hn))
     ph = np.degrees(np.angle(Hn))  # wrapped to (-180, 180]
     lines = [
-        "# fsmtune example FRF: the paper's FSM plant (CONTROL.md) with a 1 ms delay and noise",
+        "# fsmtune example FRF: the paper's FSM plant (docs/model.md#the-plant) with a 1 ms delay and noise",
         f"# truth: k = {truth.k:.6g}, wn_rad_s = {truth.wn_rad_s:.6g}, zeta = {truth.zeta:.6g}, "
         f"delay_s = {truth.delay_s:.6g}",
         f"# noise: {REL_NOISE * 100:g} % multiplicative complex + additive {ABS_NOISE:g}*|k|; "

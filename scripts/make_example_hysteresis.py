@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Make the bundled example hysteresis log ``fsmtune/data/examples/hysteresis_loop.csv``.
 
-A piezo tip/tilt actuator is simulated with the rate-independent Bouc–Wen model of CONTROL.md
+A piezo tip/tilt actuator is simulated with the rate-independent Bouc–Wen model of docs/model.md#bouc-wen
 (known parameters below, written into the file's comment header), driven by a 5 Hz sine in three
 amplitude blocks (10, 20, 30 V; 4 cycles each, the amplitude ramping over one cycle between
 blocks), sampled at 5 kHz, with Gaussian sensor noise of 0.3 % of the output peak-to-peak
@@ -21,7 +21,7 @@ import numpy as np
 
 from fsmtune.identify.hysteresis_models import BoucWen
 
-#: the known truth (CONTROL.md form; output µrad, input V)
+#: the known truth (docs/model.md#bouc-wen form; output µrad, input V)
 TRUTH = BoucWen(d_p=2.0, alpha=0.4, beta=0.03, gamma=0.015, n=1.0, substeps=8)
 FREQ_HZ = 5.0
 FS_HZ = 5000.0

@@ -24,7 +24,7 @@ import matplotlib.pyplot as plt'''
 nb01 = nb([
 ("md", """# 01 — Identify the FSM plant from an FRF log
 
-The plant of CONTROL.md, `G(s) = k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`, fitted to the
+The plant of docs/model.md, `G(s) = k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`, fitted to the
 bundled example FRF (the paper's plant with a 1 ms camera delay and realistic noise), through
 the library API: `read_frf` → `fit_plant` → `PlantFit`. Frequencies are rad/s inside and shown
 in Hz. The truth of the example is known, so the last cell checks the fit against it."""),
@@ -225,7 +225,7 @@ print(dict(ps.options))"""),
 
 `result.predicted` and `result.baseline` are exact (non-smooth) simulations with the run's noise
 seed; the baseline is the paper's gains, which a 10 rad/s observer cannot make work against a
-10–20 Hz beam disturbance (CONTROL.md, "Measured with an independent reference simulation")."""),
+10–20 Hz beam disturbance (docs/model.md#reference-results)."""),
 ("code", """from IPython.display import Image
 from fsmtune.report.figures import ilc_trials_figure, responses_figure, sensitivity_figure
 
@@ -245,7 +245,7 @@ Image(sensitivity_figure([("tuned", la), ("paper gains", la0)], freqs, 2.0))""")
 assert result.accepted, result.reasons
 assert la.stable and la.ms <= 2.0 + 1e-6
 assert all(s.ilc_convergence_norm < 1 for s in result.predicted.scenarios)
-# ... and what it buys: far below the paper's gains (which give ~40 µrad, CONTROL.md)
+# ... and what it buys: far below the paper's gains (which give ~40 µrad, docs/model.md#reference-results)
 assert all(s.rmse < 0.5 * 35.4 for s in result.predicted.scenarios)"""),
 ("md", """## Export the firmware C and check it against Python
 

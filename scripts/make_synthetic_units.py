@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Write N synthetic FRF logs of a production line (for trying ``fsmtune run`` batch mode).
 
-Each unit is the paper's plant (CONTROL.md) with its own scatter — ``k`` ±10 %, ``wn`` ±8 %,
+Each unit is the paper's plant (docs/model.md#the-plant) with its own scatter — ``k`` ±10 %, ``wn`` ±8 %,
 ``zeta`` ±10 % (uniform), a delay of 1 frame plus 0–100 µs — measured by
 :func:`fsmtune.data.frf.synthetic_frf` (1.5 % complex noise, 200 points, 5 Hz – 5 kHz). The
 truth of each unit is in its header comment and in ``truth.txt``.

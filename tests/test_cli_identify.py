@@ -93,7 +93,7 @@ def test_time_series_log_is_identified(tmp_path):
 
 @pytest.mark.skipif(__import__("os").environ.get("FSMTUNE_FULL", "") in ("", "0"),
                     reason="fsmtune demo is now the whole pipeline (minutes); its reduced-size "
-                           "checks are in tests/test_pipeline_run.py (issue 7)")
+                           "checks are in tests/test_pipeline_run.py")
 def test_demo_writes_plant_and_plot(tmp_path):
     rc, stdout, err = run_cli("demo", "--out", str(tmp_path / "demo"), "--json")
     assert rc == 0, err

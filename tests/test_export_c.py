@@ -1,7 +1,7 @@
-"""The exported C against the Python laws (issue 6, "Verification").
+"""The exported C against the Python laws (docs/formats.md#firmware-c).
 
 For every kind and the options the laws support, the set is exported, compiled with the system
-compiler under SPEC.md's warning flags into a shared library, and driven through ctypes
+compiler under the warning flags of docs/formats.md#firmware-c into a shared library, and driven through ctypes
 
 * in fsmtune's own sampled loop (``run_numpy`` with the C as the controller, the ILC inside the
   C): the per-sample command must stay within float tolerance of the Python (double) run over
@@ -38,7 +38,7 @@ INF = math.inf
 #: Closed-loop float tolerance on max|u_C - u_Python| relative to max|u| over the run. Float32
 #: has a relative precision of 6e-8; the ADRC laws with the plant model cancel terms of ~1e9
 #: (a0·z1 with a0 = 1.42e7) to form a command of ~1e8·u, and the loop (the integrator's type-2
-#: loop most) carries the rounding on: measured 2e-7 .. 3e-5 (see the report of issue 6).
+#: loop most) carries the rounding on: measured 2e-7 .. 3e-5 (benchmarks/c_vs_python.py).
 TOL = 1e-4
 _HAND = dict(r=50.0, h=0.01, w0=20.0, b0=100.0, c=2.0, lambda1=7.0, mu1=0.5, q1=5.0, p1=7.0,
              gamma1=0.01, d_max=1.0)

@@ -134,3 +134,24 @@ def test_chromium_renders_the_report(data, tmp_path):
     gray = img[..., :3].mean(axis=2)
     assert gray.std() > 0.05
     assert (gray < 0.5).mean() > 0.005  # dark pixels: text and plot lines
+
+
+def test_a_baseline_that_beats_the_delivered_set_is_named_in_the_banner():
+    from types import SimpleNamespace as NS
+
+    from fsmtune.report.html import _section_status, outperformed_by
+
+    def sim(*rmse):
+        return NS(scenarios=[NS(name=f"s{i}", rmse=r, diverged=False) for i, r in enumerate(rmse)])
+
+    delivered, better, worse = sim(1.0, 2.0), sim(0.5, 3.0), sim(2.0, 4.0)
+    assert outperformed_by(delivered, [("pid", better), ("adrc", worse)]) == {"s0": {"pid": 0.5}}
+    assert outperformed_by(delivered, [("adrc", worse), ("x", None)]) == {}
+    runs = [NS(kind="improved-adrc-ilc", role="tuned", error=None, rejected=None, sim=delivered,
+               file="params.json"),
+            NS(kind="pid", role="baseline", error=None, rejected=None, sim=better, file=None)]
+    html = _section_status(NS(status="ok", runs=runs, reason=None))
+    assert "a baseline beats the delivered set on 1 scenario" in html and "s0: pid 0.5" in html
+    assert "status warn" in html
+    runs[1].sim = worse
+    assert "status ok" in _section_status(NS(status="ok", runs=runs, reason=None))

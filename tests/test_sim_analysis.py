@@ -106,7 +106,7 @@ def test_closed_loop_ss_impulse_matches_simulator():
 
 
 def test_lifted_norm_predicts_trial_growth():
-    # CONTROL.md item 4 with no Q-filter: the per-trial growth of the slowest mode measured in
+    # docs/model.md#reference-results, item 4, with no Q-filter: the per-trial growth of the slowest mode measured in
     # a long noise-driven run equals the lifted norm (serial 1.044, parallel 1.122 — both at
     # the Nyquist bin); with a 3-tap zero-phase Q the serial norm drops below 1.
     sc = dataclasses.replace(paper_table1()[3], duration_s=8.0, metric_start_s=7.0)

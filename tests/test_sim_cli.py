@@ -1,4 +1,4 @@
-"""``fsmtune simulate`` per SPEC.md: JSON to stdout, summary to stderr, exit codes, plots."""
+"""``fsmtune simulate`` per docs/cli.md#simulate: JSON to stdout, summary to stderr, exit codes, plots."""
 import json
 
 import pytest

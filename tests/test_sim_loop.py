@@ -1,4 +1,4 @@
-"""The sampled closed loop: exact plant, delay convention, the integrator figures of CONTROL.md,
+"""The sampled closed loop: exact plant, delay convention, the integrator figures of docs/model.md#reference-results,
 ILC, hysteresis protocol, numpy oracle vs CasADi fast path."""
 import dataclasses
 import math
@@ -100,7 +100,7 @@ def test_delay_convention():
         assert e[10 + D] == -1.0 and e[11 + D] > -1.0  # first effect one period after u
 
 
-# CONTROL.md "Measured" 3: the integrator baseline on paper-table1 (µrad)
+# docs/model.md#reference-results, item 3: the integrator baseline on paper-table1 (µrad)
 @pytest.mark.parametrize("g,ref", [(0.9, [0.73, 1.93, 3.32, 4.73]), (0.34, [0.70, 2.72, 5.94, 10.15])])
 def test_integrator_reproduces_control_md(g, ref):
     cl = build_closed_loop(PAPER_PLANT, integrator(g), paper_table1(), free=("g", "g2"))
@@ -133,7 +133,7 @@ def test_ilc_on_integrator_numpy_equals_casadi(arch, p):
         assert ok[: len(ok) // 2].all()
         assert np.max(np.abs(a[ok] - b[ok])) < 1e-9 * max(1.0, np.max(np.abs(b[ok])))
     if arch == "serial":
-        # CONTROL.md item 4: converges to the noise floor, 0.09/0.09/0.09/0.14 µrad
+        # docs/model.md#reference-results, item 4: converges to the noise floor, 0.09/0.09/0.09/0.14 µrad
         assert np.all(ev["rmse"] < 0.15) and np.all(ev["rmse"] > 0.05), ev["rmse"]
     else:
         # diverges: at 20 Hz the error of the last second is above the loop without ILC (10.15)

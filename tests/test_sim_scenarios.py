@@ -1,4 +1,4 @@
-"""Scenario sets and scenario files (CONTROL.md "Scenario sets")."""
+"""Scenario sets and scenario files (docs/model.md#scenario-sets)."""
 import json
 
 import numpy as np
@@ -12,7 +12,7 @@ from fsmtune.sim.scenarios import (Scenario, Sine, get_scenarios, load_scenarios
 def test_paper_table1_terms():
     scs = paper_table1()
     assert [s.name for s in scs] == ["ccd-5hz", "ccd-10hz", "ccd-15hz", "ccd-20hz"]
-    # CONTROL.md: the shortest whole number of samples holding whole disturbance periods
+    # docs/model.md#ilc-trial-length: the shortest whole number of samples holding whole disturbance periods
     assert [s.trial_len for s in scs] == [200, 100, 200, 50]
     for s in scs:
         assert (s.topology, s.ts_s, s.delay_frames, s.noise_rms, s.n_samples) == ("ccd", 1e-3, 1, 0.1, 4000)

@@ -1,4 +1,4 @@
-"""simulate(): SPEC.md's JSON, the paper's figures of CONTROL.md, and numpy == CasADi for every
+"""simulate(): the simulation JSON of docs/formats.md, the reference figures of docs/model.md, and numpy == CasADi for every
 controller kind over whole closed-loop runs."""
 import dataclasses
 import json
@@ -55,7 +55,7 @@ def test_numpy_and_casadi_agree_every_kind(name, ps, scs):
 
 
 def test_paper_sim_reproduces_control_md():
-    # CONTROL.md "Measured" 1: peak 0.025 µm, RMSE 0.020 µm (within 20 %)
+    # docs/model.md#reference-results, item 1: peak 0.025 µm, RMSE 0.020 µm (within 20 %)
     r = simulate("paper", "paper:improved-adrc", "paper-sim")
     s = r["paper-sim"]
     assert not s.diverged
@@ -63,7 +63,7 @@ def test_paper_sim_reproduces_control_md():
 
 
 def test_paper_table1_fails_to_reject():
-    # CONTROL.md "Measured" 2: 48 / 45 / 41 / 38 µrad, no better than no control (35.4)
+    # docs/model.md#reference-results, item 2: 48 / 45 / 41 / 38 µrad, no better than no control (35.4)
     r = simulate("paper", "paper:improved-adrc", "paper-table1")
     got = np.array([s.rmse for s in r.scenarios])
     assert np.all(np.abs(got / np.array([48, 45, 41, 38]) - 1) < 0.05), got

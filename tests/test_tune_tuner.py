@@ -77,7 +77,7 @@ def test_seed_makes_the_tune_reproducible(integ_result):
 
 
 def test_acceptance_rejects_a_fragile_set():
-    # CONTROL.md item 3: RMSE-only integrator g = 0.9 has Ms = 27.7; one more frame destabilises it
+    # docs/model.md#reference-results, item 3: RMSE-only integrator g = 0.9 has Ms = 27.7; one more frame destabilises it
     ps = ParamSet("integrator", gains={"g": 0.9, "g2": 0.05, "k": K})
     acc = acceptance(PAPER_PLANT, ps, _short(), seed=0)
     assert not acc.accepted

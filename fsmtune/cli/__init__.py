@@ -1,6 +1,6 @@
 """Command-line entry point. Each subcommand lives in its own module with
 ``add_arguments(parser)`` and ``run(args) -> int``; this module only parses and maps errors to
-exit codes (SPEC.md: 0 ok, 2 bad usage/input, 3 acceptance test failed)."""
+exit codes (docs/cli.md#exit-statuses: 0 ok, 2 bad usage/input, 3 acceptance test failed)."""
 from __future__ import annotations
 
 import argparse

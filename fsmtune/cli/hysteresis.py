@@ -1,5 +1,5 @@
 """``fsmtune hysteresis LOG.csv [--model bouc-wen|pi] [--out hysteresis.json] [--plot loop.png]
-[--json]`` — loop metrics, Bouc–Wen and Prandtl–Ishlinskii models (SPEC.md)."""
+[--json]`` — loop metrics, Bouc–Wen and Prandtl–Ishlinskii models (docs/cli.md#hysteresis)."""
 from __future__ import annotations
 
 import sys
@@ -8,7 +8,7 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("log", metavar="LOG.csv", help="time_s,input,output log (SPEC.md)")
+    parser.add_argument("log", metavar="LOG.csv", help="time_s,input,output log (docs/formats.md#time-series-csv)")
     parser.add_argument("--model", choices=("bouc-wen", "pi"), default="bouc-wen",
                         help="the model hysteresis.json marks for the simulator (both are "
                              "always fitted and reported; default bouc-wen)")

@@ -25,7 +25,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--fmax", type=float, default=None, metavar="HZ", help="upper end of the fit band (Hz)")
     parser.add_argument("--no-delay", action="store_true", help="fix the delay at 0 instead of fitting it")
     parser.add_argument("--modes", type=int, default=1, choices=(1, 2, 3),
-                        help="number of resonant modes (1 = the plant of CONTROL.md; 2-3 add extra modes)")
+                        help="number of resonant modes (1 = the single-mode plant of docs/model.md; 2-3 add extra modes)")
     parser.add_argument("--weighting", default="auto", choices=("auto", "none", "coherence"),
                         help="residual weights (auto: by coherence when the log has it)")
     parser.add_argument("--max-rms-log-error", type=float, default=None, metavar="E",

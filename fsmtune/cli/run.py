@@ -121,6 +121,11 @@ def _print_unit(s) -> None:
     for name, sc in s["scenarios"].items():
         r = "diverged" if sc["diverged"] else f"rmse {sc['rmse']:.4g}, max {sc['max_abs']:.4g}"
         print(f"  {name}: {r}", file=sys.stderr)
+    for name, kinds in (s.get("outperformed_by") or {}).items():
+        mine = s["scenarios"].get(name, {}).get("rmse")
+        better = ", ".join(f"{k} {v:.4g}" for k, v in kinds.items())
+        print(f"  note: on {name} a baseline beats the delivered set ({better} against {mine:.4g})",
+              file=sys.stderr)
     print(f"  wrote {len(s['files'])} files into {s['out_dir']} (report.html) in "
           f"{s['wall_s']:.1f} s", file=sys.stderr)
 

@@ -1,4 +1,4 @@
-"""``fsmtune simulate``: closed-loop metrics of a parameter set (SPEC.md).
+"""``fsmtune simulate``: closed-loop metrics of a parameter set (docs/cli.md#simulate).
 
 Reads the plant, parameter set, optional hysteresis model and scenarios, makes one library call
 (:func:`fsmtune.sim.simulate.simulate`), prints a summary to stderr and, with ``--json``, the

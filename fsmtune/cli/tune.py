@@ -1,4 +1,4 @@
-"""``fsmtune tune``: a tuned parameter set (SPEC.md).
+"""``fsmtune tune``: a tuned parameter set (docs/cli.md#tune).
 
 Reads the plant (``paper`` or a plant.json), optional hysteresis model and scenarios, makes one
 library call (:func:`fsmtune.tune.tuner.tune`), prints a progress line per start and stage and a

@@ -20,9 +20,9 @@ import html
 import math
 from dataclasses import dataclass, field
 
-__all__ = ["ControllerRun", "ReportData", "build_figures", "render_report", "PAPER_TABLE1"]
+__all__ = ["outperformed_by", "ControllerRun", "ReportData", "build_figures", "render_report", "PAPER_TABLE1"]
 
-#: The paper's Table 1 (hardware, µrad): kind -> {scenario: (rmse, max)} (CONTROL.md).
+#: The paper's Table 1 (hardware, µrad): kind -> {scenario: (rmse, max)} (docs/model.md#reference-results).
 PAPER_TABLE1 = {
     "adrc": {"ccd-5hz": (0.75, 1.54), "ccd-10hz": (1.50, 2.24), "ccd-15hz": (2.45, 3.95),
              "ccd-20hz": (3.96, 6.03)},
@@ -188,6 +188,7 @@ th{background:#f2f2f2}td.l,th.l{text-align:left}
 tr.tuned td{background:#fff6e8;font-weight:600}
 .status{padding:.6em 1em;border-radius:4px;margin:1em 0;font-weight:600}
 .ok{background:#e6f4ea;border:1px solid #8bc79a}.bad{background:#fdecea;border:1px solid #e08a80}
+.warn{background:#fff4e5;border:1px solid #e0a050}
 img{max-width:100%;border:1px solid #eee}
 pre{background:#f6f8fa;padding:.7em;overflow-x:auto;font-size:.85em}
 .muted{color:#666;font-size:.9em}.div{color:#b00020;font-weight:600}
@@ -231,12 +232,42 @@ def _table(head, rows, left_cols=1, row_classes=None) -> str:
     return "\n".join(out)
 
 
+def outperformed_by(delivered_sim, baselines) -> dict:
+    """``{scenario: {kind: rmse}}``: the baselines whose RMSE is lower than the delivered set's
+    on a scenario (empty when the delivered set is at least as good everywhere).
+
+    Parameters
+    ----------
+    delivered_sim : SimResult or None
+        The delivered set's simulation.
+    baselines : iterable of (str, SimResult or None)
+        Each tuned baseline's kind and simulation (``None`` for one without a result).
+    """
+    out = {}
+    if delivered_sim is None:
+        return out
+    mine = {s.name: s.rmse for s in delivered_sim.scenarios}
+    for kind, sim in baselines:
+        for s in (sim.scenarios if sim is not None else ()):
+            if s.name in mine and not s.diverged and s.rmse < mine[s.name]:
+                out.setdefault(s.name, {})[kind] = float(s.rmse)
+    return out
+
+
 def _section_status(d: ReportData) -> str:
     if d.status == "ok":
         tuned = next((r for r in d.runs if r.role == "tuned" and r.error is None), None)
         msg = "all steps passed their acceptance tests"
         if tuned is not None:
             msg += f"; delivered controller: {tuned.kind} ({tuned.file or 'params.json'})"
+        beaten = outperformed_by(tuned.sim if tuned is not None else None,
+                                 [(r.kind, r.sim) for r in d.runs
+                                  if r.role == "baseline" and r.error is None and not r.rejected])
+        if beaten:
+            worse = "; ".join(f"{sc}: {', '.join(f'{k} {v:.3g}' for k, v in ks.items())}"
+                              for sc, ks in beaten.items())
+            return (f'<div class="status warn">OK, but a baseline beats the delivered set on '
+                    f'{len(beaten)} scenario(s) — {_e(worse)} (RMSE) — {_e(msg)}</div>')
         return f'<div class="status ok">OK — {_e(msg)}</div>'
     what = "failed its acceptance test (exit 3)" if d.status == "rejected" else "bad input (exit 2)"
     return (f'<div class="status bad">NOT OK — {_e(what)}: {_e(d.reason or "")}</div>')
@@ -402,7 +433,7 @@ def _section_ilc(d: ReportData) -> str:
     return ("<h2>Iterative learning control</h2>"
             + _img(d, "ilc", "ILC error per trial")
             + "<p>Lifted convergence norm ‖Q·(I − L·G)‖₂ per scenario (below 1: the trials "
-              "converge monotonically, CONTROL.md eq. 30 in lifted form), and the RMS error of "
+              "converge monotonically, eq. 30 in lifted form; docs/controllers.md#convergence-norm), and the RMS error of "
               "the first and last trial.</p>"
             + _table(["controller"] + [_e(n) for n in names], rows))
 
@@ -455,7 +486,7 @@ def _section_robustness(d: ReportData) -> str:
     if not blocks:
         return ""
     return ("<h2>Robustness</h2><p>Each tuned set re-simulated on the plant variants of "
-            "CONTROL.md (k ×0.7/×1.3, wn ×0.8/×1.2, one extra frame of delay).</p>"
+            "docs/model.md#robustness-variants (k ×0.7/×1.3, wn ×0.8/×1.2, one extra frame of delay).</p>"
             + "".join(blocks))
 
 

@@ -2,7 +2,7 @@
  * fsm_ctrl.c -- fast-steering-mirror controller, one axis (shipped with fsmtune, not generated).
  *
  * Equations: "Improved ADRC With ILC Control of a CCD-Based Tracking Loop for Fast Steering
- * Mirror System" (IEEE Photonics Journal) as written out in fsmtune's CONTROL.md; the order of
+ * Mirror System" (IEEE Photonics Journal) as written out in fsmtune's docs/controllers.md; the order of
  * operations is that of the Python laws (fsmtune/controllers/adrc.py, pid.py, integrator.py,
  * ilc.py), so that both give the same command to float precision.
  *
@@ -41,7 +41,7 @@ static float fsm_sat(float x, float lim)
 }
 
 #if FSM_IS_ADRC
-/* sgn(0) = 0, as in CONTROL.md */
+/* sgn(0) = 0, as in docs/controllers.md */
 static float fsm_sgn(float x)
 {
     if (x > 0.0f) {
