@@ -1259,18 +1259,21 @@ def _run_stages(frf, log, opts, stages: _Stages, prog, executor, scenarios, show
         stages.loop = prepare_loop(stages.plant, opts, scenarios=scenarios, shown=shown)
         hyst = stages.hysteresis.model() if stages.hysteresis else None
         fb_kind = learning_feedback_kind(opts)
-        kinds = [k for k in (opts.kind, *opts.baselines) if not (fb_kind and k == opts.kind)]
-        kinds.sort(key=lambda k: k != fb_kind)  # the feedback the learning waits for first
+        others = [k for k in opts.baselines if k != fb_kind]
+        # with a feedback to learn on: that tune and one other first, the learning as soon as
+        # the feedback is there (ahead of the rest in the executor's queue), then the others
+        first = [fb_kind, *others[:1]] if fb_kind else [opts.kind, *others]
+        later = others[1:] if fb_kind else []
+        kw = dict(progress=prog.enabled, unit=prog.unit)
         if executor is not None:
-            pending = submit_tunes(stages.loop, hyst, opts, executor, progress=prog.enabled,
-                                   unit=prog.unit, kinds=kinds)
+            pending = submit_tunes(stages.loop, hyst, opts, executor, kinds=first, **kw)
         known, feedback = {}, None
         if fb_kind:
             known[fb_kind] = fb = _kind_result(fb_kind, stages.loop, hyst, opts, prog, pending)
             feedback = fb.params if fb.error is None else None
             if executor is not None:
-                pending.update(submit_tunes(stages.loop, hyst, opts, executor, progress=prog.enabled,
-                                            unit=prog.unit, kinds=[opts.kind], feedback=feedback))
+                pending.update(submit_tunes(stages.loop, hyst, opts, executor,
+                                            kinds=[opts.kind, *later], feedback=feedback, **kw))
         stages.delivered = tune_delivered(stages.loop, hyst, opts, prog=prog, pending=pending,
                                           feedback=feedback)
         stages.baselines = tune_baselines(stages.loop, hyst, opts, prog=prog, pending=pending,
