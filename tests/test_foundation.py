@@ -112,3 +112,12 @@ def test_atomic_write_uses_normal_file_permissions(tmp_path):
     finally:
         os.umask(umask)
     assert (f.stat().st_mode & 0o777) == 0o644  # not mkstemp's private 0600
+
+
+def test_param_set_pickles_for_process_pools():
+    import pickle
+
+    from fsmtune.controllers.presets import PRESETS
+
+    ps = PRESETS["paper:improved-adrc-ilc"]
+    assert pickle.loads(pickle.dumps(ps)) == ps

@@ -238,6 +238,11 @@ class ParamSet:
         if not self.u_max > 0:
             raise ValueError(f"u_max must be positive, got {self.u_max}")
 
+    def __reduce__(self):
+        # picklable (a process pool, Dask): the read-only mappings travel as plain dicts
+        return (ParamSet, (self.controller, self.ts_s, self.delay_frames, self.u_max,
+                           dict(self.gains), dict(self.options)))
+
     def with_gains(self, **gains) -> "ParamSet":
         """A copy with ``gains`` (name=value) added or replaced; the new set is validated like
         any other, so an unknown gain name is a ``ValueError`` listing the valid ones."""
