@@ -115,7 +115,8 @@ def test_reproduce_command_parses_back_to_the_same_options(kw):
 
     from fsmtune.cli import build_parser
     from fsmtune.cli.run import options_from_args
-    from fsmtune.pipeline import RunOptions, _run_command
+    from fsmtune.pipeline import RunOptions
+    from fsmtune.pipeline.commands import _run_command
 
     opts = RunOptions(**kw)
     argv = shlex.split(_run_command("unit 1.csv", "loop.csv", "out dir", opts))[1:]

@@ -234,7 +234,7 @@ def test_firmware_trial_length_holds_every_scenario():
     """The exported ILC trial (when the set says "the scenario's") is the least common multiple
     of the scenarios' trials: 200 samples for paper-table1 (200, 100, 200, 50)."""
     from fsmtune.controllers.presets import PRESETS
-    from fsmtune.pipeline import _ilc_trial_len
+    from fsmtune.pipeline.firmware import _ilc_trial_len
     from fsmtune.sim.scenarios import get_scenarios
 
     scs = get_scenarios("paper-table1")
@@ -259,7 +259,7 @@ def test_human_summary_of_a_unit(demo_like, capsys):
 def test_tuner_failures(tmp_path, monkeypatch):
     """The delivered kind's tuner giving up is exit 3 with its reason; a baseline kind's is a row
     of the comparison, not the end of the run."""
-    import fsmtune.pipeline as pl
+    import fsmtune.pipeline.tune_task as pl
     from fsmtune.errors import AcceptanceError
 
     real = pl._tune
