@@ -139,7 +139,8 @@ def test_chromium_renders_the_report(data, tmp_path):
 def test_a_baseline_that_beats_the_delivered_set_is_named_in_the_banner():
     from types import SimpleNamespace as NS
 
-    from fsmtune.report.html import _section_status, outperformed_by
+    from fsmtune.report.html import outperformed_by
+    from fsmtune.report.html_sections import _section_status
 
     def sim(*rmse):
         return NS(scenarios=[NS(name=f"s{i}", rmse=r, diverged=False) for i, r in enumerate(rmse)])
