@@ -66,6 +66,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--fmin", type=float, default=None, metavar="HZ", help="fit band, lower end")
     parser.add_argument("--fmax", type=float, default=None, metavar="HZ", help="fit band, upper end")
     parser.add_argument("--prefix", default="fsm", help="C file and identifier prefix (default fsm)")
+    parser.add_argument("--ilc-trial-len", type=int, default=None, metavar="N",
+                        help="the learning kind's trial in samples (default: the least common multiple "
+                             "of the scenarios' periods, when at most 2000)")
     parser.add_argument("--json", action="store_true",
                         help="print the summary (a list of them in batch mode) to stdout")
 
@@ -90,7 +93,8 @@ def options_from_args(args):
                       noise_rms=args.noise_rms, seed=args.seed,
                       max_sensitivity=args.max_sensitivity, robust=not args.no_robust,
                       hysteresis_model=args.hysteresis_model, fmin_hz=args.fmin,
-                      fmax_hz=args.fmax, prefix=args.prefix, budget=args.budget)
+                      fmax_hz=args.fmax, prefix=args.prefix, budget=args.budget,
+                      ilc_trial_len=args.ilc_trial_len)
 
 
 def finish_unit(summary, doc=None, extra_lines=()) -> int:

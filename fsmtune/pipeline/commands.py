@@ -24,12 +24,13 @@ _FLAGS = {"kind": "--controller", "baselines": "--baselines", "scenarios": "--sc
           "ts_s": "--ts", "delay_frames": "--delay-frames", "u_max": "--u-max",
           "noise_rms": "--noise-rms", "seed": "--seed", "max_sensitivity": "--max-sensitivity",
           "hysteresis_model": "--hysteresis-model", "fmin_hz": "--fmin", "fmax_hz": "--fmax",
-          "prefix": "--prefix", "robust": "--no-robust", "budget": "--budget"}
+          "prefix": "--prefix", "robust": "--no-robust", "budget": "--budget",
+          "ilc_trial_len": "--ilc-trial-len"}
 _RUN_FIELDS = ("kind", "baselines", "scenarios", "ts_s", "delay_frames", "u_max", "noise_rms",
                "seed", "max_sensitivity", "hysteresis_model", "fmin_hz", "fmax_hz", "prefix",
-               "robust", "budget")
+               "robust", "budget", "ilc_trial_len")
 _TUNE_FIELDS = ("kind", "scenarios", "ts_s", "delay_frames", "seed", "max_sensitivity",
-                "budget", "robust", "u_max", "noise_rms")
+                "budget", "robust", "u_max", "noise_rms", "ilc_trial_len")
 
 
 def _option_args(opts: RunOptions, fields, *, changed_only=False, **values) -> str:

@@ -158,7 +158,7 @@ def _kind_problem(kind: str, scenarios, delay_frames: int, options: RunOptions):
         from ..tune.tuner import ilc_trial_for
 
         try:
-            ilc_trial_for(scenarios, dict(options.tune_kw).get("ilc_trial_len"))
+            ilc_trial_for(scenarios, options.ilc_trial_len)
         except ValueError as exc:
             return str(exc)
         return None

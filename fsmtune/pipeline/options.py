@@ -75,6 +75,9 @@ class RunOptions:
         Solver effort of every tuning run: ``"default"``, ``"fast"`` (quick looks), or the
         entries of a budget dict as pairs (``fsmtune.tune.tuner.BUDGETS``; reduced tunes for
         tests), a tuple so the options stay hashable.
+    ilc_trial_len : int or None
+        The learning kind's trial (samples; ``--ilc-trial-len``); ``None``: the lcm of the
+        scenarios' periods when at most 2000 samples (docs/tuning.md#ilc-stage).
     tune_kw : tuple of (str, value)
         Further keyword arguments of :func:`fsmtune.tune.tuner.tune` (e.g. ``rate_weight``).
     tune : bool
@@ -106,6 +109,7 @@ class RunOptions:
     fmax_hz: float | None = None
     prefix: str = "fsm"
     budget: object = "default"
+    ilc_trial_len: int | None = None
     tune_kw: tuple = ()
     tune: bool = True
     figures: bool = True

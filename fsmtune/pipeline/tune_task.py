@@ -26,7 +26,7 @@ def _tune(plant, kind, scenarios, hyst, ts_s, delay_frames, opts: RunOptions, sa
     return tune(plant, kind, scenarios, hyst, ts_s=ts_s, delay_frames=delay_frames,
                 u_max=opts.u_max, seed=opts.seed, max_sensitivity=opts.max_sensitivity,
                 robust=opts.robust, budget=budget, progress=say, on_reject="return",
-                feedback=feedback, **dict(opts.tune_kw))
+                feedback=feedback, ilc_trial_len=opts.ilc_trial_len, **dict(opts.tune_kw))
 
 
 def _untuned(kind, ts_s, delay_frames, opts):
