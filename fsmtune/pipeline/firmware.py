@@ -5,7 +5,6 @@ so they are byte for byte what the report's reproduce command writes.
 """
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 from .options import RunOptions, UnitFailed
@@ -15,18 +14,19 @@ from .results import FirmwareResult, KindResult, LoopSetup, _json_bytes
 __all__ = ["export_firmware"]
 
 
-def _ilc_trial_len(ps, scenarios) -> int | None:
-    """A trial length for the firmware when the set says "the scenario's" (0): the least common
-    multiple of the scenarios' trials (a whole number of every scenario's periods)."""
+def _ilc_trial_len(ps, scenarios, given=None) -> int | None:
+    """A trial length for the firmware when the set says "the scenario's" (0): the trial the
+    tuner would give it (:func:`fsmtune.tune.tuner.ilc_trial_for`: ``given``, else the least
+    common multiple of the scenarios' trials); ``None`` when the set has its own or none fits."""
     from ..controllers.ilc import ilc_enabled
+    from ..tune.tuner import ilc_trial_for
 
     if not ilc_enabled(ps) or float(ps.gains.get("ilc_trial_len", 0.0)) > 0:
         return None
-    n = 1
-    for sc in scenarios:
-        if sc.trial_len > 0:
-            n = math.lcm(n, int(sc.trial_len))
-    return n
+    try:
+        return ilc_trial_for(scenarios, given)
+    except ValueError:
+        return None
 
 
 def export_firmware(delivered: KindResult, loop: LoopSetup, options: RunOptions, *,
@@ -66,7 +66,7 @@ def export_firmware(delivered: KindResult, loop: LoopSetup, options: RunOptions,
     from ..export.params_io import export_failures, load_params_document
 
     src = _json_bytes(delivered.document)
-    tl = _ilc_trial_len(delivered.params, loop.scenarios)
+    tl = _ilc_trial_len(delivered.params, loop.scenarios, options.ilc_trial_len)
     with _silent(prog).step("export", "export C"):
         bad = export_failures(json.loads(src))
         if bad:
