@@ -1,5 +1,6 @@
-"""The linear FSM plant ``k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`` (eq. 1–2,
-docs/model.md#the-plant).
+"""The linear FSM plant: ``k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`` (eq. 1–2,
+docs/model.md#the-plant), or its modal form
+``e^(−s·tau)·(Σ_i k_i·wn_i²/(s² + 2·zeta_i·wn_i·s + wn_i²) + d)`` (docs/model.md#modal-plant).
 
 :class:`PlantModel` is the one representation every part of fsmtune takes: the identifier
 produces one (inside its ``PlantFit``), the simulator and tuner consume one. Canonical units:
@@ -32,6 +33,14 @@ class PlantModel:
     input_unit, output_unit : str
         Units of the command and of the measurement (default ``V`` and ``urad``); carried
         into files, never converted.
+    modes : tuple of (k_i, wn_i, zeta_i)
+        The whole modal model (gain, rad/s, damping of each mode) when the plant has more
+        than one mode or a feed-through; empty (default) for the single mode ``(k, wn, zeta)``.
+        With modes, ``k`` is the low-frequency gain ``Σ k_i + feedthrough`` and ``wn_rad_s``,
+        ``zeta`` are the dominant mode's: the design parameters of the ADRC's ``b0`` and of the
+        plant-model ESO (build one with :meth:`modal`).
+    feedthrough : float
+        The residual ``d`` of modes above the band (output unit / input unit), default 0.
     """
 
     k: float
@@ -40,14 +49,67 @@ class PlantModel:
     delay_s: float = 0.0
     input_unit: str = "V"
     output_unit: str = "urad"
+    modes: tuple = ()
+    feedthrough: float = 0.0
 
     def __post_init__(self):
-        for name in ("k", "wn_rad_s", "zeta", "delay_s"):
+        for name in ("k", "wn_rad_s", "zeta", "delay_s", "feedthrough"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"PlantModel.{name} must be a finite number, got {v!r}")
         if self.wn_rad_s <= 0 or self.zeta <= 0 or self.delay_s < 0 or self.k == 0:
             raise ValueError(f"PlantModel needs wn_rad_s > 0, zeta > 0, delay_s >= 0, k != 0: {self}")
+        modes = tuple(tuple(float(x) for x in m) for m in self.modes)
+        object.__setattr__(self, "modes", modes)
+        for i, m in enumerate(modes):
+            if len(m) != 3 or not all(math.isfinite(x) for x in m) or m[1] <= 0 or m[2] <= 0:
+                raise ValueError(f"PlantModel.modes[{i}] must be (k, wn_rad_s > 0, zeta > 0), got {m}")
+        if self.feedthrough and not modes:
+            object.__setattr__(self, "modes", ((self.k - self.feedthrough, self.wn_rad_s, self.zeta),))
+        if self.modes:
+            total = sum(m[0] for m in self.modes) + self.feedthrough
+            if abs(total - self.k) > 1e-6 * max(abs(self.k), abs(total)):
+                raise ValueError(f"PlantModel.k = {self.k:g} is not the low-frequency gain "
+                                 f"Σ k_i + feedthrough = {total:g} of its modes")
+            if len(self.modes) == 1 and not self.feedthrough:
+                object.__setattr__(self, "modes", ())
+
+    @classmethod
+    def modal(cls, modes, delay_s: float = 0.0, feedthrough: float = 0.0, dominant=None,
+              input_unit: str = "V", output_unit: str = "urad") -> "PlantModel":
+        """The modal plant ``e^(−s·delay_s)·(Σ_i k_i·wn_i²/(s² + 2·zeta_i·wn_i·s + wn_i²) + d)``.
+
+        Parameters
+        ----------
+        modes : sequence of (k_i, wn_i, zeta_i)
+            Each mode's static gain (output/input unit), natural frequency (rad/s) and damping.
+        delay_s : float
+            Pure delay (s).
+        feedthrough : float
+            The residual ``d`` (output/input unit).
+        dominant : int, optional
+            Index of the mode whose ``wn``/``zeta`` become the design parameters; default the
+            mode with the largest ``|k_i|`` (the largest share of the low-frequency gain).
+        input_unit, output_unit : str
+            Units of command and measurement.
+        """
+        modes = tuple(tuple(float(x) for x in m) for m in modes)
+        if not modes:
+            raise ValueError("PlantModel.modal needs at least one mode")
+        i = int(max(range(len(modes)), key=lambda j: abs(modes[j][0]))) if dominant is None else int(dominant)
+        k = sum(m[0] for m in modes) + float(feedthrough)
+        return cls(k, modes[i][1], modes[i][2], float(delay_s), input_unit, output_unit,
+                   modes=modes, feedthrough=float(feedthrough))
+
+    @property
+    def all_modes(self) -> tuple:
+        """Every mode as ``(k_i, wn_i, zeta_i)``: :attr:`modes`, or the single ``(k, wn, zeta)``."""
+        return self.modes or ((self.k, self.wn_rad_s, self.zeta),)
+
+    @property
+    def is_modal(self) -> bool:
+        """True when the plant has more than one mode or a feed-through."""
+        return bool(self.modes)
 
     # eq. 1–2: x'' + a1 x' + a0 x = b u
     @property
@@ -77,27 +139,61 @@ class PlantModel:
         """A variant with the gain multiplied by ``k``, the natural frequency by ``wn`` and
         ``delay_add_s`` seconds of delay added (docs/model.md#robustness-variants)."""
         return PlantModel(self.k * k, self.wn_rad_s * wn, self.zeta, self.delay_s + delay_add_s,
-                          self.input_unit, self.output_unit)
+                          self.input_unit, self.output_unit,
+                          modes=tuple((mk * k, mw * wn, mz) for mk, mw, mz in self.modes),
+                          feedthrough=self.feedthrough * k)
 
     def freqresp(self, w_rad_s):
         """Complex response at angular frequencies ``w_rad_s`` (numpy array)."""
         import numpy as np
 
         s = 1j * np.asarray(w_rad_s, dtype=float)
-        return (self.b / (s * s + self.a1 * s + self.a0)) * np.exp(-s * self.delay_s)
+        g = np.zeros_like(s) + self.feedthrough
+        for k, wn, z in self.all_modes:
+            g = g + k * wn * wn / (s * s + 2.0 * z * wn * s + wn * wn)
+        return g * np.exp(-s * self.delay_s)
 
     def to_dict(self) -> dict:
         d = asdict(self)
+        d.pop("modes")
+        d.pop("feedthrough")
         d.update(a0=self.a0, a1=self.a1, b=self.b)
+        if self.modes:
+            d["modes"] = [{"k": k, "wn_rad_s": wn, "zeta": z} for k, wn, z in self.modes]
+            d["feedthrough"] = self.feedthrough
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "PlantModel":
-        units = d.get("units") or {}
-        return cls(k=float(d["k"]), wn_rad_s=float(d["wn_rad_s"]), zeta=float(d["zeta"]),
-                   delay_s=float(d.get("delay_s", 0.0)),
-                   input_unit=str(units.get("input", d.get("input_unit", "V"))),
-                   output_unit=str(units.get("output", d.get("output_unit", "urad"))))
+    def from_dict(cls, d: dict, path=None) -> "PlantModel":
+        """Inverse of :meth:`to_dict` (also reads a ``plant.json`` document); every value is
+        checked against docs/limits.md, a bad one is an ``InputError`` naming ``path``."""
+        from . import validate as v
+
+        lo_w, hi_w = v.LIMITS["wn_rad_s"]
+        lo_d, hi_d = v.LIMITS["delay_s"]
+
+        def mode(m, where):
+            m = v.mapping(m, path=path, key=where or None)
+            pre = f"{where}." if where else ""
+            return (v.number(m.get("k"), path=path, key=f"{pre}k", lo=-1e12, hi=1e12),
+                    v.number(m.get("wn_rad_s"), path=path, key=f"{pre}wn_rad_s", lo=lo_w, hi=hi_w),
+                    v.number(m.get("zeta"), path=path, key=f"{pre}zeta", lo=0.0, hi=100.0, lo_open=True))
+
+        units = v.mapping(d.get("units") or {}, path=path, key="units")
+        unit_in = v.text(units.get("input", d.get("input_unit", "V")), path=path, key="units.input", max_len=32)
+        unit_out = v.text(units.get("output", d.get("output_unit", "urad")), path=path, key="units.output", max_len=32)
+        delay = v.number(d.get("delay_s", 0.0), path=path, key="delay_s", lo=lo_d, hi=hi_d)
+        k, wn, z = mode(d, "")
+        if k == 0:
+            from .errors import InputError
+
+            raise InputError(path, "k: must not be 0")
+        modes = d.get("modes")
+        if modes is None:
+            return cls(k, wn, z, delay, unit_in, unit_out)
+        modes = [mode(m, f"modes[{i}]") for i, m in enumerate(v.sequence(modes, path=path, key="modes", max_len=v.LIMITS["modes"][1]))]
+        d_ft = v.number(d.get("feedthrough", 0.0), path=path, key="feedthrough", lo=-1e12, hi=1e12)
+        return cls(k, wn, z, delay, unit_in, unit_out, modes=tuple(modes), feedthrough=d_ft)
 
 
 #: The paper's identified plant (docs/model.md#the-plant): a0 = 1.42e7, a1 = 6.03e3, b = 2.26e7,
@@ -132,6 +228,6 @@ def load_plant(spec) -> PlantModel:
     if data.get("schema") != "fsmtune.plant/1":
         raise InputError(path, f"not a plant file (schema {data.get('schema')!r}, expected 'fsmtune.plant/1')")
     try:
-        return PlantModel.from_dict(data)
+        return PlantModel.from_dict(data, path=path)
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(path, f"invalid plant: {exc}") from None
