@@ -274,7 +274,8 @@ def _group_scenarios(ps, scs, sds, ilc) -> dict:
         if ilc and N <= 0:
             raise ValueError(f"scenario {sc.name!r} has no ILC trial length (not periodic in samples)")
         key = (sc.ts_s, sc.delay_frames, sc.topology, sd.disc.substeps, sd.n, N,
-               sd.disc.Ad.tobytes(), sd.disc.G0.tobytes(), sd.disc.G1.tobytes(), sd.disc.Phi.tobytes())
+               sd.disc.Ad.tobytes(), sd.disc.G0.tobytes(), sd.disc.G1.tobytes(), sd.disc.Phi.tobytes(),
+               sd.disc.C.tobytes(), sd.disc.feedthrough)
         groups.setdefault(key, []).append(i)
     return groups
 

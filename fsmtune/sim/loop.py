@@ -142,7 +142,7 @@ def scenario_data(plant, sc, seed: int = 0) -> ScenarioData:
 # the step
 # --------------------------------------------------------------------------------------------
 def state_layout(law, ps, disc: PlantDiscretisation, delay_frames: int, hysteresis=None):
-    """Sizes of the loop state ``[plant(2), controller, hysteresis, y delay line, v buffer]``.
+    """Sizes of the loop state ``[plant, controller, hysteresis, y delay line, v buffer]``.
 
     Parameters
     ----------
@@ -151,7 +151,8 @@ def state_layout(law, ps, disc: PlantDiscretisation, delay_frames: int, hysteres
     ps : ParamSet
         Its parameter set.
     disc : PlantDiscretisation
-        Gives the buffer of past plant inputs (``disc.n_vbuf``, non-zero with a plant delay).
+        Gives the plant states (``disc.nx``, two per mode) and the buffer of past plant inputs
+        (``disc.n_vbuf``, non-zero with a plant delay or feed-through).
     delay_frames : int
         Length of the measurement delay line (periods).
     hysteresis : object, optional
@@ -160,11 +161,11 @@ def state_layout(law, ps, disc: PlantDiscretisation, delay_frames: int, hysteres
     Returns
     -------
     tuple of int
-        ``(2, controller, hysteresis, delay_frames, v buffer)``.
+        ``(plant, controller, hysteresis, delay_frames, v buffer)``.
     """
     nc = law.state_size(ps)
     nh = 0 if hysteresis is None else len(np.asarray(hysteresis.init_state()))
-    return 2, nc, nh, int(delay_frames), disc.n_vbuf
+    return disc.nx, nc, nh, int(delay_frames), disc.n_vbuf
 
 
 def init_state(law, ps, disc, delay_frames, hysteresis=None) -> np.ndarray:
@@ -189,7 +190,7 @@ def init_state(law, ps, disc, delay_frames, hysteresis=None) -> np.ndarray:
     numpy.ndarray
         The state vector in the layout of :func:`state_layout`.
     """
-    parts = [np.zeros(2), np.asarray(law.init_state(ps), dtype=float)]
+    parts = [np.zeros(disc.nx), np.asarray(law.init_state(ps), dtype=float)]
     if hysteresis is not None:
         parts.append(np.asarray(hysteresis.init_state(), dtype=float))
     parts += [np.zeros(int(delay_frames)), np.zeros(disc.n_vbuf)]
@@ -237,13 +238,14 @@ def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames
     out : list of scalars
         ``[e, e_seen, u, y_seen, v, *controller_state]`` (:data:`OUTPUTS`).
     """
-    _, nc, nh, D, nvb = state_layout(law, ps, disc, delay_frames, hysteresis)
-    xp, xc, xh, ybuf, vbuf = _split_state(z, nc, nh, D, nvb)
+    nx, nc, nh, D, nvb = state_layout(law, ps, disc, delay_frames, hysteresis)
+    xp, xc, xh, ybuf, vbuf = _split_state(z, nx, nc, nh, D, nvb)
     r, w, noise = dk[0], dk[1], dk[2]
     M = disc.substeps
     d = [dk[3 + j] for j in range(M)]
 
-    y_true = xp[0] + w if topology == "ccd" else xp[0]
+    x_out = _plant_output(disc, xp, vbuf)
+    y_true = x_out + w if topology == "ccd" else x_out
     y_meas = y_true + noise
     if D > 0:
         y_seen = ybuf[0]
@@ -268,11 +270,11 @@ def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames
     return z_next, out
 
 
-def _split_state(z, nc, nh, D, nvb):
+def _split_state(z, nx, nc, nh, D, nvb):
     """The loop state ``z`` as its parts ``(plant, controller, hysteresis, y delay line,
-    v buffer)``, lists of the given sizes (:func:`state_layout`; the plant has 2 states)."""
-    xp = [z[0], z[1]]
-    i = 2
+    v buffer)``, lists of the given sizes (:func:`state_layout`)."""
+    xp = [z[j] for j in range(nx)]
+    i = nx
     xc = [z[i + j] for j in range(nc)]
     i += nc
     xh = [z[i + j] for j in range(nh)]
@@ -281,6 +283,17 @@ def _split_state(z, nc, nh, D, nvb):
     i += D
     vbuf = [z[i + j] for j in range(nvb)]
     return xp, xc, xh, ybuf, vbuf
+
+
+def _plant_output(disc: PlantDiscretisation, xp, vbuf):
+    """The plant's output at ``t_k``: ``C·x`` (the modes' positions) plus the feed-through of
+    the input held just before ``t_k − τ`` (``v_{k−m−1}``, in the buffer)."""
+    y = xp[0]
+    for j in range(2, disc.nx, 2):
+        y = y + xp[j]
+    if disc.feedthrough:
+        y = y + float(disc.feedthrough) * vbuf[disc.m]
+    return y
 
 
 def _plant_step(disc: PlantDiscretisation, xp, v, vbuf, d):
@@ -300,8 +313,15 @@ def _plant_step(disc: PlantDiscretisation, xp, v, vbuf, d):
         vbuf_next = []
     Ad, G0, G1, Phi = disc.Ad, disc.G0, disc.G1, disc.Phi
     xp_next = []
-    for row in range(2):
-        acc = float(Ad[row, 0]) * xp[0] + float(Ad[row, 1]) * xp[1] + float(G0[row]) * v0
+    nx = disc.nx
+    for row in range(nx):
+        acc = None
+        for col in range(nx):
+            # a single mode keeps all four terms; a modal plant's zero blocks are left out
+            if nx == 2 or Ad[row, col] != 0.0:
+                t = float(Ad[row, col]) * xp[col]
+                acc = t if acc is None else acc + t
+        acc = float(G0[row]) * v0 if acc is None else acc + float(G0[row]) * v0
         if nvb and G1[row] != 0.0:
             acc = acc + float(G1[row]) * v1
         for j in range(M):
