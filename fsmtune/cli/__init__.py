@@ -1,15 +1,28 @@
 """Command-line entry point. Each subcommand lives in its own module with
 ``add_arguments(parser)`` and ``run(args) -> int``; this module only parses and maps errors to
-exit codes (docs/cli.md#exit-statuses: 0 ok, 2 bad usage/input, 3 acceptance test failed)."""
+exit codes (docs/cli.md#exit-statuses: 0 ok, 2 bad usage/input, 3 acceptance test failed).
+
+While a command runs, Python and numpy warnings are silenced (the user sees one summary or one
+error line, never library noise), and the numeric failures a hostile input can still provoke
+deep in a library (:data:`LAST_RESORT`) become the one-line exit 2 naming the command's input.
+With ``--json`` every failure prints a document on stdout (docs/cli.md#error-document).
+"""
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from .. import __version__
 
-__all__ = ["main", "COMMANDS"]
+__all__ = ["main", "COMMANDS", "ERROR_SCHEMA", "error_document"]
+
+ERROR_SCHEMA = "fsmtune.error/1"
+
+#: which argument names each command's main input file (for the last-resort message)
+_INPUT_ARG = {"identify": "frf", "hysteresis": "log", "simulate": "params", "tune": "plant",
+              "export": "params", "run": "frf"}
 
 #: subcommand -> (module, one-line help). Modules are imported lazily: only the one you run.
 COMMANDS = {
@@ -23,8 +36,42 @@ COMMANDS = {
 }
 
 
+def error_document(command, message: str, exit_code: int = 2, file=None, row=None,
+                   column=None) -> dict:
+    """The ``fsmtune.error/1`` document ``--json`` prints on stdout for a failed command.
+
+    Parameters
+    ----------
+    command : str or None
+        The subcommand (``None`` when it could not be parsed).
+    message : str
+        What is wrong (without the file, row and column).
+    exit_code : int
+        The command's exit status (2, or 3 for a failed acceptance test).
+    file : str, optional
+        The file the error is in (``None``: an option or the command line).
+    row : int, optional
+        1-based line number in ``file``.
+    column : str or int, optional
+        Header name or 1-based column index in ``file``.
+    """
+    return {"schema": ERROR_SCHEMA, "version": __version__, "command": command,
+            "exit_code": exit_code, "message": message, "file": file, "row": row,
+            "column": column}
+
+
+def _print_json(doc) -> None:
+    from .._io import dumps_json
+
+    sys.stdout.write(dumps_json(doc))
+    sys.stdout.flush()
+
+
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2 (argparse's default prints usage too)
+        if "--json" in sys.argv[1:]:
+            parts = self.prog.split()
+            _print_json(error_document(parts[1] if len(parts) > 1 else None, message))
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
@@ -53,28 +100,95 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _input_file(args):
+    v = getattr(args, _INPUT_ARG.get(args.command, ""), None)
+    if isinstance(v, (list, tuple)):
+        v = v[0] if len(v) == 1 else None
+    return None if v is None else str(v)
+
+
+def _last_resort_message(exc) -> str:
+    """One line for a numeric failure deep in a library."""
+    if isinstance(exc, MemoryError):
+        return "out of memory (the input is too large)"
+    if isinstance(exc, RecursionError):
+        return "input nested too deeply"
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+def _run_command(args) -> int:
+    import numpy as np
+
+    from ..errors import FsmtuneError, InputError
+
+    #: failures of numerical libraries that mean "this input cannot be computed" (exit 2);
+    #: any other exception is a defect and keeps its traceback
+    last_resort = (ValueError, FloatingPointError, np.linalg.LinAlgError, OverflowError,
+                   MemoryError, RecursionError)
+    want_json = bool(getattr(args, "json", False))
+    try:
+        return int(args._run(args) or 0)
+    except FsmtuneError as exc:
+        if want_json and not getattr(exc, "json_printed", False):
+            payload = getattr(exc, "payload", None)
+            if isinstance(exc, InputError):
+                doc = error_document(args.command, exc.message, exc.exit_code, exc.path,
+                                     exc.row, exc.column)
+            elif isinstance(payload, dict):
+                doc = {**payload, "error": {"command": args.command, "exit_code": exc.exit_code,
+                                            "message": str(exc)}}
+            elif payload is not None:
+                doc = payload
+            else:
+                doc = error_document(args.command, str(exc), exc.exit_code)
+            _print_json(doc)
+        print(f"fsmtune {args.command}: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except last_resort as exc:
+        what, where = _last_resort_message(exc), _input_file(args)
+        if want_json:
+            _print_json(error_document(args.command, what, 2, where))
+        print(f"fsmtune {args.command}: {where or '<input>'}: {what}", file=sys.stderr)
+        return 2
+
+
 def main(argv=None) -> int:
-    from ..errors import FsmtuneError
+    """Run ``fsmtune`` with ``argv`` (default ``sys.argv[1:]``); returns the exit status.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after the program name.
+    """
+    import warnings
 
     if argv is not None:
         sys.argv = [sys.argv[0], *argv]
     args = build_parser().parse_args(sys.argv[1:])
     if getattr(args, "_unavailable", None):
-        print(f"fsmtune {args._unavailable}: not available in this version", file=sys.stderr)
+        msg = "not available in this version"
+        if "--json" in sys.argv[1:]:
+            _print_json(error_document(args._unavailable, msg))
+        print(f"fsmtune {args._unavailable}: {msg}", file=sys.stderr)
         return 2
-    try:
-        return int(args._run(args) or 0)
-    except FsmtuneError as exc:
-        payload = getattr(exc, "payload", None)
-        if payload is not None and getattr(args, "json", False):
-            from .._io import dumps_json
+    import numpy as np
 
-            sys.stdout.write(dumps_json(payload))
-        print(f"fsmtune {args.command}: {exc}", file=sys.stderr)
-        return exc.exit_code
+    # worker processes started by the command (process pools) inherit the silence
+    saved = os.environ.get("PYTHONWARNINGS")
+    os.environ["PYTHONWARNINGS"] = "ignore"
+    try:
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            return _run_command(args)
     except KeyboardInterrupt:
         print("fsmtune: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if saved is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = saved
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -15,28 +15,28 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser) -> None:
+    from ._options import integer
+
     parser.add_argument("--out", required=True, metavar="DIR", help="directory for the results")
     parser.add_argument("--budget", default="default", choices=("default", "fast"),
                         help="tuner effort (default: the full tune; 'fast' is shorter and weaker)")
-    parser.add_argument("--workers", type=int, default=None, metavar="N",
+    parser.add_argument("--workers", type=integer(limit="workers"), default=None, metavar="N",
                         help="processes for the kinds' tunes (default: 2, or 1 on a one-core machine)")
-    parser.add_argument("--seed", type=int, default=0, metavar="N", help="tuner and noise seed")
+    parser.add_argument("--seed", type=integer(limit="seed"), default=0, metavar="N", help="tuner and noise seed")
     parser.add_argument("--json", action="store_true", help="print a summary document to stdout")
 
 
 def run(args) -> int:
-    from ..demo import run_demo
-    from ..pipeline import RunOptions
-    from .run import finish_unit
-
     import os
     from concurrent.futures import ProcessPoolExecutor
 
-    from ..errors import InputError
+    from ..demo import run_demo
+    from ..pipeline import RunOptions, example_inputs
+    from ..pipeline.unit import check_unit_dir
+    from .run import finish_unit
 
+    check_unit_dir(args.out, "--out", example_inputs())
     n = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
-    if n < 1:
-        raise InputError(None, f"--workers must be at least 1, got {n}")
     opts = RunOptions(budget=args.budget, seed=args.seed)
     if n == 1:
         res = run_demo(args.out, opts, progress=True)

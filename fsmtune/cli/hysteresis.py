@@ -8,16 +8,19 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser) -> None:
+    from ..validate import LIMITS
+    from ._options import integer
+
     parser.add_argument("log", metavar="LOG.csv", help="time_s,input,output log (docs/formats.md#time-series-csv)")
     parser.add_argument("--model", choices=("bouc-wen", "pi"), default="bouc-wen",
                         help="the model hysteresis.json marks for the simulator (both are "
                              "always fitted and reported; default bouc-wen)")
     parser.add_argument("--out", metavar="hysteresis.json", help="write the result here")
     parser.add_argument("--plot", metavar="loop.png", help="plot the measured loops and models")
-    parser.add_argument("--output-lag", type=int, default=0, metavar="N",
+    parser.add_argument("--output-lag", type=integer(lo=0, hi=LIMITS["samples"][1]), default=0, metavar="N",
                         help="samples by which the output sensor reads late (removed first; "
                              "default 0)")
-    parser.add_argument("--operators", type=int, default=12, metavar="N",
+    parser.add_argument("--operators", type=integer(lo=2, hi=LIMITS["operators"][1]), default=12, metavar="N",
                         help="play operators of the Prandtl–Ishlinskii model (default 12)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
@@ -41,27 +44,27 @@ def _summary(fit, path) -> str:
 
 
 def run(args) -> int:
-    from .._io import atomic_write_bytes, dumps_json, write_json
+    from .._io import dumps_json, write_files
     from ..data.timeseries import read_timeseries
     from ..errors import InputError
     from ..identify.hysteresis import identify_hysteresis
     from ..identify.hysteresis_plot import plot_loops
+    from ._options import check_outputs
 
-    if args.output_lag < 0:
-        raise InputError(None, f"--output-lag must be >= 0, got {args.output_lag}")
-    if args.operators < 2:
-        raise InputError(None, f"--operators must be >= 2, got {args.operators}")
+    check_outputs([("--out", args.out, False), ("--plot", args.plot, False)], [args.log])
     ts = read_timeseries(args.log)
     if args.output_lag >= ts.n - 16:
         raise InputError(args.log, f"--output-lag {args.output_lag} leaves too few samples")
     fit = identify_hysteresis(ts, model=args.model, n_operators=args.operators,
                               output_lag=args.output_lag, path=args.log)
-    png = plot_loops(ts, fit, args.output_lag) if args.plot else None
-    # every computation done: only now write the outputs (atomically)
+    png = plot_loops(ts, fit, args.output_lag) if args.plot is not None else None
+    # every computation done: only now write the outputs, all or nothing
+    outputs = {}
+    if args.out is not None:
+        outputs[args.out] = dumps_json(fit)
     if png is not None:
-        atomic_write_bytes(args.plot, png)
-    if args.out:
-        write_json(args.out, fit)
+        outputs[args.plot] = png
+    write_files(outputs)
     print(_summary(fit, args.log), file=sys.stderr)
     if args.json:
         sys.stdout.write(dumps_json(fit))

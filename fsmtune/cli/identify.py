@@ -1,8 +1,9 @@
 """``fsmtune identify FRF.csv``: fit k, wn, zeta and the delay to an FRF (or time-series) log.
 
-Reads the log and fits it with one library call (:func:`fsmtune.identify.files.identify_file`), then
-writes ``plant.json`` (and the plot with ``--plot``) only after everything succeeded.
-matplotlib is imported only with ``--plot``.
+Checks the output paths first, reads the log and fits it with one library call
+(:func:`fsmtune.identify.files.identify_file`), then writes ``plant.json`` and the plot of
+``--plot`` together (all or nothing) only when the fit was accepted; a failed command (exit 2
+or 3) writes nothing. matplotlib is imported only with ``--plot``.
 """
 from __future__ import annotations
 
@@ -14,6 +15,9 @@ __all__ = ["add_arguments", "run", "describe_columns"]
 
 
 def add_arguments(parser) -> None:
+    from ._options import number
+
+    freq = number(lo=0.0, hi=1e6, lo_open=True)
     parser.add_argument("frf", metavar="FRF.csv",
                         help="FRF log (freq_hz + mag_db/phase_deg, mag/phase or re/im) or a "
                              "time-series log (time_s, input, output)")
@@ -21,14 +25,14 @@ def add_arguments(parser) -> None:
                         help="plant file to write (default: plant.json)")
     parser.add_argument("--plot", default=None, metavar="fit.png",
                         help="write the fit plot (measured vs fitted, residuals) as PNG")
-    parser.add_argument("--fmin", type=float, default=None, metavar="HZ", help="lower end of the fit band (Hz)")
-    parser.add_argument("--fmax", type=float, default=None, metavar="HZ", help="upper end of the fit band (Hz)")
+    parser.add_argument("--fmin", type=freq, default=None, metavar="HZ", help="lower end of the fit band (Hz)")
+    parser.add_argument("--fmax", type=freq, default=None, metavar="HZ", help="upper end of the fit band (Hz)")
     parser.add_argument("--no-delay", action="store_true", help="fix the delay at 0 instead of fitting it")
     parser.add_argument("--modes", type=int, default=1, choices=(1, 2, 3),
                         help="number of resonant modes (1 = the single-mode plant of docs/model.md; 2-3 add extra modes)")
     parser.add_argument("--weighting", default="auto", choices=("auto", "none", "coherence"),
                         help="residual weights (auto: by coherence when the log has it)")
-    parser.add_argument("--max-rms-log-error", type=float, default=None, metavar="E",
+    parser.add_argument("--max-rms-log-error", type=number(lo=0.0, lo_open=True), default=None, metavar="E",
                         help="acceptance limit on the rms complex log residual (default 0.3)")
     parser.add_argument("--json", action="store_true", help="print the plant document to stdout")
 
@@ -50,15 +54,17 @@ def describe_columns(frf) -> str:
 
 
 def run(args) -> int:
-    from .._io import dumps_json, write_json
+    from .._io import dumps_json, write_files
     from ..errors import AcceptanceError
     from ..identify.files import identify_file
+    from ._options import check_outputs
 
+    check_outputs([("--out", args.out, False), ("--plot", args.plot, False)], [args.frf])
     frf, fit = identify_file(args.frf, args.fmin, args.fmax, not args.no_delay, args.modes,
                              args.weighting, args.max_rms_log_error)
     doc = fit.to_dict()
     png = None
-    if args.plot:
+    if args.plot and fit.accepted:
         from ..identify.plots import fit_figure_png
 
         png = fit_figure_png(frf, fit)  # rendered before anything is written
@@ -73,18 +79,16 @@ def run(args) -> int:
     for md in fit.extra_modes:
         print(f"  extra mode: k = {md['k']:.4g}, wn = {md['wn_rad_s'] / 2 / math.pi:.5g} Hz, "
               f"zeta = {md['zeta']:.3g}", file=sys.stderr)
-    if png is not None:
-        from .._io import atomic_write_bytes
-
-        atomic_write_bytes(args.plot, png)
-        print(f"  wrote {args.plot}", file=sys.stderr)
     if not fit.accepted:
         raise AcceptanceError(
-            f"{name}: fit not accepted ({'; '.join(fit.acceptance_issues)}); no plant file "
+            f"{name}: fit not accepted ({'; '.join(fit.acceptance_issues)}); nothing "
             "written — change the band (--fmin/--fmax) or the number of modes (--modes)",
             payload=doc)
-    write_json(args.out, doc)
-    print(f"  wrote {args.out}", file=sys.stderr)
+    outputs = {args.out: dumps_json(doc)}
+    if png is not None:
+        outputs[args.plot] = png
+    write_files(outputs)
+    print(f"  wrote {', '.join(map(str, outputs))}", file=sys.stderr)
     if args.json:
         sys.stdout.write(dumps_json(doc))
     return 0

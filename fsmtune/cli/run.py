@@ -23,11 +23,15 @@ import contextlib
 import sys
 from pathlib import Path
 
-__all__ = ["add_arguments", "run", "options_from_args", "finish_unit"]
+__all__ = ["add_arguments", "run", "options_from_args", "finish_unit", "check_run_outputs"]
 
 
 def add_arguments(parser) -> None:
     from ..controllers.base import KINDS
+    from ..validate import LIMITS
+    from ._options import c_prefix, integer, number
+
+    freq = number(lo=0.0, hi=LIMITS["freq_hz"][1], lo_open=True)
 
     parser.add_argument("frf", nargs="+", metavar="FRF.csv",
                         help="FRF log of the unit; several logs, a folder or a quoted glob run a batch")
@@ -36,7 +40,7 @@ def add_arguments(parser) -> None:
                              "mode: <stem>.csv per unit)")
     parser.add_argument("--out", required=True, metavar="DIR", help="output directory")
     where = parser.add_mutually_exclusive_group()
-    where.add_argument("--workers", type=int, default=1, metavar="N",
+    where.add_argument("--workers", type=integer(limit="workers"), default=1, metavar="N",
                        help="run the units of a batch (or the tunes of one unit) in a local "
                             "pool of N processes (default 1: one after the other)")
     where.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -48,25 +52,25 @@ def add_arguments(parser) -> None:
                         help="kinds tuned for comparison, comma-separated ('' for none)")
     parser.add_argument("--scenarios", default="paper-table1", metavar="NAME|FILE",
                         help="scenario set (paper-table1, paper-sim) or a TOML/JSON file")
-    parser.add_argument("--ts", type=float, default=1e-3, metavar="S", help="controller period (s)")
-    parser.add_argument("--delay-frames", type=int, default=None, metavar="N",
+    parser.add_argument("--ts", type=number(limit="ts_s"), default=1e-3, metavar="S", help="controller period (s)")
+    parser.add_argument("--delay-frames", type=integer(limit="delay_frames"), default=None, metavar="N",
                         help="camera delay in periods (default: the whole frames of the "
                              "identified delay)")
-    parser.add_argument("--u-max", type=float, default=None, metavar="U", help="actuator limit")
-    parser.add_argument("--noise-rms", type=float, default=None, metavar="Y",
+    parser.add_argument("--u-max", type=number(lo=0.0, lo_open=True), default=None, metavar="U", help="actuator limit")
+    parser.add_argument("--noise-rms", type=number(limit="noise_rms"), default=None, metavar="Y",
                         help="camera noise (rms, output units) instead of the scenarios'")
-    parser.add_argument("--seed", type=int, default=0, metavar="N", help="tuner and noise seed")
-    parser.add_argument("--max-sensitivity", type=float, default=2.0, metavar="MS",
+    parser.add_argument("--seed", type=integer(limit="seed"), default=0, metavar="N", help="tuner and noise seed")
+    parser.add_argument("--max-sensitivity", type=number(lo=1.0, lo_open=True), default=2.0, metavar="MS",
                         help="sensitivity peak bound of the tuning (default 2.0)")
     parser.add_argument("--no-robust", action="store_true", help="skip the robustness variants")
     parser.add_argument("--budget", default="default", choices=("default", "fast"),
                         help="tuner effort (default: default; fast for a quick look)")
     parser.add_argument("--hysteresis-model", default="bouc-wen", choices=("bouc-wen", "pi"),
                         help="hysteresis model in front of the plant (default bouc-wen)")
-    parser.add_argument("--fmin", type=float, default=None, metavar="HZ", help="fit band, lower end")
-    parser.add_argument("--fmax", type=float, default=None, metavar="HZ", help="fit band, upper end")
-    parser.add_argument("--prefix", default="fsm", help="C file and identifier prefix (default fsm)")
-    parser.add_argument("--ilc-trial-len", type=int, default=None, metavar="N",
+    parser.add_argument("--fmin", type=freq, default=None, metavar="HZ", help="fit band, lower end")
+    parser.add_argument("--fmax", type=freq, default=None, metavar="HZ", help="fit band, upper end")
+    parser.add_argument("--prefix", default="fsm", type=c_prefix, help="C file and identifier prefix (default fsm)")
+    parser.add_argument("--ilc-trial-len", type=integer(lo=1, hi=LIMITS["ilc_trial_len"][1]), default=None, metavar="N",
                         help="the learning kind's trial in samples (default: the least common multiple "
                              "of the scenarios' periods, when at most 2000)")
     parser.add_argument("--json", action="store_true",
@@ -78,14 +82,23 @@ def options_from_args(args):
     from ..errors import InputError
     from ..pipeline import RunOptions
 
-    for name, v, ok in (("--ts", args.ts, args.ts > 0), ("--workers", args.workers, args.workers >= 1),
-                        ("--max-sensitivity", args.max_sensitivity, args.max_sensitivity > 1),
-                        ("--delay-frames", args.delay_frames,
-                         args.delay_frames is None or args.delay_frames >= 0),
-                        ("--u-max", args.u_max, args.u_max is None or args.u_max > 0),
-                        ("--noise-rms", args.noise_rms, args.noise_rms is None or args.noise_rms >= 0)):
-        if not ok:
-            raise InputError(None, f"{name} {v} is out of range")
+    # the numeric options were checked as they were parsed (their type= functions); a
+    # library caller's Namespace is checked again here
+    from .. import validate
+
+    for name, v, kw in (("--ts", args.ts, dict(limit="ts_s")),
+                        ("--max-sensitivity", args.max_sensitivity, dict(lo=1.0, lo_open=True)),
+                        ("--u-max", args.u_max, dict(lo=0.0, lo_open=True)),
+                        ("--noise-rms", args.noise_rms, dict(limit="noise_rms"))):
+        if v is not None:
+            lim = kw.pop("limit", None)
+            if lim:
+                kw["lo"], kw["hi"] = validate.LIMITS[lim]
+            validate.number(v, key=name, **kw)
+    for name, v, lim in (("--workers", args.workers, "workers"), ("--seed", args.seed, "seed"),
+                         ("--delay-frames", args.delay_frames, "delay_frames")):
+        if v is not None:
+            validate.integer(v, key=name, lo=validate.LIMITS[lim][0], hi=validate.LIMITS[lim][1])
     base = tuple(k.strip() for k in args.baselines.split(",") if k.strip())
     # RunOptions rejects unknown kinds and a bad prefix as bad input (OptionError, exit 2)
     return RunOptions(kind=args.controller, baselines=base, scenarios=args.scenarios,
@@ -111,8 +124,44 @@ def finish_unit(summary, doc=None, extra_lines=()) -> int:
     if summary["exit_code"]:
         exc = FsmtuneError(summary["reason"])
         exc.exit_code = summary["exit_code"]
+        exc.json_printed = doc is not None  # the document already says why
         raise exc
     return 0
+
+
+def check_run_outputs(out, files, batch: bool, hysteresis_log=None, scenarios=None) -> None:
+    """Check the outputs of ``fsmtune run`` before anything is computed (exit 2 naming
+    ``--out``): one unit's directory is replaced as a whole
+    (:func:`fsmtune.pipeline.unit.check_unit_dir`); a batch's directory gets ``summary.csv``
+    and one such directory per unit.
+
+    Parameters
+    ----------
+    out : str or Path
+        ``--out DIR``.
+    files : list of Path
+        The FRF logs (:func:`fsmtune.batch.expand_inputs`).
+    batch : bool
+        Whether this is a batch.
+    hysteresis_log : str or Path, optional
+        ``--hysteresis-log`` (a file, or in a batch a folder of ``<stem>.csv``).
+    scenarios : str, optional
+        ``--scenarios`` (a set name or a file).
+    """
+    from .._io import check_output_path
+    from ..batch import hysteresis_log_for, unit_dirs
+    from ..pipeline.unit import check_unit_dir
+
+    if not batch:
+        check_unit_dir(out, "--out", [*files, hysteresis_log, scenarios])
+        return
+    inputs = [*files, scenarios]
+    if hysteresis_log is not None:
+        inputs += [hysteresis_log_for(hysteresis_log, f) for f in files]
+    check_output_path(out, "--out", directory=True)
+    check_output_path(Path(out) / "summary.csv", "--out", inputs=inputs)
+    for d in unit_dirs(files, out):
+        check_unit_dir(d, "--out", inputs)
 
 
 def _print_unit(s) -> None:
@@ -168,13 +217,12 @@ def run(args) -> int:
 
     opts = options_from_args(args)
     files, batch = expand_inputs(args.frf)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise InputError(out, "--out must be a directory")
     if args.hysteresis_log is not None and not Path(args.hysteresis_log).exists():
         raise InputError(args.hysteresis_log, "file not found")
     if not batch and args.hysteresis_log is not None and Path(args.hysteresis_log).is_dir():
         raise InputError(args.hysteresis_log, "a folder of logs needs a batch of FRF logs")
+    check_run_outputs(args.out, files, batch, args.hysteresis_log, args.scenarios)
+    out = Path(args.out)
     with _executor(args, batch) as ex:
         if not batch:
             s = run_unit(files[0], out, args.hysteresis_log, opts, progress=True, executor=ex)

@@ -15,6 +15,8 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(parser) -> None:
     from ..controllers.registry import KIND_NAMES
+    from ..validate import LIMITS
+    from ._options import integer, number
 
     parser.add_argument("--plant", required=True, metavar="plant.json",
                         help="plant file, or 'paper' for the paper's identified plant")
@@ -24,21 +26,21 @@ def add_arguments(parser) -> None:
                         help=f"controller kind: {', '.join(KIND_NAMES)} (default improved-adrc-ilc)")
     parser.add_argument("--scenarios", default="paper-table1", metavar="NAME|FILE",
                         help="scenario set (paper-table1, paper-sim) or a TOML/JSON file (default paper-table1)")
-    parser.add_argument("--ts", type=float, default=None, metavar="S",
+    parser.add_argument("--ts", type=number(limit="ts_s"), default=None, metavar="S",
                         help="controller period in s (default: the scenarios', 1e-3)")
-    parser.add_argument("--delay-frames", type=int, default=None, metavar="N",
+    parser.add_argument("--delay-frames", type=integer(limit="delay_frames"), default=None, metavar="N",
                         help="camera delay in frames (default: the scenarios', 1)")
-    parser.add_argument("--u-max", type=float, default=None, metavar="U",
+    parser.add_argument("--u-max", type=number(lo=0.0, lo_open=True), default=None, metavar="U",
                         help="actuator limit |u| <= U (default: none)")
-    parser.add_argument("--noise-rms", type=float, default=None, metavar="Y",
+    parser.add_argument("--noise-rms", type=number(limit="noise_rms"), default=None, metavar="Y",
                         help="measurement noise rms (default: the scenarios')")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the noise and the solver (default 0)")
-    parser.add_argument("--max-sensitivity", type=float, default=2.0, metavar="MS",
+    parser.add_argument("--seed", type=integer(limit="seed"), default=0, help="seed of the noise and the solver (default 0)")
+    parser.add_argument("--max-sensitivity", type=number(lo=1.0, lo_open=True), default=2.0, metavar="MS",
                         help="bound on the sensitivity peak of the linear part (default 2.0)")
     parser.add_argument("--no-robust", action="store_true", help="skip the robustness variants")
     parser.add_argument("--budget", default="default", choices=("default", "fast"),
                         help="solver effort (default: default)")
-    parser.add_argument("--ilc-trial-len", type=int, default=None, metavar="N",
+    parser.add_argument("--ilc-trial-len", type=integer(lo=1, hi=LIMITS["ilc_trial_len"][1]), default=None, metavar="N",
                         help="ILC kinds: trial length in samples (default: the least common multiple of "
                              "the scenarios' periods in samples, when at most 2000)")
     parser.add_argument("--out", default=None, metavar="params.json", help="write the tuned parameter set")
@@ -46,24 +48,15 @@ def add_arguments(parser) -> None:
 
 
 def run(args) -> int:
-    import math
-
-    from .._io import dumps_json, write_json
+    from .._io import dumps_json, write_files
     from ..errors import AcceptanceError, InputError
     from ..plant import load_plant
     from ..sim.scenarios import get_scenarios
     from ..tune.tuner import ilc_trial_for, tune
+    from ._options import check_outputs
 
-    if args.ts is not None and not (args.ts > 0 and math.isfinite(args.ts)):
-        raise InputError(None, f"--ts must be a positive number of seconds, got {args.ts}")
-    if args.delay_frames is not None and args.delay_frames < 0:
-        raise InputError(None, f"--delay-frames must be >= 0, got {args.delay_frames}")
-    if args.u_max is not None and not args.u_max > 0:
-        raise InputError(None, f"--u-max must be positive, got {args.u_max}")
-    if args.noise_rms is not None and not args.noise_rms >= 0:
-        raise InputError(None, f"--noise-rms must be >= 0, got {args.noise_rms}")
-    if not args.max_sensitivity > 1.0:
-        raise InputError(None, f"--max-sensitivity must exceed 1 (|S| >= 1 somewhere), got {args.max_sensitivity}")
+    # the numeric options were checked as they were parsed (their type= functions)
+    check_outputs([("--out", args.out, False)], [args.plant, args.hysteresis, args.scenarios])
     plant = load_plant(args.plant)
     try:
         scs = get_scenarios(args.scenarios, ts_s=args.ts, delay_frames=args.delay_frames,
@@ -92,8 +85,8 @@ def run(args) -> int:
     print(result.summary(), file=sys.stderr)
     if not result.accepted:
         raise AcceptanceError(f"tuned set not accepted: {'; '.join(result.reasons)}", doc)
-    if args.out:
-        write_json(args.out, doc)
+    if args.out is not None:
+        write_files({args.out: dumps_json(doc)})
         print(f"fsmtune tune: wrote {args.out}", file=sys.stderr)
     if args.json:
         sys.stdout.write(dumps_json(doc))

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from .._io import atomic_write_text
 from ..controllers.base import ParamSet, caveats
 from .header import GainsLayout, NonFiniteGain, effective_params, gains_layout, render_gains_header, _ident
 
@@ -92,8 +91,9 @@ def export_c(params, c_dir, prefix: str = "fsm", *, ilc_trial_len: int | None = 
     ----------
     params : ParamSet, preset name (``paper:improved-adrc-ilc``) or path of a params.json
     c_dir : path
-        Output directory (created if missing). Files are written atomically, and only after
-        everything was computed.
+        Output directory (created if missing). The files are written only after everything
+        was computed, all or nothing (:func:`fsmtune._io.write_files`: a failure leaves the
+        directory as it was).
     prefix : str
         File and identifier prefix (a C identifier).
     ilc_trial_len : int, optional
@@ -137,7 +137,8 @@ def export_files(params, c_dir, prefix: str = "fsm", *, ilc_trial_len: int | Non
                               payload={"file": str(path or params), "reasons": [str(exc)]}) from None
     except ValueError as exc:
         raise InputError(path if path else str(params), str(exc)) from None
+    from .._io import write_files
+
     out = Path(c_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = tuple(atomic_write_text(out / name, text) for name, text in files.items())
+    paths = tuple(write_files({out / name: text for name, text in files.items()}))
     return ExportResult(paths, layout)

@@ -299,8 +299,11 @@ def _check_finite(fields) -> None:
 
 
 def _ident(prefix: str) -> str:
-    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", prefix):
-        raise ValueError(f"prefix {prefix!r} is not a C identifier")
+    """``prefix`` if it is a C identifier of at most 64 characters (docs/formats.md#prefix:
+    file names and every identifier are built from it), else ``ValueError``."""
+    if not isinstance(prefix, str) or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,63}", prefix):
+        shown = prefix if not isinstance(prefix, str) or len(prefix) <= 40 else prefix[:37] + "..."
+        raise ValueError(f"prefix {shown!r} is not a C identifier of at most 64 characters")
     return prefix
 
 

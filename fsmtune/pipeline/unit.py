@@ -14,14 +14,72 @@ from pathlib import Path
 from .commands import reproduce_commands
 from .firmware import export_firmware
 from .identification import identify_plant, identify_unit_hysteresis, prepare_loop
-from .options import RunOptions, UnitFailed
+from .options import RUN_SCHEMA, RunOptions, UnitFailed
 from .progress import _Progress
 from .reporting import _deliverables, _summary, build_report
 from .results import UnitOutput, _Stages
 from .tuning import (_kind_result, learning_feedback_kind, submit_tunes, tune_baselines,
                      tune_delivered)
 
-__all__ = ["compute_unit", "write_unit_output", "run_unit", "summary_row"]
+__all__ = ["compute_unit", "write_unit_output", "run_unit", "summary_row", "check_unit_dir"]
+
+
+def _is_run_folder(d: Path) -> bool:
+    """Whether ``d`` holds an earlier unit's output (a ``summary.json`` of a run)."""
+    import json
+
+    try:
+        doc = json.loads((d / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(doc, dict) and doc.get("schema") == RUN_SCHEMA
+
+
+def check_unit_dir(out_dir, option: str = "--out", inputs=()) -> Path:
+    """Check, before anything is computed, that a unit's directory may be replaced as a whole
+    (docs/cli.md#output-files): a writable place for a directory
+    (:func:`fsmtune._io.check_output_path`), missing, empty or holding an earlier run's
+    output (its ``summary.json``), and holding none of the unit's inputs.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        The unit's directory (``fsmtune run --out DIR``, or ``DIR/<stem>`` in a batch).
+    option : str
+        The option that named it, for the message.
+    inputs : iterable of str or Path or None
+        The unit's input files (FRF log, hysteresis log, scenario file); ``None`` or a name
+        that is not a file is skipped.
+
+    Returns
+    -------
+    Path
+        ``out_dir``.
+
+    Raises
+    ------
+    InputError
+        Naming ``out_dir`` and ``option`` (exit 2).
+    """
+    import os
+
+    from .._io import check_output_path
+    from ..errors import InputError
+
+    out = check_output_path(out_dir, option, directory=True)
+    if not out.is_dir():
+        return out
+    real = Path(os.path.realpath(out))
+    for inp in inputs:
+        if inp is not None and Path(inp).is_file():
+            r = Path(os.path.realpath(inp))
+            if real in r.parents:
+                raise InputError(out, f"{option}: holds the input {inp}; the folder is replaced "
+                                      "as a whole, give another directory")
+    if any(out.iterdir()) and not _is_run_folder(out):
+        raise InputError(out, f"{option}: the directory is not empty and holds no earlier run "
+                              "(no summary.json); give a new or empty directory")
+    return out
 
 
 def _run_stages(frf, log, opts, stages: _Stages, prog, executor, scenarios, shown) -> None:
@@ -137,16 +195,20 @@ def compute_unit(frf_path, hysteresis_log=None, options: RunOptions | None = Non
 
 
 def write_unit_output(out_dir, output: UnitOutput) -> Path:
-    """Write a unit's files into ``out_dir`` (created), each atomically, ``summary.json`` last.
-    Paths must be relative and stay inside ``out_dir`` (docs/formats.md#conventions).
+    """Replace the unit's directory ``out_dir`` as a whole by one holding its files: built in a
+    temporary sibling directory, then renamed into place (:func:`fsmtune._io.replace_dir`), so
+    it never mixes an earlier run's files (firmware, parameter sets) with this one's — a unit
+    that failed leaves its report and summary only (docs/cli.md#output-files). Paths must be
+    relative and stay inside ``out_dir`` (docs/formats.md#conventions).
 
     Parameters
     ----------
     out_dir : str or Path
-        The unit's directory (created with its parents).
+        The unit's directory (created with its parents; an existing one is replaced, with
+        everything in it: :func:`check_unit_dir` says whether that is safe).
     output : UnitOutput
         What :func:`compute_unit` (or :func:`fsmtune.batch.run_job` on a worker) returned:
-        ``(relative path, bytes)`` pairs, written in their order.
+        ``(relative path, bytes)`` pairs.
 
     Returns
     -------
@@ -156,19 +218,14 @@ def write_unit_output(out_dir, output: UnitOutput) -> Path:
     Raises
     ------
     ValueError
-        For a file path that is absolute, empty or leaves ``out_dir`` (``..``); the files
-        before it are written.
+        For a file path that is absolute, empty or leaves ``out_dir`` (``..``); nothing is
+        written then.
+    InputError
+        The directory cannot be written; the old one is left as it was.
     """
-    from .._io import atomic_write_bytes
+    from .._io import replace_dir
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for name, blob in output.files:
-        rel = Path(name)
-        if rel.is_absolute() or ".." in rel.parts or not rel.parts:
-            raise ValueError(f"unit file {name!r} is not a path inside the unit's directory")
-        atomic_write_bytes(out / rel, blob)
-    return out
+    return replace_dir(out_dir, output.files)
 
 
 def run_unit(frf_path, out_dir, hysteresis_log=None, options: RunOptions | None = None,
