@@ -9,7 +9,7 @@ rad/s for ``wn_rad_s``, seconds for ``delay_s``; ``k`` in output units per input
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 __all__ = ["PlantModel", "PAPER_PLANT", "load_plant"]
@@ -41,6 +41,11 @@ class PlantModel:
         plant-model ESO (build one with :meth:`modal`).
     feedthrough : float
         The residual ``d`` of modes above the band (output unit / input unit), default 0.
+    measured : tuple (w_rad_s, H) or None
+        The measured FRF the model was fitted to (angular frequencies in rad/s, complex
+        response with the same delay as the model), when the loop is to be checked on the data
+        as well (docs/model.md#robustness-on-the-data; :meth:`with_measurement`). Not part of
+        equality, of the files or of :meth:`scaled` variants.
     """
 
     k: float
@@ -51,6 +56,7 @@ class PlantModel:
     output_unit: str = "urad"
     modes: tuple = ()
     feedthrough: float = 0.0
+    measured: tuple | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
         for name in ("k", "wn_rad_s", "zeta", "delay_s", "feedthrough"):
@@ -100,6 +106,26 @@ class PlantModel:
         k = sum(m[0] for m in modes) + float(feedthrough)
         return cls(k, modes[i][1], modes[i][2], float(delay_s), input_unit, output_unit,
                    modes=modes, feedthrough=float(feedthrough))
+
+    def with_measurement(self, w_rad_s, H, extra_delay_s: float = 0.0) -> "PlantModel":
+        """This model carrying the measured FRF ``H`` at ``w_rad_s`` (rad/s).
+
+        ``extra_delay_s`` (s) is delay the data hold beyond the model's (e.g. the whole camera
+        frames the loop model takes out of the identified delay): it is removed from the data.
+        Points that are not finite are dropped.
+        """
+        import numpy as np
+
+        w = np.asarray(w_rad_s, dtype=float)
+        H = np.asarray(H, dtype=complex) * np.exp(1j * w * float(extra_delay_s))
+        ok = np.isfinite(w) & np.isfinite(H) & (w > 0)
+        order = np.argsort(w[ok])
+        return replace(self, measured=(w[ok][order], H[ok][order]))
+
+    @property
+    def model(self) -> "PlantModel":
+        """The model alone (without :attr:`measured`)."""
+        return replace(self, measured=None) if self.measured is not None else self
 
     @property
     def all_modes(self) -> tuple:
@@ -154,9 +180,10 @@ class PlantModel:
         return g * np.exp(-s * self.delay_s)
 
     def to_dict(self) -> dict:
-        d = asdict(self)
+        d = asdict(self.model)
         d.pop("modes")
         d.pop("feedthrough")
+        d.pop("measured")
         d.update(a0=self.a0, a1=self.a1, b=self.b)
         if self.modes:
             d["modes"] = [{"k": k, "wn_rad_s": wn, "zeta": z} for k, wn, z in self.modes]

@@ -65,6 +65,9 @@ class LoopAnalysis:
         ``|S(e^{jωTs})|`` at each scenario frequency, keyed by the frequency in Hz.
     ts_s : float
     delay_frames : int
+    data : DataLoopAnalysis or None
+        The same figures on the measured FRF when the plant carries it
+        (:func:`fsmtune.sim.data_loop.analyse_on_data`).
     """
 
     ms: float
@@ -77,11 +80,15 @@ class LoopAnalysis:
     ts_s: float
     delay_frames: int
     loop: object = field(default=None, compare=False, repr=False)  # control.StateSpace L(z)
+    data: object = field(default=None, compare=False, repr=False)
 
     def summary(self) -> dict:
         """The ``analysis`` block of the simulation JSON (docs/formats.md#simulation-json)."""
-        return {"stable": self.stable, "sensitivity_peak": _num(self.ms),
-                "gain_margin": _num(self.gain_margin), "phase_margin_deg": _num(self.phase_margin_deg)}
+        d = {"stable": self.stable, "sensitivity_peak": _num(self.ms),
+             "gain_margin": _num(self.gain_margin), "phase_margin_deg": _num(self.phase_margin_deg)}
+        if self.data is not None:
+            d["on_data"] = self.data.to_dict()
+        return d
 
     def to_dict(self) -> dict:
         return {"ms": self.ms, "mt": self.mt, "w_ms_rad_s": self.w_ms_rad_s,
@@ -166,7 +173,10 @@ def analyse_loop(plant, ps: ParamSet, scenarios=None, delay_frames=None, ts_s=No
             if s.freq_hz > 0:
                 Sf = freq_response(A, B[:, 0], C[0], D[0, 0], np.exp(2j * math.pi * s.freq_hz * ts))
                 rej[float(s.freq_hz)] = float(abs(Sf[0]))
-    return LoopAnalysis(ms, mt, wms, float(gm), float(pm), stable, rej, ts, Dn, L)
+    data = None
+    if getattr(plant, "measured", None) is not None and stable:
+        data = _on_data(plant, ps, Dn, ts, gains, tuple(rej))
+    return LoopAnalysis(ms, mt, wms, float(gm), float(pm), stable, rej, ts, Dn, L, data)
 
 
 def sensitivity_peak(plant, ps: ParamSet, delay_frames=None, ts_s=None, gains=None) -> float:
@@ -190,13 +200,30 @@ def sensitivity_peak(plant, ps: ParamSet, delay_frames=None, ts_s=None, gains=No
     -------
     float
         The peak of ``|S|`` over ``(0, π/Ts]`` (dimensionless), :func:`peak_gain` on the map
-        ``w → y_true`` of :func:`closed_loop_ss`.
+        ``w → y_true`` of :func:`closed_loop_ss`; for a plant that carries its measured FRF
+        (``plant.measured``) the worse of the model's and the data's
+        (docs/model.md#robustness-on-the-data).
     """
     A, B, C, D = closed_loop_ss(plant, ps, delay_frames, ts_s, gains)
+    ts = ps.ts_s if ts_s is None else ts_s
     with np.errstate(all="ignore"):
         if not excitable_radius(A, B) < 1.0:
             return math.inf
-        return peak_gain(A, B[:, 0], C[0], D[0, 0], ps.ts_s if ts_s is None else ts_s)[0]
+        ms = peak_gain(A, B[:, 0], C[0], D[0, 0], ts)[0]
+    if getattr(plant, "measured", None) is not None:
+        ms = max(ms, _on_data(plant, ps, delay_frames, ts, gains).ms)
+    return ms
+
+
+def _on_data(plant, ps, delay_frames, ts, gains=None, freqs_hz=()):
+    from .data_loop import analyse_on_data
+
+    if gains is not None:
+        ps = ParamSet(ps.controller, ps.ts_s, ps.delay_frames, ps.u_max,
+                      {k: float(v) for k, v in dict(gains).items()}, ps.options)
+    w, H = plant.measured
+    D = ps.delay_frames if delay_frames is None else int(delay_frames)
+    return analyse_on_data(w, H, plant.model, ps, D, ts, freqs_hz)
 
 
 def ilc_norm_of_loop(A, B, C, D, ps: ParamSet, g, n: int) -> float:

@@ -34,7 +34,8 @@ class CheckValues:
     Attributes
     ----------
     ms : float
-        Sensitivity peak of the linear part (``inf`` when the closed loop is unstable).
+        Sensitivity peak of the linear part (``inf`` when the closed loop is unstable); for a
+        plant that carries its measured FRF, the worse of the model's and the data's.
     rho_cl : float
         Spectral radius of the linear closed loop over its excitable modes (stable when < 1).
     eso_rho : float
@@ -91,6 +92,13 @@ class LinearChecks:
         self._has_eso = hasattr(law, "feedback")
         self._base_gains = {**getattr(law, "defaults", {}), **dict(ps.gains)}
         self._variants = [(plant_ss(pv, self.ts)[:3], int(dv)) for pv, dv in variants]
+        self._Pd = None
+        if getattr(plant, "measured", None) is not None:
+            from ..sim.data_loop import sampled_frf
+
+            # the sampled plant on the data, on the check grid, once (docs/model.md#robustness-on-the-data)
+            self._Pd = sampled_frf(*plant.measured, plant.model, self.ts, self._w)
+            self._zD = np.exp(1j * self._w * self.ts) ** (-self.D)
         self._variant_keys = [(pv, int(dv)) for pv, dv in variants]
         self._last_ctrl = None
 
@@ -150,6 +158,14 @@ class LinearChecks:
         z = np.exp(1j * w * self.ts)
         return freq_response(A, B[:, 0], C[0], D[0, 0], z)
 
+    def data_ms(self, pvec) -> float:
+        """``max |S|`` on the measured FRF at ``pvec`` (NaN when the plant carries none)."""
+        if self._Pd is None:
+            return math.nan
+        Ac, Bc, Cc, Dc = self.controller_ss(pvec)
+        Cy = freq_response(Ac, Bc[:, 1], Cc[0], Dc[0, 1], np.exp(1j * self._w * self.ts))
+        return float(np.max(np.abs(1.0 / (1.0 - Cy * self._Pd * self._zD))))
+
     def eso_radius(self, pvec) -> float:
         """Spectral radius of the observer's own error matrix (NaN without an ESO)."""
         if not self._has_eso:
@@ -188,6 +204,8 @@ class LinearChecks:
             rho = excitable_radius(A, B)
             if rho < 1.0:
                 ms = peak_gain(A, B[:, 0], C[0], D[0, 0], self.ts, self._w)[0]
+                if self._Pd is not None:
+                    ms = max(ms, self.data_ms(pvec))
                 norms = tuple(self.ilc_norm(pvec, n, A, B, C, D, ilc_gains) for n in self.trial_lens)
             else:
                 ms = math.inf
