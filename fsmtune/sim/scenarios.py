@@ -38,6 +38,7 @@ from typing import Literal, Mapping, Sequence
 import numpy as np
 
 from ..errors import InputError
+from ..validate import check_samples, check_scenario_dict, check_sine, value_errors
 from .scenario_file import load_scenarios  # re-exported
 
 __all__ = ["Sine", "Scenario", "SETS", "get_scenarios", "load_scenarios", "paper_table1",
@@ -48,11 +49,22 @@ Topology = Literal["tracking", "ccd"]
 
 @dataclass(frozen=True)
 class Sine:
-    """``amplitude·sin(2π·freq_hz·t + phase_rad)`` (amplitude in the signal's unit)."""
+    """``amplitude·sin(2π·freq_hz·t + phase_rad)`` (amplitude in the signal's unit).
+
+    Each value must be a finite number within docs/limits.md (``amplitude``, ``freq_hz``,
+    ``phase_rad``); another is a :class:`~fsmtune.validate.LimitError` (an ``InputError`` and a
+    ``ValueError``)."""
 
     amplitude: float
     freq_hz: float
     phase_rad: float = 0.0
+
+    def __post_init__(self):
+        with value_errors():
+            d = check_sine({"amplitude": self.amplitude, "freq_hz": self.freq_hz,
+                            "phase_rad": self.phase_rad})
+        for k, v in d.items():
+            object.__setattr__(self, k, v)
 
     def __call__(self, t):
         return self.amplitude * np.sin(2.0 * np.pi * self.freq_hz * np.asarray(t, dtype=float)
@@ -63,10 +75,8 @@ class Sine:
 
     @classmethod
     def from_dict(cls, d: Mapping) -> "Sine":
-        extra = set(d) - {"amplitude", "freq_hz", "phase_rad"}
-        if extra:
-            raise ValueError(f"unknown sine key(s) {sorted(extra)}")
-        return cls(float(d["amplitude"]), float(d["freq_hz"]), float(d.get("phase_rad", 0.0)))
+        with value_errors():
+            return cls(**check_sine(d))
 
 
 def _sum_sines(sines, t):
@@ -168,30 +178,14 @@ class Scenario:
     substeps: int = 0
 
     def __post_init__(self):
-        for name in ("reference", "beam", "disturbance"):
-            v = tuple(s if isinstance(s, Sine) else Sine.from_dict(s) for s in getattr(self, name))
-            object.__setattr__(self, name, v)
-        if self.topology not in ("tracking", "ccd"):
-            raise ValueError(f"topology must be 'tracking' or 'ccd', got {self.topology!r}")
-        if not (self.ts_s > 0 and math.isfinite(self.ts_s)):
-            raise ValueError(f"ts_s must be positive, got {self.ts_s}")
-        if not (self.duration_s >= self.ts_s):
-            raise ValueError(f"duration_s must be at least one period, got {self.duration_s}")
-        if int(self.delay_frames) != self.delay_frames or self.delay_frames < 0:
-            raise ValueError(f"delay_frames must be a non-negative integer, got {self.delay_frames}")
-        object.__setattr__(self, "delay_frames", int(self.delay_frames))
-        if self.noise_rms < 0 or self.disturbance_noise < 0:
-            raise ValueError("noise levels must be >= 0")
-        if not (0 <= self.metric_start_s < self.duration_s):
-            raise ValueError(f"metric_start_s must lie in [0, duration_s), got {self.metric_start_s}")
-        if int(self.ilc_trial_len) != self.ilc_trial_len or self.ilc_trial_len < 0:
-            raise ValueError(f"ilc_trial_len must be a non-negative integer, got {self.ilc_trial_len}")
-        object.__setattr__(self, "ilc_trial_len", int(self.ilc_trial_len))
-        if self.disturbance_noise_hold_s <= 0:
-            raise ValueError("disturbance_noise_hold_s must be positive")
-        if int(self.substeps) != self.substeps or self.substeps < 0:
-            raise ValueError("substeps must be a non-negative integer")
-        object.__setattr__(self, "substeps", int(self.substeps))
+        # every value against its stated limit (docs/limits.md) before anything is derived
+        # from it; LimitError is an InputError and a ValueError
+        with value_errors():
+            kw = check_scenario_dict({f.name: getattr(self, f.name) for f in fields(self)})
+            for k, v in kw.items():
+                object.__setattr__(self, k, tuple(Sine(**s) for s in v) if isinstance(v, tuple) else v)
+            check_samples(self.n_samples * self.n_substeps, key="duration_s/ts_s x substeps",
+                          what="simulated sub-steps")
 
     # --- derived quantities -------------------------------------------------------------
     @property
@@ -258,19 +252,10 @@ class Scenario:
 
     @classmethod
     def from_dict(cls, d: Mapping) -> "Scenario":
-        names = {f.name for f in fields(cls)}
-        extra = set(d) - names
-        if extra:
-            raise ValueError(f"unknown scenario key(s) {sorted(extra)}; valid: {', '.join(sorted(names))}")
-        if "name" not in d:
-            raise ValueError("scenario without 'name'")
-        kw = dict(d)
-        for k in ("reference", "beam", "disturbance"):
-            if k in kw:
-                if not isinstance(kw[k], (list, tuple)):
-                    raise ValueError(f"{k!r} must be a list of sines")
-                kw[k] = tuple(Sine.from_dict(s) for s in kw[k])
-        return cls(**kw)
+        """The scenario of the keys ``d`` (docs/formats.md#scenario-files); a missing name, an
+        unknown key or a value outside its limit is a :class:`~fsmtune.validate.LimitError`."""
+        with value_errors():
+            return cls(**check_scenario_dict(d))
 
 
 def paper_table1() -> tuple[Scenario, ...]:
