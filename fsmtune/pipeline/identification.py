@@ -219,6 +219,11 @@ def prepare_loop(plant: PlantResult, options: RunOptions, *, scenarios=None,
     else:
         loop_plant, D = fit.plant, int(options.delay_frames)
         note = "the identified plant, whole delay kept in the plant"
+    if getattr(plant, "frf", None) is not None:
+        # the loop is checked on the measurement too (docs/model.md#robustness-on-the-data);
+        # the frames the loop models as delay_frames come out of the data as out of the model
+        loop_plant = loop_plant.with_measurement(plant.frf.w_rad_s, plant.frf.H,
+                                                 fit.plant.delay_s - loop_plant.delay_s)
     scs = tuple(replace(sc, delay_frames=D) for sc in scenarios)
     problems = tuple((k, p) for k in (options.kind, *options.baselines)
                      if (p := _kind_problem(k, scs, D, options)) is not None)

@@ -105,6 +105,8 @@ def _summary(unit, frf, log, out, opts, stages: _Stages, failure) -> dict:
          "scenarios": ({sc.name: _scenario_summary(sc) for sc in d.sim.scenarios}
                        if d is not None and d.sim is not None else {}),
          "ms": (d.loop.ms if d.loop.stable else math.inf) if d is not None and d.loop else None,
+         "ms_on_data": (d.loop.data.ms if d is not None and d.loop is not None
+                        and getattr(d.loop, "data", None) is not None else None),
          "baselines": {b.kind: b.baseline_summary() for b in stages.baselines},
          "outperformed_by": _outperformed(stages), "files": [],
          "options": opts.to_dict()}

@@ -290,7 +290,8 @@ def sensitivity_curve(loop, n: int = 1500):
 
 def sensitivity_figure(loops, scenario_freqs_hz=(), ms_limit: float | None = 2.0,
                        dpi: int = 100) -> bytes:
-    """``|S(e^{jωTs})|`` of the linear part of each loop, scenario frequencies marked.
+    """``|S(e^{jωTs})|`` of the linear part of each loop, scenario frequencies marked; dashed,
+    the same loop on the measured FRF where the analysis has it (``LoopAnalysis.data``).
 
     Parameters
     ----------
@@ -310,6 +311,13 @@ def sensitivity_figure(loops, scenario_freqs_hz=(), ms_limit: float | None = 2.0
         f, S = sensitivity_curve(la)
         ms = "unstable" if not la.stable else f"Ms = {la.ms:.3g}"
         ax.loglog(f, S, lw=1.1, color=_color(lab, i), label=f"{lab} ({ms})")
+        d = getattr(la, "data", None)
+        if d is not None:
+            # the same loop on the measured FRF (docs/model.md#robustness-on-the-data)
+            fd = d.w_rad_s / (2 * math.pi)
+            keep = fd >= f[0]
+            ax.loglog(fd[keep], np.abs(d.S[keep]), lw=0.9, ls="--", color=_color(lab, i),
+                      label=f"{lab} on the data (Ms = {d.ms:.3g})")
     for j, fz in enumerate(sorted(set(float(x) for x in scenario_freqs_hz))):
         ax.axvline(fz, color="0.4", ls=":", lw=0.9, label="scenario frequencies" if j == 0 else None)
     if ms_limit is not None:
@@ -317,7 +325,7 @@ def sensitivity_figure(loops, scenario_freqs_hz=(), ms_limit: float | None = 2.0
     ax.axhline(1.0, color="0.6", lw=0.6)
     ax.set_xlabel("frequency (Hz)")
     ax.set_ylabel("|S|  (residual / beam disturbance)")
-    ax.set_title("sensitivity of the linear part of each loop", fontsize=10)
+    ax.set_title("sensitivity of the linear part of each loop (dashed: on the measured FRF)", fontsize=10)
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()

@@ -245,16 +245,27 @@ def _section_sensitivity(d: ReportData) -> str:
     head = ["controller", "stable", "Ms", "Mt", "gain margin", "phase margin (deg)"] + \
         [f"|S| at {f:g} Hz" for f in freqs]
     rows = []
+    on_data = False
     for r in runs:
         la = r.loop
         rows.append([_e(r.label), "yes" if la.stable else '<span class="div">no</span>',
                      _num(la.ms if la.stable else math.inf), _num(la.mt if la.stable else math.inf),
                      _num(la.gain_margin), _num(la.phase_margin_deg)]
                     + [_num(la.rejection.get(f)) for f in freqs])
+        dd = getattr(la, "data", None)
+        if dd is not None:
+            on_data = True
+            rows.append([_e(r.label) + " — on the measured FRF", "", _num(dd.ms), "–",
+                         _num(dd.gain_margin), _num(dd.phase_margin_deg)]
+                        + [_num(dd.rejection.get(f)) for f in freqs])
+    note = (" Rows “on the measured FRF” close the same loop on the measurement itself (the "
+            "sampled, aliased data completed by the model outside the measured band); the tuner "
+            "and the acceptance test hold the worse of the two Ms to the limit."
+            if on_data else "")
     return ("<h2>Sensitivity</h2>" + _img(d, "sensitivity", "sensitivity plot")
             + "<p>Linear part of each loop (switching and fractional terms of the sliding-mode "
-              "law left out); |S| at a scenario frequency is the predicted rejection.</p>"
-            + _table(head, rows))
+              "law left out); |S| at a scenario frequency is the predicted rejection." + note
+            + "</p>" + _table(head, rows))
 
 
 def _variant_rmse(v) -> str:
