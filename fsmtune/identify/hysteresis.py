@@ -23,7 +23,12 @@ Three steps, each usable alone:
 closed-loop simulator puts in front of the linear plant (protocol in
 :mod:`fsmtune.identify.hysteresis_models`), normalised to unit mean slope.
 
-``fit_nrmse_pct`` = 100 · rms(y − ŷ) / (max y − min y), over the whole log.
+``fit_nrmse_pct`` = 100 · rms(y − ŷ) / (max y − min y), over the whole log but its glitch
+samples: a sample that is an overload marker or lies orders of magnitude outside its column's
+range (:func:`~fsmtune.identify.hysteresis_fit.glitch_mask`) is left out of the loop analysis
+and both fits and listed in ``masked_rows``; a log with more than
+:data:`MAX_MASKED_FRACTION` of them is refused (docs/limits.md#glitch-samples). A fit whose
+residual is not finite is never accepted.
 """
 from __future__ import annotations
 
@@ -33,9 +38,11 @@ from typing import Literal
 
 import numpy as np
 
-from .._io import header, read_json
+from .. import validate as _v
+from .._io import header
 from ..errors import AcceptanceError, InputError
-from .hysteresis_fit import BoucWenFit, PrandtlIshlinskiiFit, fit_bouc_wen, fit_prandtl_ishlinskii
+from .hysteresis_fit import (BoucWenFit, PrandtlIshlinskiiFit, fit_bouc_wen, fit_prandtl_ishlinskii,
+                             glitch_mask)
 # the loop analysis' tolerances stay importable from this module too
 from .hysteresis_loops import (BLOCK_RTOL, CLOSURE_RTOL, REVERSAL_FRACTION,  # noqa: F401
                                SMOOTH_BANDWIDTH, LoopMetrics, analyze_loops, branch_width,
@@ -46,12 +53,15 @@ __all__ = ["LoopMetrics", "HysteresisFit", "BoucWenFit", "PrandtlIshlinskiiFit",
            "analyze_loops", "fit_bouc_wen",
            "fit_prandtl_ishlinskii", "identify_hysteresis", "load_hysteresis",
            "read_hysteresis_fit", "turning_points", "branch_width", "SCHEMA", "MODELS",
-           "MAX_ACCEPTED_NRMSE_PCT"]
+           "MAX_ACCEPTED_NRMSE_PCT", "MAX_MASKED_FRACTION"]
 
 SCHEMA = "fsmtune.hysteresis/1"
 MODELS = ("bouc-wen", "pi")
 #: acceptance test: the model marked for the simulator must fit the log to this NRMSE (%).
 MAX_ACCEPTED_NRMSE_PCT = 10.0
+#: at most this fraction of a log's samples (and at least one) may be glitches left out of the
+#: fit; more, and the log is refused: it is not a few instrument faults any more
+MAX_MASKED_FRACTION = 0.01
 
 ModelName = Literal["bouc-wen", "pi"]
 
@@ -83,6 +93,12 @@ class HysteresisFit:
     output_lag_samples : int
         Sensor lag removed before the analysis.
     n_samples : int
+        Samples in the log (glitch samples included).
+    masked_rows : tuple of dict
+        The glitch samples left out of the analysis and the fits, in log order:
+        ``{"sample": k, "column": "input"|"output", "value": x}`` with ``k`` the 1-based number
+        of the sample in the log (its data row, comment and header lines not counted) and ``x``
+        the value read (``None`` in JSON when it is not finite).
     """
 
     loops: tuple
@@ -102,6 +118,7 @@ class HysteresisFit:
     source: dict | None = None
     output_lag_samples: int = 0
     n_samples: int = 0
+    masked_rows: tuple = ()
 
     def __post_init__(self):
         if self.simulator_model not in MODELS:
@@ -162,23 +179,112 @@ class HysteresisFit:
             "source": self.source,
             "output_lag_samples": self.output_lag_samples,
             "n_samples": self.n_samples,
+            "masked_rows": [dict(m) for m in self.masked_rows],
         }
 
     @classmethod
-    def from_dict(cls, d) -> "HysteresisFit":
-        bw, pi = d["bouc_wen"], d["prandtl_ishlinskii"]
-        units = d.get("units", {})
-        return cls(
-            loops=tuple(LoopMetrics.from_dict(l) for l in d["metrics"]["loops"]),
-            bouc_wen=BoucWen.from_dict(bw), bw_offset=float(bw.get("offset", 0.0)),
-            bw_nrmse_pct=float(bw["fit_nrmse_pct"]), bw_rmse=float(bw.get("fit_rmse", math.nan)),
-            pi=PrandtlIshlinskii.from_dict(pi), pi_offset=float(pi.get("offset", 0.0)),
-            pi_nrmse_pct=float(pi["fit_nrmse_pct"]), pi_rmse=float(pi.get("fit_rmse", math.nan)),
-            simulator_model=d.get("simulator", {}).get("model", "bouc-wen"),
-            bw_gain=float(bw.get("mean_slope", 1.0)), pi_gain=float(pi.get("mean_slope", 1.0)),
-            input_unit=units.get("input", ""), output_unit=units.get("output", ""),
-            source=d.get("source"), output_lag_samples=int(d.get("output_lag_samples", 0)),
-            n_samples=int(d.get("n_samples", 0)))
+    def from_dict(cls, d, path=None) -> "HysteresisFit":
+        """Inverse of :meth:`to_dict`, every value checked (docs/formats.md#hysteresis-file,
+        docs/limits.md): the models' parameters as in their constructors, finite fit errors,
+        non-zero finite mean slopes, an invertible Prandtl–Ishlinskii model with ``r_0 = 0``,
+        finite loop metrics; a missing or bad value is an :class:`InputError` naming ``path``
+        and the key."""
+        d = _v.mapping(d, path=path)
+
+        def get(m, key, where):
+            if key not in m:
+                raise InputError(path, f"{where}{key}: missing")
+            return m[key]
+
+        def num(m, key, where, default=None, **kw):
+            v = m.get(key, default) if default is not None else get(m, key, where)
+            return _v.number(v, path=path, key=f"{where}{key}", **kw)
+
+        metrics = _v.mapping(get(d, "metrics", ""), path=path, key="metrics")
+        raw_loops = _v.sequence(get(metrics, "loops", "metrics."), path=path, key="metrics.loops",
+                                max_len=_v.LIMITS["loops"][1])
+        if not raw_loops:
+            raise InputError(path, "metrics.loops: empty (a fit measures at least one loop)")
+        loops = []
+        for i, l in enumerate(raw_loops):
+            w = f"metrics.loops[{i}]."
+            l = _v.mapping(l, path=path, key=w[:-1])
+            vals = {k: num(l, k, w) for k in LoopMetrics.__dataclass_fields__ if k != "n_cycles"}
+            vals["n_cycles"] = _v.integer(get(l, "n_cycles", w), path=path, key=f"{w}n_cycles",
+                                          lo=1)
+            loops.append(LoopMetrics(**vals))
+        big = _v.LIMITS["hysteresis_param"][1]
+        bw = _v.mapping(get(d, "bouc_wen", ""), path=path, key="bouc_wen")
+        pi = _v.mapping(get(d, "prandtl_ishlinskii", ""), path=path, key="prandtl_ishlinskii")
+        bouc_wen = BoucWen.from_dict(bw, path=path, key="bouc_wen")
+        pim = PrandtlIshlinskii.from_dict(pi, path=path, key="prandtl_ishlinskii")
+        if pim.thresholds[0] != 0.0:
+            raise InputError(path, "prandtl_ishlinskii.thresholds[0]: must be 0 (the linear part)")
+        cw = np.cumsum(pim.weights)
+        if not (np.all(cw > 0) or np.all(cw < 0)):
+            raise InputError(path, "prandtl_ishlinskii.weights: every partial sum w_0+...+w_j "
+                                   "must be non-zero and of one sign (an invertible model; "
+                                   "all-zero weights are not one)")
+        fit = {}
+        for name, m in (("bouc_wen", bw), ("prandtl_ishlinskii", pi)):
+            w = f"{name}."
+            fit[name] = (num(m, "offset", w, 0.0, lo=-big, hi=big),
+                         num(m, "fit_nrmse_pct", w, lo=0.0),
+                         num(m, "fit_rmse", w, lo=0.0) if "fit_rmse" in m else math.nan,
+                         num(m, "mean_slope", w, 1.0, lo=-big, hi=big))
+            if fit[name][3] == 0:
+                raise InputError(path, f"{w}mean_slope: must not be 0 (the simulator form divides "
+                                       f"by it; allowed: [{-big:g}, {big:g}], not 0)")
+        sim = _v.mapping(d.get("simulator", {}), path=path, key="simulator")
+        model = _v.one_of(sim.get("model", "bouc-wen"), MODELS, path=path, key="simulator.model")
+        units = _v.mapping(d.get("units", {}), path=path, key="units")
+        unit_in = _v.text(units.get("input", ""), path=path, key="units.input", max_len=32)
+        unit_out = _v.text(units.get("output", ""), path=path, key="units.output", max_len=32)
+        source = d.get("source")
+        if source is not None:
+            _v.mapping(source, path=path, key="source")
+        lag = _v.integer(d.get("output_lag_samples", 0), path=path, key="output_lag_samples", lo=0)
+        n = _v.integer(d.get("n_samples", 0), path=path, key="n_samples", lo=0)
+        masked = []
+        for i, m in enumerate(_v.sequence(d.get("masked_rows", []), path=path, key="masked_rows")):
+            w = f"masked_rows[{i}]"
+            m = _v.mapping(m, path=path, key=w)
+            val = m.get("value")
+            masked.append({"sample": _v.integer(get(m, "sample", w + "."), path=path,
+                                                key=f"{w}.sample", lo=1),
+                           "column": _v.one_of(get(m, "column", w + "."), ("input", "output"),
+                                               path=path, key=f"{w}.column"),
+                           "value": None if val is None else _v.number(val, path=path,
+                                                                       key=f"{w}.value")})
+        (bo, bn, br, bg), (po, pn, pr, pg) = fit["bouc_wen"], fit["prandtl_ishlinskii"]
+        return cls(loops=tuple(loops), bouc_wen=bouc_wen, bw_offset=bo, bw_nrmse_pct=bn,
+                   bw_rmse=br, pi=pim, pi_offset=po, pi_nrmse_pct=pn, pi_rmse=pr,
+                   simulator_model=model, bw_gain=bg, pi_gain=pg, input_unit=unit_in,
+                   output_unit=unit_out, source=source, output_lag_samples=lag, n_samples=n,
+                   masked_rows=tuple(masked))
+
+
+def _glitches(ts, path):
+    """``(mask_u, mask_y, rows)`` of the log's glitch samples (:func:`glitch_mask` per column);
+    an :class:`InputError` naming the first when there are more than
+    :data:`MAX_MASKED_FRACTION` of the samples."""
+    mask_u, mask_y = glitch_mask(ts.input), glitch_mask(ts.output)
+    rows = []
+    for k in np.flatnonzero(mask_u | mask_y):
+        for col, m, x in (("input", mask_u, ts.input), ("output", mask_y, ts.output)):
+            if m[k]:
+                rows.append({"sample": int(k) + 1, "column": col, "value": float(x[k])})
+    allowed = max(1, int(MAX_MASKED_FRACTION * ts.n))
+    n_bad = int(np.count_nonzero(mask_u | mask_y))
+    if n_bad > allowed:
+        first = rows[0]
+        name = ts.columns[1 if first["column"] == "input" else 2]
+        raise InputError(path, f"{n_bad} glitch samples (overload markers or values far outside "
+                               f"the column's range), more than {MAX_MASKED_FRACTION:.0%} of the "
+                               f"{ts.n} samples; the first is sample {first['sample']} "
+                               f"= {first['value']!r} (docs/limits.md#glitch-samples)",
+                         column=name)
+    return mask_u, mask_y, rows
 
 
 def identify_hysteresis(ts, model: ModelName = "bouc-wen", n_operators: int = 12,
@@ -198,20 +304,35 @@ def identify_hysteresis(ts, model: ModelName = "bouc-wen", n_operators: int = 12
     path : optional
         File named in error messages (default: the log's source file name).
 
+    Glitch samples (:func:`~fsmtune.identify.hysteresis_fit.glitch_mask`: overload markers,
+    values far outside the column's range) are left out — with an output lag, every pair that
+    holds one — and listed in :attr:`HysteresisFit.masked_rows`.
+
     Raises
     ------
     InputError
-        No full excitation cycle in the log.
+        No full excitation cycle in the log; ``n_operators`` beyond ``LIMITS["operators"]``;
+        more glitch samples than :data:`MAX_MASKED_FRACTION` of the log.
     AcceptanceError
-        The marked model's ``fit_nrmse_pct`` exceeds ``MAX_ACCEPTED_NRMSE_PCT`` (payload: the
-        full result).
+        The marked model's ``fit_nrmse_pct`` exceeds ``MAX_ACCEPTED_NRMSE_PCT``, or either
+        model's fit error is not finite (payload: the full result).
     """
     if model not in MODELS:
         raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+    # refuse an impossible operator count before anything is computed
+    n_operators = _v.integer(n_operators, key="operators", lo=_v.LIMITS["operators"][0],
+                             hi=_v.LIMITS["operators"][1])
     if path is None and ts.source:
         path = ts.source["file"]
-    if output_lag:
-        ts = ts.with_output_lag(output_lag)
+    n_raw = ts.n
+    mask_u, mask_y, masked = _glitches(ts, path)
+    lag = int(output_lag)
+    if lag:
+        ts = ts.with_output_lag(lag)
+    keep = ~(mask_u[:ts.n] | mask_y[lag:lag + ts.n])
+    if not keep.all():
+        ts = type(ts)(ts.time_s[keep], ts.input[keep], ts.output[keep], ts.source, ts.input_unit,
+                      ts.output_unit, ts.columns)
     loops, _ = analyze_loops(ts.time_s, ts.input, ts.output, path)
     u, y = ts.input, ts.output
     bw = fit_bouc_wen(u, y)
@@ -219,23 +340,43 @@ def identify_hysteresis(ts, model: ModelName = "bouc-wen", n_operators: int = 12
     fit = HysteresisFit(tuple(loops), bw.model, bw.offset, bw.nrmse_pct, bw.rmse, pi.model,
                         pi.offset, pi.nrmse_pct, pi.rmse, model,
                         mean_slope(u, bw.model.simulate(u)), mean_slope(u, pi.model.simulate(u)),
-                        ts.input_unit, ts.output_unit, ts.source, int(output_lag), ts.n)
+                        ts.input_unit, ts.output_unit, ts.source, lag, n_raw, tuple(masked))
+    errors = (fit.bw_nrmse_pct, fit.bw_rmse, fit.pi_nrmse_pct, fit.pi_rmse, fit.bw_gain, fit.pi_gain)
+    if not all(math.isfinite(e) for e in errors):
+        raise AcceptanceError("hysteresis fit error or mean slope is not finite (Bouc–Wen NRMSE "
+                              f"{fit.bw_nrmse_pct!r} %, Prandtl–Ishlinskii {fit.pi_nrmse_pct!r} %)",
+                              payload=_payload(fit))
     chosen = fit.bw_nrmse_pct if model == "bouc-wen" else fit.pi_nrmse_pct
     if not chosen <= MAX_ACCEPTED_NRMSE_PCT:
         raise AcceptanceError(f"{model} fit NRMSE {chosen:.2f} % exceeds "
-                              f"{MAX_ACCEPTED_NRMSE_PCT:g} %", payload=fit.to_dict())
+                              f"{MAX_ACCEPTED_NRMSE_PCT:g} %", payload=_payload(fit))
     return fit
+
+
+def _payload(fit) -> dict:
+    """``fit.to_dict()``, or without the inverse model when the fit has none."""
+    try:
+        return fit.to_dict()
+    except (ValueError, ZeroDivisionError, FloatingPointError):
+        return {**header(SCHEMA), "n_samples": fit.n_samples,
+                "masked_rows": [dict(m) for m in fit.masked_rows],
+                "bouc_wen": {**fit.bouc_wen.to_dict(), "fit_nrmse_pct": fit.bw_nrmse_pct},
+                "prandtl_ishlinskii": {**fit.pi.to_dict(), "fit_nrmse_pct": fit.pi_nrmse_pct}}
 
 
 def read_hysteresis_fit(path) -> HysteresisFit:
     """Read the ``hysteresis.json`` at ``path`` back into a :class:`HysteresisFit`
-    (docs/formats.md#hysteresis-file); a wrong schema or an invalid document is an
-    :class:`~fsmtune.errors.InputError` naming the file."""
-    d = read_json(path)
+    (docs/formats.md#hysteresis-file); a wrong schema or an invalid document — a missing key, a
+    value of the wrong type or outside its limit (docs/limits.md), a degenerate model — is an
+    :class:`~fsmtune.errors.InputError` naming the file and the key, raised before any
+    simulation."""
+    d = _v.read_document(path)
     if d.get("schema") != SCHEMA:
         raise InputError(path, f"schema {d.get('schema')!r}, expected {SCHEMA!r}")
     try:
-        return HysteresisFit.from_dict(d)
+        return HysteresisFit.from_dict(d, path=path)
+    except InputError as exc:
+        raise InputError(path, f"not a valid hysteresis file: {exc.message}") from None
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(path, f"not a valid hysteresis file ({type(exc).__name__}: {exc})") \
             from None

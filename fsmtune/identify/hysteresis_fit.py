@@ -9,6 +9,11 @@
     (NNLS); its exact inverse is :meth:`PrandtlIshlinskii.inverse`.
 
 ``nrmse_pct`` = 100 · rms(y − ŷ) / (max y − min y), over the whole log.
+
+:func:`glitch_mask` finds the samples of a log column that no physical signal produced (an
+instrument's overload marker, a value orders of magnitude outside the column's range;
+docs/limits.md#glitch-samples): :func:`~fsmtune.identify.hysteresis.identify_hysteresis` leaves
+them out of every fit and reports them.
 """
 from __future__ import annotations
 
@@ -16,9 +21,70 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import validate as _v
+from ..errors import InputError
 from .hysteresis_models import BoucWen, PrandtlIshlinskii, bw_z_batch, mean_slope, play
 
-__all__ = ["BoucWenFit", "PrandtlIshlinskiiFit", "fit_bouc_wen", "fit_prandtl_ishlinskii"]
+__all__ = ["BoucWenFit", "PrandtlIshlinskiiFit", "fit_bouc_wen", "fit_prandtl_ishlinskii",
+           "glitch_mask", "GLITCH_FACTOR", "GLITCH_QUANTILE", "OVERLOAD_MAGNITUDE"]
+
+#: a sample further from its column's median than this many bulk half-ranges is a glitch
+GLITCH_FACTOR = 20.0
+#: the bulk half-range of a column is this quantile of ``|x − median|``: glitches on fewer than
+#: ``1 − GLITCH_QUANTILE`` of the samples do not move it
+GLITCH_QUANTILE = 0.98
+#: a magnitude at or above this is an instrument's overload marker (e.g. 9.9e37, 9.91e37), never
+#: a measurement
+OVERLOAD_MAGNITUDE = 1e30
+
+
+def glitch_mask(x) -> np.ndarray:
+    """Boolean mask of the glitch samples of one log column ``x``.
+
+    A sample is a glitch when it is not finite, when ``|x| >= OVERLOAD_MAGNITUDE`` (an
+    overload marker), or when ``|x − median| > GLITCH_FACTOR · S`` with ``S`` the
+    ``GLITCH_QUANTILE`` quantile of ``|x − median|`` over the other samples — the column's bulk
+    half-range, which a glitch on fewer than 2 % of the samples does not move. For a sine of
+    amplitude ``A``, ``S ≈ A`` and only samples beyond about ``20·A`` are glitches, so a clean
+    log (however many amplitude blocks, as long as the largest holds 2 % of the samples) has
+    none. A column constant on 98 % of its samples has no bulk range: only the first two
+    rules apply to it.
+
+    Parameters
+    ----------
+    x : array
+        The column's samples.
+
+    Returns
+    -------
+    numpy.ndarray of bool
+    """
+    x = np.asarray(x, dtype=float)
+    with np.errstate(invalid="ignore", over="ignore"):
+        bad = ~np.isfinite(x) | (np.abs(x) >= OVERLOAD_MAGNITUDE)
+        good = x[~bad]
+        if good.size:
+            med = float(np.median(good))
+            half = float(np.quantile(np.abs(good - med), GLITCH_QUANTILE))
+            if half > 0:
+                bad |= np.abs(x - med) > GLITCH_FACTOR * half
+    return bad
+
+
+def _check_log(u, y, path=None):
+    """The input and output as float arrays, finite and not constant, of equal length."""
+    u = np.asarray(u, dtype=float)
+    y = np.asarray(y, dtype=float)
+    if u.shape != y.shape or u.ndim != 1 or u.size < 2:
+        raise InputError(path, f"input and output must be 1-D of equal length >= 2 "
+                               f"(got {u.shape} and {y.shape})")
+    for name, a in (("input", u), ("output", y)):
+        if not np.all(np.isfinite(a)):
+            k = int(np.flatnonzero(~np.isfinite(a))[0])
+            raise InputError(path, f"{name} sample {k + 1} is not finite ({a[k]!r})", column=name)
+        if np.ptp(a) == 0:
+            raise InputError(path, f"{name} is constant: nothing to fit", column=name)
+    return u, y
 
 
 def _nrmse_pct(y, yhat) -> float:
@@ -109,9 +175,13 @@ def fit_bouc_wen(u, y) -> BoucWenFit:
     Returns
     -------
     BoucWenFit
+
+    Raises
+    ------
+    InputError
+        Arrays of unequal length, a non-finite sample, or a constant input or output.
     """
-    u = np.asarray(u, dtype=float)
-    y = np.asarray(y, dtype=float)
+    u, y = _check_log(u, y)
     R = 0.5 * float(np.ptp(u))
     idx = _resample_path(u, _RESAMPLE_FRACTION * R)
     uf, yf = u[idx], y[idx]
@@ -211,16 +281,27 @@ def fit_prandtl_ishlinskii(u, y, n_operators: int = 12) -> PrandtlIshlinskiiFit:
     y : array
         Output samples (output units).
     n_operators : int
-        Number of play operators (thresholds), including the linear one ``r_0 = 0``.
+        Number of play operators (thresholds), including the linear one ``r_0 = 0``: an
+        integer within ``LIMITS["operators"]``, and samples × operators (the play matrix)
+        within ``LIMITS["samples"]`` (docs/limits.md).
 
     Returns
     -------
     PrandtlIshlinskiiFit
+
+    Raises
+    ------
+    InputError
+        ``n_operators`` or the play matrix beyond its limit, arrays of unequal length, a
+        non-finite sample, or a constant input or output.
     """
     from scipy.optimize import nnls
 
-    u = np.asarray(u, dtype=float)
-    y = np.asarray(y, dtype=float)
+    n_operators = _v.integer(n_operators, key="operators", lo=_v.LIMITS["operators"][0],
+                             hi=_v.LIMITS["operators"][1])
+    u, y = _check_log(u, y)
+    _v.check_samples(u.size * n_operators, key="samples x operators",
+                     what="play-operator values")
     R = 0.5 * float(np.ptp(u))
     r = R * np.arange(n_operators) / n_operators
     P = play(u, r)

@@ -61,8 +61,19 @@ def turning_points(u, fraction: float = REVERSAL_FRACTION) -> np.ndarray:
     return np.asarray(tps, dtype=int)
 
 
+#: grid points × branch samples evaluated at once by the branch smoother (bounds its memory
+#: on a long slow cycle: a few tens of MB whatever the branch length)
+_SMOOTH_CHUNK = 1_000_000
+
+
 def _smooth_branch(u, y, grid, bandwidth):
     """Local quadratic regression of ``y`` on ``u`` (Gaussian kernel) evaluated at ``grid``."""
+    step = max(1, _SMOOTH_CHUNK // max(u.size, 1))
+    return np.concatenate([_smooth_at(u, y, grid[i:i + step], bandwidth)
+                           for i in range(0, grid.size, step)])
+
+
+def _smooth_at(u, y, grid, bandwidth):
     d = (u[None, :] - grid[:, None]) / bandwidth
     w = np.exp(-0.5 * d * d)
     x = u[None, :] - grid[:, None]
@@ -202,14 +213,25 @@ def analyze_loops(t, u, y, path=None):
     Raises
     ------
     InputError
-        No full cycle (minimum → maximum → minimum) of the input in the log.
+        No full cycle (minimum → maximum → minimum) of the input in the log, or a measured
+        cycle whose branches cannot be smoothed (too few distinct samples) or give non-finite
+        metrics.
     """
     t, u, y = (np.asarray(a, dtype=float) for a in (t, u, y))
     blocks = _amplitude_blocks(u, _closed_cycles(u, path))
     loops, measured = [], []
     for _, _, members in blocks:
         a, b, c, amp, centre = members[-1]
-        width, area, pp, *_ = branch_width(u[a:b + 1], y[a:b + 1], u[b:c + 1], y[b:c + 1])
+        try:
+            width, area, pp, *_ = branch_width(u[a:b + 1], y[a:b + 1], u[b:c + 1], y[b:c + 1])
+        except np.linalg.LinAlgError:
+            raise InputError(path, f"the loop of amplitude {amp:.4g} (t = {t[a]:g} .. {t[c]:g} s) "
+                                   "cannot be measured: too few distinct samples on a branch") \
+                from None
+        if not all(np.isfinite((width, area, pp))):
+            raise InputError(path, f"the loop of amplitude {amp:.4g} (t = {t[a]:g} .. {t[c]:g} s) "
+                                   "gives non-finite metrics (a sample far outside the log's "
+                                   "range?)")
         loops.append(LoopMetrics(float(amp), width, area, float(centre), pp, len(members),
                                  float(t[a]), float(t[c])))
         measured.append((a, b, c))

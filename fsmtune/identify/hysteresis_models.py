@@ -26,6 +26,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import validate as _v
+from ..errors import InputError
+
 __all__ = ["BoucWen", "PrandtlIshlinskii", "play", "bw_z_batch", "bw_rk4", "model_from_dict",
            "mean_slope"]
 
@@ -172,6 +175,11 @@ class BoucWen:
         Sharpness exponent, ``n >= 1``.
     substeps : int
         RK4 steps per input jump in :meth:`step` and :meth:`simulate`.
+
+    Every parameter is checked when the model is made (docs/limits.md): finite numbers,
+    ``d_p != 0``, ``0 <= alpha <= 1``, ``beta > 0``, ``|gamma| <= beta``, ``n`` within
+    ``LIMITS["bouc_wen_n"]`` and ``substeps`` an integer within ``LIMITS["substeps"]``; another
+    value is a :class:`~fsmtune.validate.LimitError` (an ``InputError`` and a ``ValueError``).
     """
 
     d_p: float
@@ -182,6 +190,12 @@ class BoucWen:
     substeps: int = 2
 
     kind = "bouc-wen"
+
+    def __post_init__(self):
+        with _v.value_errors():
+            for k, v in _bw_checked(self.d_p, self.alpha, self.beta, self.gamma, self.n,
+                                    self.substeps).items():
+                object.__setattr__(self, k, v)
 
     # -- conversions to the normalised z-form used for simulation ----------------------------
     def _zform(self):
@@ -241,9 +255,38 @@ class BoucWen:
                 "n": self.n}
 
     @classmethod
-    def from_dict(cls, d) -> "BoucWen":
-        return cls(float(d["d_p"]), float(d["alpha"]), float(d["beta"]), float(d["gamma"]),
-                   float(d["n"]), int(d.get("substeps", 2)))
+    def from_dict(cls, d, path=None, key="bouc_wen") -> "BoucWen":
+        """The model of the dict ``d`` (the :meth:`to_dict` keys, ``substeps`` optional,
+        default 2), each value checked as in the constructor; a missing or bad one is an
+        ``InputError`` naming ``path`` and ``key.<name>``."""
+        d = _v.mapping(d, path=path, key=key)
+        vals = {}
+        for name in ("d_p", "alpha", "beta", "gamma", "n"):
+            if name not in d:
+                raise InputError(path, f"{key}.{name}: missing")
+            vals[name] = d[name]
+        vals["substeps"] = d.get("substeps", 2)
+        return cls(**_bw_checked(**vals, path=path, key=key))
+
+
+def _bw_checked(d_p, alpha, beta, gamma, n, substeps, path=None, key=None) -> dict:
+    """Bouc–Wen parameters checked against their limits (:class:`BoucWen`), as floats and an
+    int."""
+    pre = f"{key}." if key else ""
+    big = _v.LIMITS["hysteresis_param"][1]
+    d_p = _v.number(d_p, path=path, key=f"{pre}d_p", lo=-big, hi=big)
+    if d_p == 0:
+        raise InputError(path, f"{pre}d_p: must not be 0 (allowed: [{-big:g}, {big:g}], not 0)")
+    alpha = _v.number(alpha, path=path, key=f"{pre}alpha", lo=0.0, hi=1.0)
+    beta = _v.number(beta, path=path, key=f"{pre}beta", lo=0.0, lo_open=True)
+    gamma = _v.number(gamma, path=path, key=f"{pre}gamma", lo=-beta * (1 + 1e-12),
+                      hi=beta * (1 + 1e-12))
+    n = _v.number(n, path=path, key=f"{pre}n", lo=_v.LIMITS["bouc_wen_n"][0],
+                  hi=_v.LIMITS["bouc_wen_n"][1])
+    substeps = _v.integer(substeps, path=path, key=f"{pre}substeps",
+                          lo=_v.LIMITS["substeps"][0], hi=_v.LIMITS["substeps"][1])
+    return {"d_p": d_p, "alpha": alpha, "beta": beta, "gamma": gamma, "n": n,
+            "substeps": substeps}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -287,6 +330,10 @@ class PrandtlIshlinskii:
     weights : tuple of float
         ``w_i`` (units of ``v`` per input unit); ``w_0 > 0`` and ``w_0 + … + w_j > 0`` for every
         ``j`` make the model invertible (non-negative weights from the fit guarantee it).
+
+    Both must be finite numbers, at most ``LIMITS["operators"]`` of them (docs/limits.md);
+    another value is a :class:`~fsmtune.validate.LimitError` (an ``InputError`` and a
+    ``ValueError``).
     """
 
     thresholds: tuple
@@ -295,8 +342,8 @@ class PrandtlIshlinskii:
     kind = "pi"
 
     def __post_init__(self):
-        r = tuple(float(x) for x in self.thresholds)
-        w = tuple(float(x) for x in self.weights)
+        with _v.value_errors():
+            r, w = _pi_checked(self.thresholds, self.weights)
         if len(r) != len(w) or not r:
             raise ValueError("thresholds and weights must be non-empty and of equal length")
         if any(b <= a for a, b in zip(r, r[1:])) or r[0] < 0:
@@ -381,8 +428,37 @@ class PrandtlIshlinskii:
         return {"thresholds": list(self.thresholds), "weights": list(self.weights)}
 
     @classmethod
-    def from_dict(cls, d) -> "PrandtlIshlinskii":
-        return cls(tuple(d["thresholds"]), tuple(d["weights"]))
+    def from_dict(cls, d, path=None, key="prandtl_ishlinskii") -> "PrandtlIshlinskii":
+        """The model of the dict ``d`` (``thresholds``, ``weights``), checked as in the
+        constructor; a missing or bad value is an ``InputError`` naming ``path`` and
+        ``key.<name>``."""
+        d = _v.mapping(d, path=path, key=key)
+        for name in ("thresholds", "weights"):
+            if name not in d:
+                raise InputError(path, f"{key}.{name}: missing")
+        r, w = _pi_checked(d["thresholds"], d["weights"], path=path, key=key)
+        if len(r) != len(w) or not r:
+            raise InputError(path, f"{key}: thresholds and weights must be non-empty and of "
+                                      f"equal length (got {len(r)} and {len(w)})")
+        if any(b <= a for a, b in zip(r, r[1:])) or r[0] < 0:
+            raise InputError(path, f"{key}.thresholds: must be non-negative and strictly "
+                                      "increasing")
+        return cls(r, w)
+
+
+def _pi_checked(thresholds, weights, path=None, key=None):
+    """Thresholds and weights as tuples of finite floats, at most ``LIMITS["operators"]``."""
+    pre = f"{key}." if key else ""
+    hi = _v.LIMITS["operators"][1]
+    big = _v.LIMITS["hysteresis_param"][1]
+    out = []
+    for name, x in (("thresholds", thresholds), ("weights", weights)):
+        if isinstance(x, np.ndarray):
+            x = x.tolist()
+        x = _v.sequence(x, path=path, key=f"{pre}{name}", max_len=hi)
+        out.append(tuple(_v.number(e, path=path, key=f"{pre}{name}[{i}]", lo=-big, hi=big)
+                         for i, e in enumerate(x)))
+    return out[0], out[1]
 
 
 def model_from_dict(kind: str, d):
