@@ -1,4 +1,5 @@
-"""Tracking differentiator: the two fhan forms agree, guards, time-optimal step (eq. 3–6)."""
+"""Tracking differentiator: fhan agrees with Han's 2009 form (the oracle below), guards,
+time-optimal step (eq. 3–6)."""
 import math
 
 import numpy as np
@@ -7,7 +8,27 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fsmtune.controllers.base import NUMPY, casadi_ops
-from fsmtune.controllers.td import fhan, fhan_han2009, td_update
+from fsmtune.controllers.td import fhan, td_update
+
+
+def fhan_han2009(ops, x1, x2, r, h):
+    """``fhan`` in Han's 2009 form (indicator terms ``(sgn(y+d) − sgn(y−d))/2``), written
+    independently of the package's branch form; same guards for ``r = 0`` and ``h = 0``."""
+    def safe(x):
+        return ops.if_else(x == 0, 1.0, x)
+
+    d = r * h * h
+    a0 = h * x2
+    y = x1 + a0
+    a1 = ops.sqrt(d * (d + 8.0 * ops.fabs(y)))
+    a2 = a0 + ops.sgn(y) * (a1 - d) / 2.0
+    sy = (ops.sgn(y + d) - ops.sgn(y - d)) / 2.0
+    a = (a0 + y - a2) * sy + a2
+    sa = (ops.sgn(a + d) - ops.sgn(a - d)) / 2.0
+    f = -r * (a / safe(d) - ops.sgn(a)) * sa - r * ops.sgn(a)
+    f_h0 = -r * ops.sgn(x1 + x2 * ops.fabs(x2) / (2.0 * safe(r)))
+    f = ops.if_else(h > 0, f, f_h0)
+    return ops.if_else(r > 0, f, 0.0 * f)
 
 
 def test_fhan_forms_agree_on_a_dense_grid():

@@ -28,7 +28,7 @@ with ``ops.if_else`` and safe denominators so that they also hold for CasADi sym
 """
 from __future__ import annotations
 
-__all__ = ["fhan", "fhan_han2009", "td_update"]
+__all__ = ["fhan", "td_update"]
 
 
 def _safe(ops, x):
@@ -64,41 +64,6 @@ def fhan(ops, x1, x2, r, h):
     a = ops.if_else(ops.fabs(y) > d0, a_outer, a_inner)
     f = ops.if_else(ops.fabs(a) > d, -r * ops.sgn(a), -r * a / _safe(ops, d))
     # guards: r = 0 -> no action; h = 0 (r > 0) -> continuous time-optimal switching curve
-    f_h0 = -r * ops.sgn(x1 + x2 * ops.fabs(x2) / (2.0 * _safe(ops, r)))
-    f = ops.if_else(h > 0, f, f_h0)
-    return ops.if_else(r > 0, f, 0.0 * f)
-
-
-def fhan_han2009(ops, x1, x2, r, h):
-    """``fhan`` in Han's 2009 form (indicator terms ``(sgn(y+d) − sgn(y−d))/2``).
-
-    Same function as :func:`fhan` (tested); kept as the independent check of the classic form.
-
-    Parameters
-    ----------
-    ops : ops namespace (``NUMPY`` or ``casadi_ops()``)
-    x1 : float or symbol
-        Position error ``v1 − r`` (reference units).
-    x2 : float or symbol
-        Velocity ``v2`` (reference units/s).
-    r : float or symbol
-        Speed factor ``r_td`` (reference units/s², >= 0).
-    h : float or symbol
-        Filter factor (s, >= 0).
-
-    Returns
-    -------
-    The acceleration command (reference units/s²), ``|fhan| <= r``.
-    """
-    d = r * h * h
-    a0 = h * x2
-    y = x1 + a0
-    a1 = ops.sqrt(d * (d + 8.0 * ops.fabs(y)))
-    a2 = a0 + ops.sgn(y) * (a1 - d) / 2.0
-    sy = (ops.sgn(y + d) - ops.sgn(y - d)) / 2.0
-    a = (a0 + y - a2) * sy + a2
-    sa = (ops.sgn(a + d) - ops.sgn(a - d)) / 2.0
-    f = -r * (a / _safe(ops, d) - ops.sgn(a)) * sa - r * ops.sgn(a)
     f_h0 = -r * ops.sgn(x1 + x2 * ops.fabs(x2) / (2.0 * _safe(ops, r)))
     f = ops.if_else(h > 0, f, f_h0)
     return ops.if_else(r > 0, f, 0.0 * f)
