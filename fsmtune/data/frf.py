@@ -1,17 +1,19 @@
 """Frequency-response (FRF) logs: the CSV forms of docs/formats.md#frf-csv.
 
-:func:`read_frf` reads a CSV with ``#`` comment lines and a header row holding one frequency
-column and one response pair, and returns an :class:`FRF` whose frequency axis is stored once,
-canonically, in rad/s (Hz is a display property only, :attr:`FRF.f_hz`, so no computation
-can mix the two units).
+:func:`read_frf` reads a CSV log (layout inferred by :func:`~fsmtune.data._csv.read_table`:
+comments, preamble, separator, decimal mark, encoding, unit row, index column) with one
+frequency column and one response pair, and returns an :class:`FRF` whose frequency axis is
+stored once, canonically, in rad/s (Hz is a display property only, :attr:`FRF.f_hz`, so no
+computation can mix the two units). What was inferred is listed in :attr:`FRF.inferred`.
 
-Accepted columns (matched case- and space-insensitively, see :data:`FREQ_HZ_ALIASES` etc.;
-the matching and its checks are in :mod:`.frf_columns`):
+Accepted columns (a base name and a unit, see :func:`.frf_columns.classify`; every spelling of
+:data:`FREQ_HZ_ALIASES` etc. matches):
 
-- frequency: ``freq_hz`` (also ``frequency``, ``f``, ``Frequency (Hz)``, ``Hz``) or
-  ``omega_rad_s`` (also ``omega``, ``w``, ``Frequency (rad/s)``, ``rad/s``);
-- response: ``mag_db`` + ``phase_deg``; ``mag`` (linear) + ``phase_deg`` / ``phase_rad``;
-  ``re`` + ``im``;
+- frequency: ``freq_hz`` (also ``frequency``, ``f``, ``Frequency (Hz)``, ``Hz``), in kHz
+  (``f_khz``, ``Frequency (kHz)``) or ``omega_rad_s`` (also ``omega``, ``w``,
+  ``Frequency (rad/s)``, ``rad/s``);
+- response: ``mag_db`` + ``phase_deg``; ``mag`` (linear, also ``Magnitude (um/V)``) +
+  ``phase_deg`` / ``phase_rad``; ``re`` + ``im``;
 - optional ``coherence`` (0..1).
 
 Phase may be wrapped to ±180° or unwrapped (the complex response does not care); rows need not
@@ -26,13 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
+import warnings
+
 from .._io import source_info
 from ..errors import InputError
 from ._csv import Table, read_table
 from .frf_columns import (COHERENCE_ALIASES, FREQ_HZ_ALIASES, FREQ_RAD_ALIASES, IM_ALIASES,
                           MAG_DB_ALIASES, MAG_LIN_ALIASES, PHASE_DEG_ALIASES, PHASE_RAD_ALIASES,
                           RE_ALIASES, _check_nonzero, _coherence, _frequency_column,
-                          _frequency_order, _response, _units_from_comments)
+                          _frequency_order, _response, _units_from_comments,
+                          has_frequency_column)
 
 __all__ = ["FRF", "read_frf", "load_frf_log", "frf_from_table", "example_frf_path", "synthetic_frf",
            "EXAMPLE_FRFS", "MIN_POINTS",
@@ -73,6 +78,11 @@ class FRF:
         ``ignored``, ``n_points``, and for estimated FRFs the method), for the human summary.
     input_unit, output_unit : str
         Units when known (``""`` otherwise).
+    inferred : tuple of str
+        What the reader inferred about the file, one phrase each (``"separator ';'"``,
+        ``"decimal ','"``, ``"frequency in kHz"``, ``"magnitude linear"``, ``"skipped 3
+        preamble lines"``, ``"index column dropped"`` ...); empty for a canonical file.
+        Also in ``summary["inferred"]``.
     """
 
     w_rad_s: np.ndarray
@@ -82,6 +92,7 @@ class FRF:
     summary: dict = field(default_factory=dict)
     input_unit: str = ""
     output_unit: str = ""
+    inferred: tuple = ()
 
     def __post_init__(self):
         w = np.array(self.w_rad_s, dtype=float)
@@ -96,6 +107,7 @@ class FRF:
         H.setflags(write=False)
         object.__setattr__(self, "w_rad_s", w)
         object.__setattr__(self, "H", H)
+        object.__setattr__(self, "inferred", tuple(self.inferred))
         if self.coherence is not None:
             c = np.array(self.coherence, dtype=float)
             if c.shape != w.shape:
@@ -121,7 +133,7 @@ class FRF:
             m &= self.f_hz <= fmax_hz
         return FRF(self.w_rad_s[m], self.H[m],
                    None if self.coherence is None else self.coherence[m], self.source,
-                   dict(self.summary), self.input_unit, self.output_unit)
+                   dict(self.summary), self.input_unit, self.output_unit, self.inferred)
 
     def to_dict(self) -> dict:
         """JSON-ready form (frequencies in Hz and rad/s, ``re``/``im`` lists)."""
@@ -135,9 +147,10 @@ class FRF:
     def from_dict(cls, d: dict) -> "FRF":
         units = d.get("units") or {}
         H = np.asarray(d["re"], dtype=float) + 1j * np.asarray(d["im"], dtype=float)
+        summary = dict(d.get("summary") or {})
         return cls(np.asarray(d["w_rad_s"], dtype=float), H, d.get("coherence"),
-                   d.get("source"), dict(d.get("summary") or {}), units.get("input", ""),
-                   units.get("output", ""))
+                   d.get("source"), summary, units.get("input", ""),
+                   units.get("output", ""), tuple(summary.get("inferred") or ()))
 
     def write_csv(self, path, comment: str = "") -> Path:
         """Write the canonical CSV form ``freq_hz,mag_db,phase_deg[,coherence]`` atomically.
@@ -207,10 +220,16 @@ def frf_from_table(table: Table) -> FRF:
         Unknown header, missing half of a response pair, non-positive/duplicate frequencies
         (with row and column), zero magnitude, coherence outside [0, 1], too few points.
     """
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        return _frf_from_table(table)
+
+
+def _frf_from_table(table: Table) -> FRF:
     p = table.path
     cols = table.columns
-    fcol, f, w, freq_unit = _frequency_column(table)
-    H, response, response_cols = _response(table)
+    fcol, f, w, freq_unit, f_notes = _frequency_column(table)
+    H, response, response_cols, r_notes, ratio_units = _response(table)
     _check_nonzero(table, H)
     coh, i_coh = _coherence(table)
     order = _frequency_order(table, f, w, fcol)
@@ -225,9 +244,16 @@ def frf_from_table(table: Table) -> FRF:
                "coherence": cols[i_coh] if i_coh is not None else None,
                "ignored": ignored, "n_points": int(ws.size), "sorted_in_file": sorted_in_file,
                "method": "measured FRF"}
+    notes = list(table.inferred) + list(f_notes) + list(r_notes)
     in_u, out_u = _units_from_comments(table.comments)
+    if not (in_u or out_u) and ratio_units:
+        in_u, out_u = ratio_units
+        notes.append(f"units input={in_u}, output={out_u} from the header")
+    if not sorted_in_file:
+        notes.append("rows sorted by frequency")
+    summary["inferred"] = notes
     return FRF(ws, H[order], None if coh is None else coh[order],
-               source_info(p), summary, in_u, out_u)
+               source_info(p), summary, in_u, out_u, tuple(notes))
 
 
 def read_frf(path) -> FRF:
@@ -236,28 +262,30 @@ def read_frf(path) -> FRF:
     Parameters
     ----------
     path : str or Path
-        CSV file: ``#`` comment lines allowed, a header row, then one row per frequency.
+        CSV file: a header row (after comment or preamble lines, or in the last comment line),
+        then one row per frequency; the layout forms of docs/formats.md#csv-logs.
 
     Returns
     -------
     FRF
-        Sorted by frequency, frequency in rad/s, ``summary`` naming the columns/units used.
+        Sorted by frequency, frequency in rad/s, ``summary`` naming the columns/units used,
+        ``inferred`` what was inferred about the file.
 
     Raises
     ------
     InputError
-        Unreadable, empty or binary file; header without data; non-numeric or NaN cells (row
-        and column); unknown header; missing phase column; non-positive or duplicate
-        frequencies (row and column); fewer than :data:`MIN_POINTS` points.
+        Missing, non-regular, oversized, unreadable, empty or binary file; header without
+        data; non-numeric, empty, NaN, infinite or overflowing cells in a used column (row and
+        column); unknown header or unit; missing phase column; non-positive, out-of-range or
+        duplicate frequencies (row and column); fewer than :data:`MIN_POINTS` points.
     """
     return frf_from_table(read_table(path))
 
 
 def _is_timeseries_header(table: Table) -> bool:
-    from .timeseries import INPUT_ALIASES, OUTPUT_ALIASES, TIME_ALIASES, _find
+    from .timeseries import _roles
 
-    return all(_find(table.columns, a) is not None
-               for a in (TIME_ALIASES, INPUT_ALIASES, OUTPUT_ALIASES))
+    return all(i is not None for i in _roles(table.columns))
 
 
 def load_frf_log(path, **estimate_kw) -> FRF:
@@ -283,12 +311,11 @@ def load_frf_log(path, **estimate_kw) -> FRF:
         As :func:`read_frf` / ``read_timeseries``; a header that is neither form lists both.
     """
     table = read_table(path)
-    if (table.find(*FREQ_HZ_ALIASES) is None and table.find(*FREQ_RAD_ALIASES) is None
-            and _is_timeseries_header(table)):
+    if not has_frequency_column(table) and _is_timeseries_header(table):
         from .frf_estimate import estimate_frf
-        from .timeseries import read_timeseries
+        from .timeseries import timeseries_from_table
 
-        return estimate_frf(read_timeseries(path), **estimate_kw)
+        return estimate_frf(timeseries_from_table(table), **estimate_kw)
     try:
         return frf_from_table(table)
     except InputError as exc:
@@ -296,5 +323,5 @@ def load_frf_log(path, **estimate_kw) -> FRF:
             raise InputError(table.path, "unrecognised header: expected an FRF log (freq_hz or "
                                          "omega_rad_s + mag_db/phase_deg, mag/phase or re/im) "
                                          "or a time-series log (time_s, input, output); header "
-                                         "has " + ", ".join(table.columns)) from None
+                                         "has " + ", ".join(map(str, table.columns))) from None
         raise

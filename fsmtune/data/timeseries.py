@@ -1,19 +1,21 @@
 """Time-series logs: ``time_s, input, output`` (docs/formats.md#time-series-csv).
 
-:func:`read_timeseries` reads the CSV form (``#`` comments, a header row; aliases ``t`` for
-``time_s``, ``u``/``voltage`` for ``input``, ``y``/``position`` for ``output``; a unit may be
-given in brackets after the name, ``input (V)`` or ``output [um]``). Sampling may be uniform
-or not. :func:`read_columns` reads headerless whitespace-separated numeric files such as the
-``.dat`` logs of the piezo data set in ``tests/data/piezo_p885_aye2018``, where the column
-numbers and the sample time are given by the caller.
+:func:`read_timeseries` reads the CSV form, its layout inferred by
+:func:`~fsmtune.data._csv.read_table` (comments, preamble, separator, decimal mark, encoding,
+unit row, index column). Columns are a base name and an optional unit (``time (ms)``,
+``time_ms``, ``output [um]``, ``Vin``): time ``time_s``/``t``/``time``/``timestamp`` in s, ms,
+us or ns (a timestamp column may also hold ISO date-times); input ``input``/``u``/``voltage``/
+``Vin``/``command``; output ``output``/``y``/``position``/``Vout``/``response``. Sampling may be
+uniform or not. :func:`read_columns` reads headerless numeric files such as the ``.dat`` logs
+of the piezo data set in ``tests/data/piezo_p885_aye2018``, where the column numbers and the
+sample time are given by the caller.
 
 Every problem is an :class:`~fsmtune.errors.InputError` naming the file and, where it applies,
 the 1-based line in the file and the column — the same discipline as FRF logs.
 """
 from __future__ import annotations
 
-import math
-import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,20 +23,40 @@ import numpy as np
 
 from .._io import source_info
 from ..errors import InputError
-from ._csv import normalize_header, read_table
+from ..validate import LIMITS, integer
+from ._csv import Table, _base_key, name_unit_candidates, read_table, unit_key
 
-__all__ = ["TimeSeries", "read_timeseries", "read_columns", "TIME_ALIASES", "INPUT_ALIASES",
-           "OUTPUT_ALIASES", "MIN_SAMPLES"]
+__all__ = ["TimeSeries", "read_timeseries", "read_columns", "timeseries_from_table",
+           "TIME_ALIASES", "INPUT_ALIASES", "OUTPUT_ALIASES", "MIN_SAMPLES"]
 
-TIME_ALIASES = ("time_s", "t", "time")
-INPUT_ALIASES = ("input", "u", "voltage")
-OUTPUT_ALIASES = ("output", "y", "position")
+#: base names of each column, in order of preference when several match (case, spaces, ``_``
+#: and ``-`` ignored; a unit may follow, see :func:`~fsmtune.data._csv.name_unit_candidates`)
+TIME_ALIASES = ("time_s", "t", "time", "timestamp", "zeit")
+INPUT_ALIASES = ("input", "u", "voltage", "vin", "u_in", "command", "cmd", "drive",
+                 "excitation", "stimulus")
+OUTPUT_ALIASES = ("output", "y", "position", "vout", "y_out", "response", "displacement",
+                  "sensor", "measured", "measurement")
 #: fewest samples a log may have (a loop needs a few dozen points per cycle to be measured).
 MIN_SAMPLES = 16
 #: relative spread of the sampling intervals below which a log counts as uniformly sampled.
 UNIFORM_RTOL = 1e-6
+#: time unit key -> seconds per unit
+_TIME_UNITS = {"": 1.0, "s": 1.0, "sec": 1.0, "secs": 1.0, "second": 1.0, "seconds": 1.0,
+               "ms": 1e-3, "msec": 1e-3, "millisecond": 1e-3, "milliseconds": 1e-3,
+               "us": 1e-6, "usec": 1e-6, "microsecond": 1e-6, "microseconds": 1e-6,
+               "ns": 1e-9, "nsec": 1e-9, "nanosecond": 1e-9, "nanoseconds": 1e-9}
+_TIME_NAMES = {1e-3: "ms", 1e-6: "us", 1e-9: "ns"}
 
-_UNIT_RE = re.compile(r"^(?P<name>.*?)\s*[\(\[](?P<unit>[^\)\]]*)[\)\]]\s*$")
+
+def _bases(aliases) -> dict:
+    """``{base key: preference}`` of ``aliases`` (``time_s`` is ``time`` in seconds)."""
+    out = {}
+    for k, a in enumerate(aliases):
+        out.setdefault("time" if a == "time_s" else _base_key(a), k)
+    return out
+
+
+_BASES = tuple(_bases(a) for a in (TIME_ALIASES, INPUT_ALIASES, OUTPUT_ALIASES))
 
 
 @dataclass(frozen=True)
@@ -55,6 +77,9 @@ class TimeSeries:
         Units read from the header (``""`` when the header names none).
     columns : tuple of str
         The header names used for time, input and output (for the summary).
+    inferred : tuple of str
+        What the reader inferred about the file, one phrase each (``"separator tab"``,
+        ``"time in ms"``, ``"skipped 2 preamble lines"`` ...); empty for a canonical file.
     """
 
     time_s: np.ndarray
@@ -64,6 +89,7 @@ class TimeSeries:
     input_unit: str = ""
     output_unit: str = ""
     columns: tuple = field(default=("time_s", "input", "output"))
+    inferred: tuple = ()
 
     def __post_init__(self):
         for name in ("time_s", "input", "output"):
@@ -100,7 +126,7 @@ class TimeSeries:
         """Samples ``start:stop`` (same source and units)."""
         return TimeSeries(self.time_s[start:stop], self.input[start:stop],
                           self.output[start:stop], self.source, self.input_unit,
-                          self.output_unit, self.columns)
+                          self.output_unit, self.columns, self.inferred)
 
     def with_output_lag(self, lag: int) -> "TimeSeries":
         """Re-align a sensor that reads ``lag`` samples late: pair ``input[k]`` with
@@ -111,29 +137,42 @@ class TimeSeries:
         if lag == 0:
             return self
         return TimeSeries(self.time_s[:-lag], self.input[:-lag], self.output[lag:], self.source,
-                          self.input_unit, self.output_unit, self.columns)
+                          self.input_unit, self.output_unit, self.columns, self.inferred)
 
 
-def _split_unit(header: str) -> tuple[str, str]:
-    m = _UNIT_RE.match(header.strip())
-    if m:
-        return m.group("name"), m.group("unit").strip()
-    return header, ""
-
-
-def _find(columns, aliases) -> int | None:
-    norm = [normalize_header(_split_unit(c)[0]) for c in columns]
-    for a in aliases:
-        a = normalize_header(a)
-        if a in norm:
-            return norm.index(a)
+def _reading(name):
+    """``(role index, preference, unit text)`` of the column header ``name`` (role 0 time,
+    1 input, 2 output), or None."""
+    if not isinstance(name, str):
+        return None
+    for base, unit in name_unit_candidates(name):
+        for role, bases in enumerate(_BASES):
+            if base in bases:
+                return role, bases[base], unit
     return None
+
+
+def _roles(columns) -> list:
+    """Indices of the time, input and output columns of ``columns`` (None when missing): the
+    most preferred base name, then the first column."""
+    best = [None, None, None]
+    for j, name in enumerate(columns):
+        r = _reading(name)
+        if r is not None and (best[r[0]] is None or r[1] < best[r[0]][1]):
+            best[r[0]] = (j, r[1], r[2])
+    return [b[0] if b is not None else None for b in best]
+
+
+def _unit_of(name) -> str:
+    r = _reading(name)
+    return r[2].strip() if r is not None else ""
 
 
 def _validate(p: Path, t, u, y, lines, names) -> None:
     n = len(t)
     if n < MIN_SAMPLES:
         raise InputError(p, f"only {n} samples, need at least {MIN_SAMPLES}")
+    integer(n, path=p, key="samples", lo=MIN_SAMPLES, hi=LIMITS["samples"][1])
     dt = np.diff(t)
     bad = np.flatnonzero(dt <= 0)
     if bad.size:
@@ -141,10 +180,90 @@ def _validate(p: Path, t, u, y, lines, names) -> None:
         what = "repeated" if dt[bad[0]] == 0 else "decreasing"
         raise InputError(p, f"time not strictly increasing ({what}: {t[i]:g} after {t[i - 1]:g})",
                          row=int(lines[i]), column=names[0])
+    if not np.isfinite(t[-1] - t[0]):
+        raise InputError(p, "time values too large: their span overflows", column=names[0])
     if np.ptp(u) == 0:
         raise InputError(p, "input is constant: no excitation", column=names[1])
     if np.ptp(y) == 0:
         raise InputError(p, "output is constant: no response", column=names[2])
+
+
+def _time_column(table: Table, j: int):
+    """``(time in s, notes)`` of column ``j``: numbers in the header's unit, or ISO
+    date-times as seconds since the first."""
+    p, name = table.path, table.columns[j]
+    r = _reading(name)
+    text = r[2] if r else ""
+    key = unit_key(text)
+    if key not in _TIME_UNITS:
+        raise InputError(p, f"time unit {text!r} not understood (use s, ms, us or ns)",
+                         column=name)
+    scale = _TIME_UNITS[key]
+    try:
+        t = table.column(j)
+    except InputError as exc:
+        if not exc.message.startswith("not a number") or key:
+            raise
+        t = _datetimes(table, j)
+        if t is None:
+            raise
+        return t, ("time from date-times, in seconds since the first",)
+    notes = []
+    if scale != 1.0:
+        notes.append(f"time in {_TIME_NAMES[scale]}")
+        t = t * scale
+    elif r is not None and r[1] == _BASES[0]["timestamp"] and not key:
+        notes.append(f"{name!r} taken as seconds")
+    return t, tuple(notes)
+
+
+def _datetimes(table: Table, j: int):
+    """Seconds since the first sample of a column of ISO date-times, or None if it is not."""
+    import pandas as pd
+
+    try:
+        d = pd.to_datetime(table.frame[j], format="ISO8601", errors="coerce")
+    except (ValueError, TypeError):
+        return None
+    if d.isna().any():
+        return None
+    ns = d.to_numpy(dtype="datetime64[ns]").astype(np.int64)
+    return (ns - ns[0]) * 1e-9
+
+
+def timeseries_from_table(table: Table) -> TimeSeries:
+    """Interpret ``table``, an already-read :class:`~fsmtune.data._csv.Table`, as a
+    time-series log.
+
+    Returns
+    -------
+    TimeSeries
+        As :func:`read_timeseries`.
+
+    Raises
+    ------
+    InputError
+        As :func:`read_timeseries`.
+    """
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        return _from_table(table)
+
+
+def _from_table(table: Table) -> TimeSeries:
+    p = table.path
+    idx = _roles(table.columns)
+    for role, aliases, i in zip(("time", "input", "output"),
+                                (TIME_ALIASES, INPUT_ALIASES, OUTPUT_ALIASES), idx):
+        if i is None:
+            raise InputError(p, f"no {role} column: expected one of {', '.join(aliases)}; "
+                                f"header has {', '.join(map(str, table.columns))}")
+    names = tuple(table.columns[i] for i in idx)
+    t, notes = _time_column(table, idx[0])
+    u, y = table.column(idx[1]), table.column(idx[2])
+    _validate(p, t, u, y, table.lines, names)
+    return TimeSeries(t, u, y, source_info(p), _unit_of(names[1]), _unit_of(names[2]), names,
+                      tuple(table.inferred) + notes)
 
 
 def read_timeseries(path) -> TimeSeries:
@@ -153,55 +272,39 @@ def read_timeseries(path) -> TimeSeries:
     Parameters
     ----------
     path : str or Path
-        CSV file with ``#`` comment lines allowed and a header row. Columns are matched case-
-        and space-insensitively: time ``time_s``/``t``/``time`` (seconds), input
-        ``input``/``u``/``voltage``, output ``output``/``y``/``position``; a unit may follow a
-        name in brackets, ``input (V)``. Extra columns are ignored.
+        CSV file in one of the layouts of docs/formats.md#csv-logs (comments, preamble,
+        separator, decimal mark, encoding inferred). Columns are matched by base name, case-
+        and space-insensitively, with an optional unit: time ``time_s``/``t``/``time``/
+        ``timestamp`` (s, ms, us or ns: ``time (ms)``, ``time_ms``), input ``input``/``u``/
+        ``voltage``/``Vin``/``command``, output ``output``/``y``/``position``/``Vout``/
+        ``response``; a unit after a name, ``input (V)``, is recorded. Extra columns, numeric
+        or not, are ignored.
 
     Returns
     -------
     TimeSeries
+        ``inferred`` says what was inferred about the file.
 
     Raises
     ------
     InputError
-        Unreadable file, missing column, non-numeric/NaN cells (with row and column), time not
-        strictly increasing (row), fewer than ``MIN_SAMPLES`` samples, constant input or output.
+        Unreadable file, missing column, unknown time unit, non-numeric/NaN/empty cells in a
+        used column (with row and column), time not strictly increasing (row), fewer than
+        ``MIN_SAMPLES`` samples, constant input or output.
     """
-    table = read_table(path)
-    p = table.path
-    idx = []
-    for role, aliases in (("time", TIME_ALIASES), ("input", INPUT_ALIASES),
-                          ("output", OUTPUT_ALIASES)):
-        i = _find(table.columns, aliases)
-        if i is None:
-            raise InputError(p, f"no {role} column: expected one of {', '.join(aliases)}; "
-                                f"header has {', '.join(table.columns)}")
-        idx.append(i)
-    names = tuple(table.columns[i] for i in idx)
-    t, u, y = (table.column(i) for i in idx)
-    _validate(p, t, u, y, table.lines, names)
-    t_unit = _split_unit(names[0])[1].lower()
-    if t_unit in ("ms",):
-        t = t * 1e-3
-    elif t_unit in ("us", "µs"):
-        t = t * 1e-6
-    elif t_unit not in ("", "s"):
-        raise InputError(p, f"time unit {t_unit!r} not understood (use s, ms or us)",
-                         column=names[0])
-    return TimeSeries(t, u, y, source_info(p), _split_unit(names[1])[1],
-                      _split_unit(names[2])[1], names)
+    return timeseries_from_table(read_table(path))
 
 
 def read_columns(path, ts_s: float, input_col: int, output_col: int, rows=None,
                  input_unit: str = "", output_unit: str = "") -> TimeSeries:
-    """Read a headerless whitespace-separated numeric log (e.g. the ``.dat`` files of the
-    piezo data set in ``tests/data/piezo_p885_aye2018``) sampled uniformly at ``ts_s``.
+    """Read a headerless numeric log (e.g. the ``.dat`` files of the piezo data set in
+    ``tests/data/piezo_p885_aye2018``) sampled uniformly at ``ts_s``.
 
     Parameters
     ----------
     path : str or Path
-        Text file, one sample per line, fields separated by spaces/tabs; ``#`` lines skipped.
+        Text file, one sample per line, fields separated by spaces/tabs (or another separator
+        of docs/formats.md#csv-logs); ``#`` lines skipped.
     ts_s : float
         Sampling interval in seconds; sample ``k`` (0-based, after ``rows``) is at ``k·ts_s``.
     input_col : int
@@ -220,40 +323,20 @@ def read_columns(path, ts_s: float, input_col: int, output_col: int, rows=None,
     InputError
         Unreadable file, ragged or non-numeric rows (with line and column), too few samples.
     """
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(p, "file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(p, f"cannot read as text ({type(exc).__name__})") from None
+    table = read_table(path, header=False)
+    p = table.path
     need = max(input_col, output_col)
-    u, y, lines = [], [], []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
-        f = s.split()
-        if len(f) < need:
-            raise InputError(p, f"expected at least {need} fields, found {len(f)}", row=lineno)
-        vals = []
-        for c in (input_col, output_col):
-            try:
-                v = float(f[c - 1])
-            except ValueError:
-                raise InputError(p, f"not a number: {f[c - 1][:30]!r}", row=lineno,
-                                 column=c) from None
-            if not math.isfinite(v):
-                raise InputError(p, f"non-finite value {f[c - 1]!r}", row=lineno, column=c)
-            vals.append(v)
-        u.append(vals[0])
-        y.append(vals[1])
-        lines.append(lineno)
-    u, y, lines = np.asarray(u), np.asarray(y), np.asarray(lines)
-    if rows is not None:
-        sl = slice(*rows)
-        u, y, lines = u[sl], y[sl], lines[sl]
-    t = np.arange(len(u)) * float(ts_s)
-    _validate(p, t, u, y, lines, ("time", input_col, output_col))
+    if len(table.columns) < need:
+        raise InputError(p, f"expected at least {need} fields, found {len(table.columns)}",
+                         row=table.first_line)
+    with warnings.catch_warnings(), np.errstate(all="ignore"):
+        warnings.simplefilter("ignore")
+        u, y = table.column(input_col - 1), table.column(output_col - 1)
+        lines = table.lines
+        if rows is not None:
+            sl = slice(*rows)
+            u, y, lines = u[sl], y[sl], lines[sl]
+        t = np.arange(len(u)) * float(ts_s)
+        _validate(p, t, u, y, lines, ("time", input_col, output_col))
     return TimeSeries(t, u, y, source_info(p), input_unit, output_unit,
-                      ("time", f"col{input_col}", f"col{output_col}"))
+                      ("time", f"col{input_col}", f"col{output_col}"), table.inferred)
