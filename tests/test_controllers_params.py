@@ -61,12 +61,12 @@ def _write(tmp_path, **over):
 @pytest.mark.parametrize("over,msg", [
     ({"schema": "fsmtune.plant/1"}, "not a parameter file"),
     ({"controller": "lqr"}, "unknown controller 'lqr'; valid: adrc"),
-    ({"gains": {"kp": "big"}}, "gain 'kp' must be a finite number"),
+    ({"gains": {"kp": "big"}}, r"gains.kp: expected a number, got string 'big' \(allowed: \(-inf, inf\)\)"),
     ({"gains": {"w0": 10.0}}, "unknown gain 'w0' for pid; valid: kp"),
     ({"options": {"colour": "red"}}, "unknown option 'colour'"),
     ({"controller": "improved-adrc", "gains": {}, "options": {"eso_disc": "rk4"}}, "eso_disc='rk4'.*valid"),
-    ({"ts_s": -1.0}, "ts_s must be positive"),
-    ({"u_max": "none"}, "u_max must be a number or null"),
+    ({"ts_s": -1.0}, r"ts_s: -1 out of range \(allowed: \[1e-06, 1\]\)"),
+    ({"u_max": "none"}, "u_max .a number or null.: expected a number, got string 'none'"),
 ])
 def test_bad_params_files_name_the_file(tmp_path, over, msg):
     p = _write(tmp_path, **over)

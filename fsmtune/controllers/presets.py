@@ -22,7 +22,7 @@ import math
 from pathlib import Path
 
 from .base import KINDS, NUMPY, ParamSet, get_law
-from .registry import OPTIONS, PAPER_GAINS
+from .registry import GAINS, OPTIONS, PAPER_GAINS, check_options
 
 __all__ = ["PRESETS", "PARAMS_SCHEMA", "OPTION_NAMES", "preset", "load_params", "params_document"]
 
@@ -67,10 +67,13 @@ def load_params(spec) -> ParamSet:
     ``params.json`` (docs/formats.md#reading-a-parameter-file) or a :class:`ParamSet`, returned
     as it is.
 
-    Errors are :class:`~fsmtune.errors.InputError` naming the file: wrong schema, unknown
-    controller kind, option or gain (with the valid ones), non-numeric gains, invalid values.
+    Errors are :class:`~fsmtune.errors.InputError` naming the file and the key, raised before
+    anything is computed with the set: wrong schema, unknown controller kind, option or gain
+    (with the valid ones), a value of the wrong type (a string or boolean for a number, a list
+    for the kind), ``ts_s``/``delay_frames``/``u_max`` outside docs/limits.md, a gain outside
+    its registry range (``ilc_trial_len`` among them), a file too large or nested too deeply.
     """
-    from .._io import read_json
+    from .. import validate as v
     from ..errors import InputError
 
     if isinstance(spec, ParamSet):
@@ -80,44 +83,51 @@ def load_params(spec) -> ParamSet:
     path = Path(spec)
     if str(spec).startswith("paper:") and not path.exists():
         raise InputError(path, f"unknown preset; valid: {', '.join(sorted(PRESETS))}")
-    d = read_json(path)
+    d = v.read_document(path)
     if d.get("schema") != PARAMS_SCHEMA:
-        raise InputError(path, f"not a parameter file (schema {d.get('schema')!r}, expected {PARAMS_SCHEMA!r})")
-    kind = d.get("controller")
+        raise InputError(path, f"not a parameter file (schema {str(d.get('schema'))[:60]!r}, "
+                               f"expected {PARAMS_SCHEMA!r})")
+    kind = v.text(d.get("controller"), path=path, key="controller", max_len=64)
     if kind not in KINDS:
-        raise InputError(path, f"unknown controller {kind!r}; valid: {', '.join(sorted(KINDS))}", column="controller")
-    gains, options = d.get("gains", {}), d.get("options", {})
-    if not isinstance(gains, dict):
-        raise InputError(path, "'gains' must be an object", column="gains")
-    if not isinstance(options, dict):
-        raise InputError(path, "'options' must be an object", column="options")
+        raise InputError(path, f"controller: unknown controller {kind!r}; valid: "
+                               f"{', '.join(sorted(KINDS))}")
+    ts_s = v.number(d.get("ts_s", 1e-3), path=path, key="ts_s", lo=v.LIMITS["ts_s"][0],
+                    hi=v.LIMITS["ts_s"][1])
+    delay = v.integer(d.get("delay_frames", 1), path=path, key="delay_frames",
+                      lo=v.LIMITS["delay_frames"][0], hi=v.LIMITS["delay_frames"][1])
+    u_max = d.get("u_max")
+    if u_max is not None:  # null: no actuator limit
+        u_max = v.number(u_max, path=path, key="u_max (a number or null)", lo=0.0, lo_open=True)
+    gains = v.mapping(d.get("gains", {}), path=path, key="gains")
+    options = v.mapping(d.get("options", {}), path=path, key="options")
     bad = sorted(set(options) - set(OPTION_NAMES))
     if bad:
-        raise InputError(path, f"unknown option {bad[0]!r}; valid: {', '.join(OPTION_NAMES)}", column="options")
-    for k, v in gains.items():
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise InputError(path, f"gain {k!r} must be a finite number, got {v!r}", column="gains")
-    u_max = d.get("u_max")
-    if u_max is not None and (isinstance(u_max, bool) or not isinstance(u_max, (int, float))):
-        raise InputError(path, f"u_max must be a number or null, got {u_max!r}", column="u_max")
+        raise InputError(path, f"options: unknown option {bad[0]!r}; valid: {', '.join(OPTION_NAMES)}")
+    why = check_options(kind, options)
+    if why:
+        raise InputError(path, f"options: {why}")
+    base = ParamSet(kind, ts_s, delay, math.inf if u_max is None else u_max, {}, options)
+    law = get_law(kind)
+    primary = _primary_names(law, base)
+    own = {}
+    for k, val in gains.items():
+        if k in primary:
+            own[k] = v.check_gain(GAINS[k], val, path=path, key=f"gains.{k}")
+        else:  # a derived entry (informative, recomputed on load) must still be a number
+            v.number(val, path=path, key=f"gains.{k}")
     try:
-        base = ParamSet(kind, float(d.get("ts_s", 1e-3)), d.get("delay_frames", 1),
-                        math.inf if u_max is None else float(u_max), {}, options)
-        law = get_law(kind)
-        primary = _primary_names(law, base)
-        derived = set(law.derive(NUMPY, base, {k: v for k, v in gains.items() if k in primary})) - set(primary)
+        derived = set(law.derive(NUMPY, base, own)) - set(primary)
         unknown = sorted(set(gains) - set(primary) - derived)
         if unknown:
-            raise InputError(path, f"unknown gain {unknown[0]!r} for {kind}; valid: {', '.join(primary)}",
-                             column="gains")
-        ps = ParamSet(kind, base.ts_s, base.delay_frames, base.u_max,
-                      {k: v for k, v in gains.items() if k in primary}, options)
+            raise InputError(path, f"gains: unknown gain {unknown[0]!r} for {kind}; valid: "
+                                   f"{', '.join(primary)}")
+        ps = ParamSet(kind, base.ts_s, base.delay_frames, base.u_max, own, options)
         g = law.derive(NUMPY, ps, ps.gains)
     except InputError:
         raise
-    except (TypeError, ValueError, ZeroDivisionError) as exc:
+    except (TypeError, ValueError, ZeroDivisionError, OverflowError) as exc:
         raise InputError(path, f"invalid parameter set: {exc}") from None
-    if not all(math.isfinite(float(v)) for v in g.values() if isinstance(v, (int, float))):
+    if not all(math.isfinite(float(x)) for x in g.values() if isinstance(x, (int, float))):
         raise InputError(path, "gains give non-finite derived constants")
     return ps
 

@@ -17,6 +17,8 @@ import math
 from dataclasses import dataclass
 from types import MappingProxyType
 
+from ..validate import LIMITS
+
 __all__ = ["GainSpec", "OptionSpec", "KindSpec", "GAINS", "OPTIONS", "KINDS", "KIND_NAMES",
            "PAPER_GAINS", "kind_spec", "gain_names", "option_names", "check_kind", "check_gains",
            "check_options", "check_names"]
@@ -122,7 +124,8 @@ GAINS = _g(
     GainSpec("ilc_gamma", 0.5, unit="s", doc="learning gain Gamma (derivative)"),
     GainSpec("ilc_lead", math.nan, lo=0.0, hi=1000.0, unit="samples", integer=True,
              doc="lead l (default delay_frames + 1)"),
-    GainSpec("ilc_trial_len", 0.0, lo=0.0, hi=20000.0, unit="samples", integer=True,
+    GainSpec("ilc_trial_len", 0.0, lo=0.0, hi=float(LIMITS["ilc_trial_len"][1]), unit="samples",
+             integer=True,
              doc="trial length N (0: the scenario's own trial)"),
     GainSpec("ilc_forget_phi", 0.0, lo=0.0, hi=1.0, doc="constant forgetting (ilc_forget='const')"),
     GainSpec("ilc_q_halfwidth", 0.0, lo=0.0, hi=1000.0, unit="samples", integer=True,

@@ -37,8 +37,11 @@ def export_failures(doc: dict) -> list:
         The parsed document (JSON may hold ``NaN``/``Infinity``; Python's reader accepts them).
     """
     out = []
-    for k, v in (doc.get("gains") or {}).items():
-        if v is None or isinstance(v, bool) or not isinstance(v, (int, float)) or _nonfinite(float(v)):
+    gains = doc.get("gains")
+    # a number that is not finite (or null, which is how a non-finite value is written) is a
+    # failed set; a value of another type is bad input, left to load_params (exit 2)
+    for k, v in (gains.items() if isinstance(gains, dict) else ()):
+        if v is None or _nonfinite(v):
             out.append(f"gain {k!r} is not a finite number ({v!r})")
     for k in ("ts_s", "u_max"):
         if _nonfinite(doc.get(k)):
@@ -78,18 +81,28 @@ def load_params_document(spec):
 
     The document is the file's content (for a preset, :func:`params_document` of it).
     Raises :class:`~fsmtune.errors.AcceptanceError` (exit 3) when :func:`export_failures` finds
-    a reason, :class:`~fsmtune.errors.InputError` (exit 2) for a file that is not a parameter set.
+    a reason, :class:`~fsmtune.errors.InputError` (exit 2) for a file that is not a parameter set
+    (every value checked by :func:`~fsmtune.controllers.presets.load_params`: types, the limits
+    of docs/limits.md, the registry's gain ranges), too large or nested too deeply.
+
+    Parameters
+    ----------
+    spec : str or Path
+        A ``params.json`` path or a preset name (``paper:improved-adrc``, ...).
     """
-    from .._io import read_json
     from ..controllers.presets import PRESETS, load_params, params_document
-    from ..errors import AcceptanceError
+    from ..errors import AcceptanceError, InputError
+    from ..validate import read_document
 
     if str(spec) in PRESETS:
         ps = PRESETS[str(spec)]
         return ps, params_document(ps), None
     path = Path(spec)
-    doc = read_json(path)
-    bad = export_failures(doc)
+    doc = read_document(path)
+    try:
+        bad = export_failures(doc)
+    except RecursionError:  # the verdict walk over sections nested near the parser's limit
+        raise InputError(path, "invalid parameter file: sections nested too deeply") from None
     if bad:
         raise AcceptanceError(f"{path}: refusing to export: " + "; ".join(bad[:3])
                               + (f" (and {len(bad) - 3} more)" if len(bad) > 3 else ""),
