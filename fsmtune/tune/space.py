@@ -36,7 +36,70 @@ import numpy as np
 from ..controllers.registry import KIND_NAMES, PAPER_GAINS
 
 __all__ = ["Var", "Space", "feedback_spaces", "ilc_spaces", "bandwidth_start", "paper_start",
-           "FEEDBACK_KIND", "KIND_NAMES"]
+           "FEEDBACK_KIND", "KIND_NAMES", "BUDGET_LIMITS", "check_budget"]
+
+#: admissible values of the tuner's budget keys (``fsmtune.tune.BUDGETS``; docs/limits.md):
+#: ``(kind, lo, hi)``, kind ``int``, ``float``, ``bool`` or ``ints``/``floats`` (a list of 1 to 5
+#: such values, one per smoothing stage). The upper ends keep the largest budget to hours on one
+#: core: DE evaluates ``popsize · dim · (maxiter + 1)`` candidates per space.
+BUDGET_LIMITS = MappingProxyType({
+    "popsize": ("int", 1, 100), "maxiter_global": ("int", 0, 1000),
+    "maxiter_polish": ("ints", 0, 1000), "eps": ("floats", 0.0, 10.0),
+    "per_space": ("int", 1, 20), "keep": ("int", 1, 20),
+    "polish_spaces": ("int", 1, 64), "polish_spaces_ilc": ("int", 1, 64),
+    "ilc_spaces": ("int", 1, 60), "ilc_popsize": ("int", 1, 100), "ilc_maxiter": ("int", 0, 1000),
+    "jit": ("bool", None, None), "screen_start": ("bool", None, None), "global": ("bool", None, None),
+    "variant_radius": ("float", 0.5, 1.0), "variant_radius_ilc": ("float", 0.5, 1.0),
+    "polish_gap": ("float", 0.0, math.inf),
+})
+
+
+def check_budget(budget, *, path=None) -> dict:
+    """The tuner budget ``budget`` (a mapping of :data:`BUDGET_LIMITS` keys) checked: every key
+    known, every value of its type and within its range; returns a plain dict with lists as
+    tuples. A bad entry is an :class:`~fsmtune.errors.InputError` naming ``path`` (the option
+    or file it came from), the key and the range.
+
+    Parameters
+    ----------
+    budget : mapping
+        Budget keys to values (a name such as ``'fast'`` is resolved by the tuner first).
+    path : str, optional
+        What to name in the error (e.g. ``'--budget'``).
+    """
+    from .. import validate as v
+    from ..errors import InputError
+
+    budget = v.mapping(dict(budget) if isinstance(budget, Mapping) else budget, path=path,
+                       key="budget")
+    out = {}
+    for key, val in budget.items():
+        if key not in BUDGET_LIMITS:
+            raise InputError(path, f"budget: unknown key {key!r}; valid: {', '.join(BUDGET_LIMITS)}")
+        kind, lo, hi = BUDGET_LIMITS[key]
+        k = f"budget.{key}"
+        if kind == "bool":
+            if not isinstance(val, bool):
+                raise InputError(path, f"{k}: expected true or false, got {val!r}"[:120])
+            out[key] = val
+        elif kind == "int":
+            out[key] = v.integer(val, path=path, key=k, lo=lo, hi=hi)
+        elif kind == "float":
+            if isinstance(val, float) and val == math.inf and hi == math.inf:
+                out[key] = val
+            else:
+                out[key] = v.number(val, path=path, key=k, lo=lo, hi=None if hi == math.inf else hi,
+                                    lo_open=(key == "eps"))
+        else:
+            items = v.sequence(val, path=path, key=k, max_len=5)
+            if not items:
+                raise InputError(path, f"{k}: expected 1 to 5 values, got none")
+            one = v.integer if kind == "ints" else v.number
+            kw = {"lo": lo, "hi": hi}
+            out[key] = tuple(one(x, path=path, key=f"{k}[{i}]", **kw) for i, x in enumerate(items))
+    if "eps" in out and any(e <= 0 for e in out["eps"]):
+        raise InputError(path, "budget.eps: every smoothing width must be > 0 (allowed: (0, 10])")
+    return out
 
 #: the feedback kind an ILC kind learns on top of
 FEEDBACK_KIND = {"improved-adrc-ilc": "improved-adrc"}
