@@ -13,16 +13,37 @@ __all__: list = []
 
 
 class _Progress:
-    """Progress lines on stderr (``fsmtune run: [unit] step… done in 1.2 s``) and step times."""
+    """Progress lines on stderr (``fsmtune run: [unit] step… done in 1.2 s``) and step times.
 
-    def __init__(self, enabled=False, unit=""):
+    With ``hold`` the lines are kept back until :meth:`release`: the quick first stages, where
+    bad input shows, print nothing when :meth:`discard` drops them — a unit that ends in bad
+    input then says so in the command's one error line alone (docs/cli.md#exit-statuses)."""
+
+    def __init__(self, enabled=False, unit="", hold=False):
         self.enabled = bool(enabled)
         self.unit = unit
         self.timings = {}
+        self._held = [] if hold else None
 
     def say(self, msg):
-        if self.enabled:
-            print(f"fsmtune run: [{self.unit}] {msg}", file=sys.stderr, flush=True)
+        if not self.enabled:
+            return
+        line = f"fsmtune run: [{self.unit}] {msg}"
+        if self._held is not None:
+            self._held.append(line)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+    def release(self):
+        """Print the lines held back, and every later one as it comes."""
+        held, self._held = self._held, None
+        for line in held or ():
+            print(line, file=sys.stderr, flush=True)
+
+    def discard(self):
+        """Drop the lines held back, and every later one."""
+        self.enabled = False
+        self._held = None
 
     def step(self, name, msg):
         return _Step(self, name, msg)

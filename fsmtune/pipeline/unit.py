@@ -90,6 +90,7 @@ def _run_stages(frf, log, opts, stages: _Stages, prog, executor, scenarios, show
         if log is not None:
             stages.hysteresis = identify_unit_hysteresis(log, opts, prog=prog, shown=shown)
         stages.loop = prepare_loop(stages.plant, opts, scenarios=scenarios, shown=shown)
+        prog.release()  # the input is good: the long stages report as they go
         hyst = stages.hysteresis.model() if stages.hysteresis else None
         fb_kind = learning_feedback_kind(opts)
         others = [k for k in opts.baselines if k != fb_kind]
@@ -171,13 +172,17 @@ def compute_unit(frf_path, hysteresis_log=None, options: RunOptions | None = Non
     frf_path = Path(frf_path)
     frf_s = shown.get(str(frf_path), str(frf_path))
     log_s = None if hysteresis_log is None else shown.get(str(hysteresis_log), str(hysteresis_log))
-    prog = _Progress(progress, frf_path.stem)
+    prog = _Progress(progress, frf_path.stem, hold=True)
     stages, failure = _Stages(), None
     try:
         _run_stages(frf_path, hysteresis_log, opts, stages, prog, executor, scenarios, shown)
     except UnitFailed as exc:
         failure = exc
-        prog.say(f"{exc.status}: {exc.reason}")
+        if exc.exit_code == 2:
+            prog.discard()  # bad input: the command's one error line says it all
+        else:
+            prog.release()
+            prog.say(f"{exc.status}: {exc.reason}")
     summary = _summary(frf_path.stem, frf_s, log_s, str(out_dir), opts, stages, failure)
     writes = _deliverables(stages, failure)
     commands = reproduce_commands(frf_s, log_s, out_dir, opts, None if failure else stages,
@@ -186,6 +191,7 @@ def compute_unit(frf_path, hysteresis_log=None, options: RunOptions | None = Non
                           reason=summary["reason"], commands=commands, files=tuple(writes),
                           prog=prog, started=t_start)
     writes.update(report.files())
+    prog.release()
     summary["files"] = sorted(writes) + ["report.html", "summary.json"]
     summary["timings"] = {k: round(v, 3) for k, v in prog.timings.items()}
     summary["wall_s"] = round(time.perf_counter() - t_start, 3)
