@@ -173,6 +173,20 @@ class Table:
         """The fields of data row ``r`` as written (stripped)."""
         return _split(self.raw_line(r), self.sep)
 
+    def text_column(self, index: int) -> list:
+        """The cells of column ``index`` as written (stripped text, ``""`` when missing), for
+        a reader that needs more than a float's precision."""
+        import pandas as pd
+
+        text = "\n".join(self.raw) if isinstance(self.raw, list) else self.raw
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            cells = pd.read_csv(io.StringIO(text), sep=r"\s+" if self.sep is None else self.sep,
+                                header=None, usecols=[index + self.field_offset], dtype=str,
+                                keep_default_na=False, skipinitialspace=True,
+                                skip_blank_lines=False, engine="c").iloc[:, 0]
+        return [str(c).strip() for c in cells]
+
     def is_numeric(self, index: int) -> bool:
         """Whether every cell of column ``index`` is a finite number (no error raised)."""
         try:
@@ -362,9 +376,12 @@ def _utf16_without_bom(raw: bytes) -> str | None:
     return None
 
 
-def _decode(p: Path, raw: bytes) -> tuple[str, str | None]:
-    """``(text, note)`` of the bytes ``raw``: the encoding from a BOM, BOM-less UTF-16, else
-    strict UTF-8; line ends made ``\\n``, trailing blank space dropped."""
+def _decode(p: Path, raw: bytes) -> tuple[str, str | None, int | None]:
+    """``(text, note, legacy)`` of the bytes ``raw``: the encoding from a BOM, BOM-less
+    UTF-16, else strict UTF-8, else Windows-1252 (``legacy`` is then the byte offset of the
+    first non-UTF-8 byte: such a file is accepted only if its data rows are ASCII, so the
+    guess can only concern header and comment text such as ``°``); line ends made ``\\n``,
+    trailing blank space dropped."""
     boms = ((codecs.BOM_UTF32_LE, "utf-32", "encoding UTF-32"),
             (codecs.BOM_UTF32_BE, "utf-32", "encoding UTF-32"),
             (codecs.BOM_UTF8, "utf-8-sig", "UTF-8 BOM dropped"),
@@ -383,14 +400,18 @@ def _decode(p: Path, raw: bytes) -> tuple[str, str | None]:
         if b"\x00" in raw:
             raise InputError(p, "binary data, expected a text CSV file")
         enc = "utf-8"
+    legacy = None
     try:
         text = raw.decode(enc)
     except UnicodeDecodeError as exc:
-        if enc == "utf-8":
-            raise InputError(p, f"not UTF-8 text (byte {exc.start}), expected a text CSV file; "
-                                "save it as UTF-8 (or UTF-16 with a BOM)") from None
-        raise InputError(p, f"not valid {enc.upper()} text (byte {exc.start}), expected a "
-                            "text CSV file") from None
+        if enc != "utf-8":
+            raise InputError(p, f"not valid {enc.upper()} text (byte {exc.start}), expected a "
+                                "text CSV file") from None
+        try:
+            text = raw.decode("cp1252")
+        except UnicodeDecodeError:
+            raise _not_utf8(p, exc.start) from None
+        legacy, note = exc.start, "encoding Windows-1252 (not UTF-8)"
     head = text[:65536]
     controls = sum(1 for ch in head if unicodedata.category(ch) == "Cc" and ch not in "\t\n\r\f\v")
     if "\x00" in head or controls > max(4, len(head) // 100):
@@ -400,7 +421,12 @@ def _decode(p: Path, raw: bytes) -> tuple[str, str | None]:
     text = text.rstrip()
     if not text:
         raise InputError(p, "empty file")
-    return text, note
+    return text, note, legacy
+
+
+def _not_utf8(p: Path, byte: int) -> InputError:
+    return InputError(p, f"not UTF-8 text (byte {byte}), expected a text CSV file; save it as "
+                         "UTF-8 (or UTF-16 with a BOM)")
 
 
 @dataclass
@@ -514,7 +540,7 @@ def read_table(path, min_rows: int = 1, header: bool = True) -> Table:
 
 
 def _read_table(p: Path, min_rows: int, want_header: bool) -> Table:
-    text, enc_note = _decode(p, _read_bytes(p))
+    text, enc_note, legacy = _decode(p, _read_bytes(p))
     lines = _first_lines(p, text)
     fit = _layout(p, lines)
     content = [ln for ln in lines if ln.comment is None]
@@ -559,8 +585,12 @@ def _read_table(p: Path, min_rows: int, want_header: bool) -> Table:
     if fit.decimal != ".":
         notes.append("decimal ','")
 
+    if any(ln.text.startswith("%") for ln in lines if ln.comment is not None):
+        notes.append("'%' comment lines skipped")
     section = text[first.start:]
     del text
+    if legacy is not None and not section.isascii():
+        raise _not_utf8(p, legacy)
     table_lines = raw = None
     if re.search(r"\n[ \t]*[#%\n]", section):
         kept, nums = [], []

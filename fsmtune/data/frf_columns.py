@@ -199,8 +199,8 @@ def _mag_phase(table: Table, mag, stated, phases):
     response = {"form": "magnitude/phase", "magnitude": cols[mcol], "magnitude_unit": mag_unit,
                 "phase": cols[pcol], "phase_unit": phase_unit,
                 "phase_wrapped": wrapped}
-    notes = ((f"magnitude linear ({mtext})" if mtext and mag_unit == "linear" else
-              "magnitude linear") if mag_unit == "linear" else "",
+    shown = f" ({mtext})" if mkey not in _LINEAR_UNITS else ""
+    notes = (f"magnitude linear{shown}" if mag_unit == "linear" else "",
              "phase in rad" if phase_unit == "rad" else "")
     return (H, response, (mcol, pcol), tuple(n for n in notes if n),
             _ratio_units(mkey, mtext))

@@ -162,5 +162,8 @@ def estimate_frf(ts, method: Literal["auto", "periodic", "welch"] = "auto",
         raise _fail(ts, f"only {f.size} excited frequencies in the log, need at least {MIN_POINTS}")
     if resampled:
         text += " (non-uniform samples interpolated onto a uniform grid)"
-    summary = {"method": label, "detail": text, "n_points": int(f.size), **detail}
-    return FRF(2 * np.pi * f, H, coh, ts.source, summary, ts.input_unit, ts.output_unit)
+    inferred = tuple(getattr(ts, "inferred", ()))
+    summary = {"method": label, "detail": text, "n_points": int(f.size), **detail,
+               "inferred": list(inferred)}
+    return FRF(2 * np.pi * f, H, coh, ts.source, summary, ts.input_unit, ts.output_unit,
+               inferred)

@@ -209,12 +209,32 @@ def _time_column(table: Table, j: int):
             raise
         return t, ("time from date-times, in seconds since the first",)
     notes = []
+    if t.size >= 2 and abs(t[0]) * 2.3e-16 > 1e-9 * abs(t[-1] - t[0]) / (t.size - 1):
+        # a large offset (epoch seconds) would cost the steps their precision in a float:
+        # subtract it exactly, from the text
+        t = _exact_since_first(table, j, t)
+        notes.append(f"{name!r} taken as {_TIME_NAMES.get(scale, 's')} since the first sample")
+    elif r is not None and r[1] == _BASES[0]["timestamp"] and not key:
+        notes.append(f"{name!r} taken as seconds")
     if scale != 1.0:
         notes.append(f"time in {_TIME_NAMES[scale]}")
         t = t * scale
-    elif r is not None and r[1] == _BASES[0]["timestamp"] and not key:
-        notes.append(f"{name!r} taken as seconds")
     return t, tuple(notes)
+
+
+def _exact_since_first(table: Table, j: int, t):
+    """The values of column ``j`` minus the first, computed exactly from the text (``t`` when
+    the text does not parse)."""
+    from decimal import Decimal, InvalidOperation
+
+    try:
+        cells = [Decimal(c.replace(",", ".") if table.decimal == "," else c)
+                 for c in table.text_column(j)]
+    except (InvalidOperation, ValueError):
+        return t - t[0]
+    if len(cells) != t.size:
+        return t - t[0]
+    return np.array([float(c - cells[0]) for c in cells])
 
 
 def _datetimes(table: Table, j: int):
@@ -262,8 +282,17 @@ def _from_table(table: Table) -> TimeSeries:
     t, notes = _time_column(table, idx[0])
     u, y = table.column(idx[1]), table.column(idx[2])
     _validate(p, t, u, y, table.lines, names)
+    notes = list(notes)
+    renamed = [f"{role} {name!r}" for role, name, canon in
+               zip(("input", "output"), names[1:], (INPUT_ALIASES[:3], OUTPUT_ALIASES[:3]))
+               if _reading(name)[1] >= len(canon)]
+    if renamed:
+        notes.append(", ".join(renamed))
+    ignored = [str(c) for j, c in enumerate(table.columns) if j not in idx]
+    if ignored:
+        notes.append(f"ignored column{'s' if len(ignored) > 1 else ''} {', '.join(ignored)}")
     return TimeSeries(t, u, y, source_info(p), _unit_of(names[1]), _unit_of(names[2]), names,
-                      tuple(table.inferred) + notes)
+                      tuple(table.inferred) + tuple(notes))
 
 
 def read_timeseries(path) -> TimeSeries:
