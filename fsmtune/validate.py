@@ -153,7 +153,7 @@ def integer(value, *, path=None, key=None, lo=None, hi=None, row=None) -> int:
                              f"{_range_text(lo, hi, False, False)}", row=row)
         v = int(f)
     if (lo is not None and v < lo) or (hi is not None and v > hi):
-        shown = f"{v}" if abs(v) < 10 ** 15 else f"{float(v):g}"
+        shown = f"{v}" if abs(v) < 10 ** 15 else f"{_float(v):g}"
         raise InputError(path, f"{_where(key)}{shown} out of range{_range_text(lo, hi, False, False)}", row=row)
     return v
 
