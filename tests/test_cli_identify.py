@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 from fsmtune.cli import main
 from fsmtune.data.frf import example_frf_path
 from fsmtune.plant import PlantModel, load_plant
+from fsmtune.validate import LIMITS
 
 PAPER = str(example_frf_path("paper"))
 REAL = str(example_frf_path("cubespec"))
@@ -25,7 +26,10 @@ REAL = str(example_frf_path("cubespec"))
 def run_cli(*argv):
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        rc = main(list(argv))
+        try:
+            rc = main(list(argv))
+        except SystemExit as exc:  # argparse: a bad option value
+            rc = exc.code
     return rc, out.getvalue(), err.getvalue()
 
 
@@ -47,10 +51,11 @@ def test_identify_options_plot_band_no_delay_modes(tmp_path):
     rc, _, err = run_cli("identify", PAPER, "--out", str(out), "--plot", str(png), "--fmin", "10",
                          "--fmax", "2000", "--no-delay")
     assert rc in (0, 3), err  # without the delay the paper example fits badly: exit 3 is honest
-    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert png.exists() == out.exists() == (rc == 0)  # a rejected fit writes nothing
     rc, stdout, err = run_cli("identify", REAL, "--out", str(out), "--fmax", "1100", "--modes", "3",
-                              "--json")
+                              "--plot", str(png), "--json")
     assert rc == 0, err
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     doc = json.loads(stdout)
     assert len(doc["extra_modes"]) == 2 and doc["units"] == {"input": "V", "output": "um"}
     assert doc["fit"]["freq_range_hz"][1] <= 1100
@@ -121,7 +126,8 @@ def assert_exit_2(path, out):
     lines = stderr.strip().splitlines()
     assert len(lines) == 1, stderr
     assert str(path) in lines[0] and "Traceback" not in stderr
-    assert stdout == ""
+    doc = json.loads(stdout)  # --json: the error document
+    assert doc["schema"] == "fsmtune.error/1" and doc["exit_code"] == 2 and doc["file"] == str(path)
     assert not out.exists()
     return lines[0]
 
@@ -150,7 +156,7 @@ def test_bad_options_exit_2(tmp_path):
     rc, _, err = run_cli("identify", PAPER, "--out", str(out), "--fmin", "3000", "--fmax", "100")
     assert rc == 2 and len(err.strip().splitlines()) == 1 and not out.exists()
     rc, _, err = run_cli("identify", PAPER, "--out", str(out), "--fmin", "-1")
-    assert rc == 2 and not out.exists()
+    assert rc == 2 and "argument --fmin" in err and not out.exists()
     rc, _, err = run_cli("identify", str(tmp_path / "missing.csv"), "--out", str(out))
     assert rc == 2 and "file not found" in err and not out.exists()
 
@@ -244,7 +250,10 @@ def test_property_valid_but_arbitrary_response_is_exit_0_or_3(n, f0_exp, decades
         p.write_text(header + "\n" + "\n".join(",".join(f"{v:.10g}" for v in r) for r in rows))
         out = Path(d) / "plant.json"
         rc, stdout, stderr = run_cli("identify", str(p), "--out", str(out))
-        assert rc in (0, 3), stderr
+        if np.round(f[-1], 6) > LIMITS["freq_hz"][1]:  # beyond the stated limit: bad input
+            assert rc == 2 and "out of range" in stderr and len(stderr.strip().splitlines()) == 1
+        else:
+            assert rc in (0, 3), stderr
         assert out.exists() == (rc == 0)
 
 
