@@ -179,3 +179,13 @@ def test_non_uniform_sampling_and_amplitude_transitions():
     assert [round(l.amplitude) for l in loops] == [10, 20, 30]
     for l, (w, _) in zip(loops, truth):
         assert abs(l.width_pct - w) < 1.0
+
+
+def test_real_logs_have_no_glitch_samples(piezo_fit):
+    # the glitch rule (docs/limits.md#glitch-samples) must not touch a measured log: every
+    # sample of the piezo stack log is fitted
+    assert piezo_fit.masked_rows == () and piezo_fit.n_samples == _piezo().n
+    val = read_columns(PIEZO / "Test_Vi_Do_Di.dat", 0.005, 1, 5)
+    from fsmtune.identify.hysteresis_fit import glitch_mask
+
+    assert not glitch_mask(val.input).any() and not glitch_mask(val.output).any()

@@ -82,3 +82,12 @@ def test_bad_files(tmp_path, text, suffix, needle):
 def test_unknown_name():
     with pytest.raises(InputError, match="valid names"):
         get_scenarios("paper-table9")
+
+
+def test_every_scenario_field_has_a_check():
+    # docs/limits.md: the validation layer knows every key a scenario file may hold
+    from dataclasses import fields
+
+    from fsmtune.validate import SCENARIO_KEYS
+
+    assert set(SCENARIO_KEYS) == {f.name for f in fields(Scenario)}
