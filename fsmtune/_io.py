@@ -212,6 +212,8 @@ def check_output_path(path, option: str, *, directory: bool = False, inputs=()) 
     if len(os.fsencode(os.path.abspath(s))) >= PATH_MAX:
         raise InputError(shown, f"{option}: the path is longer than {PATH_MAX - 1} bytes")
     p = Path(s)
+    if not directory and (s.endswith(os.sep) or os.path.basename(s) in (".", "..")):
+        raise InputError(shown, f"{option}: names a directory, not a file")
     try:
         if p.exists():
             if directory:

@@ -305,6 +305,16 @@ def test_numeric_failure_is_one_line_exit_2_without_warnings(tmp_path):
     assert not (tmp_path / "p.json").exists()
 
 
+def test_run_numeric_failure_is_the_units_bad_input(tmp_path, short):
+    huge = _overflowing_frf(tmp_path)
+    out = tmp_path / "out"
+    rc, stdout, err = cli("run", huge, "--out", out, "--scenarios", short, *FAST_RUN, "--json")
+    assert_one_line_error(rc, err, "huge.csv")
+    s = json.loads(stdout)
+    assert s["status"] == "error" and s["exit_code"] == 2 and "huge.csv" in s["reason"]
+    assert sorted(listing(out)) == ["report.html", "summary.json"]
+
+
 def test_warnings_are_silenced_and_other_exceptions_are_not_swallowed(monkeypatch):
     import warnings
 

@@ -82,13 +82,32 @@ def check_unit_dir(out_dir, option: str = "--out", inputs=()) -> Path:
     return out
 
 
+#: failures of the numerical libraries that mean "this input cannot be computed": the unit's
+#: bad input (exit 2, docs/cli.md#exit-statuses), named by the file of the stage
+_NUMERIC_FAILURES = (ValueError, FloatingPointError, OverflowError, MemoryError, RecursionError)
+
+
+def _numeric_failure(exc, path, shown) -> UnitFailed:
+    what = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, MemoryError):
+        what = "out of memory (the input is too large)"
+    name = (shown or {}).get(str(path), str(path))
+    return UnitFailed("error", 2, f"{name}: {what[:300]}")
+
+
 def _run_stages(frf, log, opts, stages: _Stages, prog, executor, scenarios, shown) -> None:
     """Stages 1–6 into ``stages``; raises UnitFailed (its partial result added first)."""
     pending = {}
     try:
-        stages.plant = identify_plant(frf, opts, prog=prog, shown=shown)
+        try:  # numpy's LinAlgError is a ValueError
+            stages.plant = identify_plant(frf, opts, prog=prog, shown=shown)
+        except _NUMERIC_FAILURES as exc:
+            raise _numeric_failure(exc, frf, shown) from None
         if log is not None:
-            stages.hysteresis = identify_unit_hysteresis(log, opts, prog=prog, shown=shown)
+            try:
+                stages.hysteresis = identify_unit_hysteresis(log, opts, prog=prog, shown=shown)
+            except _NUMERIC_FAILURES as exc:
+                raise _numeric_failure(exc, log, shown) from None
         stages.loop = prepare_loop(stages.plant, opts, scenarios=scenarios, shown=shown)
         prog.release()  # the input is good: the long stages report as they go
         hyst = stages.hysteresis.model() if stages.hysteresis else None
