@@ -30,7 +30,11 @@ from .. import validate as _v
 from ..errors import InputError
 
 __all__ = ["BoucWen", "PrandtlIshlinskii", "play", "bw_z_batch", "bw_rk4", "model_from_dict",
-           "mean_slope"]
+           "mean_slope", "MAX_RK4_STEPS"]
+
+#: most RK4 steps one :func:`bw_z_batch` call may take over its input path (a fit or a
+#: simulated log takes a few thousand; 1e8 is minutes)
+MAX_RK4_STEPS = 1e8
 
 
 # ---------------------------------------------------------------------------------------------
@@ -116,6 +120,8 @@ def bw_z_batch(u, alpha, B, G, n, substeps: int = 1, z0=None, max_step: float | 
     max_step : float, optional
         Largest RK4 step in input units; a larger increment is split into more steps (keeps
         the integration stable and accurate when the internal variable saturates quickly).
+        A path that would need more than :data:`MAX_RK4_STEPS` steps in all is a
+        :class:`~fsmtune.validate.LimitError`.
 
     Returns
     -------
@@ -131,7 +137,16 @@ def bw_z_batch(u, alpha, B, G, n, substeps: int = 1, z0=None, max_step: float | 
     dus = np.diff(u)
     nsub = np.full(dus.size, int(substeps))
     if max_step:
-        nsub = np.maximum(nsub, np.ceil(np.abs(dus) / max_step).astype(int))
+        need = np.ceil(np.abs(dus) / max_step)
+        # an input jump far beyond the model's range (a glitch sample) would ask for more steps
+        # than an int holds or a run can take
+        if not need.sum() <= MAX_RK4_STEPS:
+            with _v.value_errors():
+                raise InputError(None, f"the input path needs {need.sum():.3g} RK4 steps of at "
+                                       f"most {max_step:.3g} input units, more than "
+                                       f"{MAX_RK4_STEPS:.0e}: an input far outside the model's "
+                                       "range?")
+        nsub = np.maximum(nsub, need.astype(int))
     if m <= 16:  # few parameter sets: plain floats are much faster than small numpy arrays
         dl, nl = dus.tolist(), nsub.tolist()
         for j in range(m):
