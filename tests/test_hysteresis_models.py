@@ -149,3 +149,9 @@ def test_round_trip_dicts():
     with pytest.raises(ValueError, match="strictly increasing"):
         PrandtlIshlinskii((0.0, 1.0, 1.0), (1.0, 1.0, 1.0))
     assert math.isfinite(m.z_sat) and m.max_step > 0
+
+
+def test_input_jump_beyond_the_model_is_refused_not_overflowed():
+    # a glitch-sized input jump would need ~1e20 RK4 steps: refused, as a ValueError
+    with pytest.raises(ValueError, match="RK4 steps"):
+        _bw().simulate(np.array([0.0, 1e20]))
