@@ -163,25 +163,27 @@ class Table:
         """The text of data row ``r`` as written in the file (error path only: it scans)."""
         if isinstance(self.raw, list):
             return self.raw[r]
-        text, pos = self.raw, 0
+        data, pos = self.raw, 0
         for _ in range(r):
-            pos = text.index("\n", pos) + 1
-        end = text.find("\n", pos)
-        return text[pos:] if end < 0 else text[pos:end]
+            pos = data.index(b"\n", pos) + 1
+        end = data.find(b"\n", pos)
+        return (data[pos:] if end < 0 else data[pos:end]).decode("utf-8", "replace")
 
     def raw_fields(self, r: int) -> list:
         """The fields of data row ``r`` as written (stripped)."""
-        return _split(self.raw_line(r), self.sep)
+        return _split(self.raw_line(r).strip(), self.sep)
 
     def text_column(self, index: int) -> list:
         """The cells of column ``index`` as written (stripped text, ``""`` when missing), for
         a reader that needs more than a float's precision."""
         import pandas as pd
 
-        text = "\n".join(self.raw) if isinstance(self.raw, list) else self.raw
+        data = ("\n".join(self.raw).encode("utf-8") if isinstance(self.raw, list)
+                else self.raw)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            cells = pd.read_csv(io.StringIO(text), sep=r"\s+" if self.sep is None else self.sep,
+            cells = pd.read_csv(io.BytesIO(data), sep=r"\s+" if self.sep is None else self.sep,
+                                encoding="utf-8",
                                 header=None, usecols=[index + self.field_offset], dtype=str,
                                 keep_default_na=False, skipinitialspace=True,
                                 skip_blank_lines=False, engine="c").iloc[:, 0]
@@ -416,10 +418,9 @@ def _decode(p: Path, raw: bytes) -> tuple[str, str | None, int | None]:
     controls = sum(1 for ch in head if unicodedata.category(ch) == "Cc" and ch not in "\t\n\r\f\v")
     if "\x00" in head or controls > max(4, len(head) // 100):
         raise InputError(p, "binary data, expected a text CSV file")
-    if "\r" in text:
-        text = text.replace("\r\n", "\n").replace("\r", "\n")
-    text = text.rstrip()
-    if not text:
+    if "\r" in text and "\n" not in text:  # old Mac line ends; CRLF is left to the parser
+        text = text.replace("\r", "\n")
+    if not text.strip():
         raise InputError(p, "empty file")
     return text, note, legacy
 
@@ -587,12 +588,15 @@ def _read_table(p: Path, min_rows: int, want_header: bool) -> Table:
 
     if any(ln.text.startswith("%") for ln in lines if ln.comment is not None):
         notes.append("'%' comment lines skipped")
-    section = text[first.start:]
+    end = len(text)
+    while end and text[end - 1].isspace():
+        end -= 1
+    section = text[first.start:end]
     del text
     if legacy is not None and not section.isascii():
         raise _not_utf8(p, legacy)
     table_lines = raw = None
-    if re.search(r"\n[ \t]*[#%\n]", section):
+    if re.search(r"\n[ \t\r]*[#%\n]", section):
         kept, nums = [], []
         for k, ln in enumerate(section.split("\n")):
             s = ln.strip()
@@ -607,11 +611,11 @@ def _read_table(p: Path, min_rows: int, want_header: bool) -> Table:
         section = "\n".join(kept)
         table_lines = np.asarray(nums, dtype=int)
         raw = kept
-    else:
-        raw = section
-
-    frame = _parse(p, section, fit, table_lines, first.lineno)
+    data = section.encode("utf-8")
     del section
+    if raw is None:
+        raw = data  # the rows as written, for error messages: bytes are the compact copy
+    frame = _parse(p, data, fit, table_lines, first.lineno)
     if len(frame) == 0:
         raise InputError(p, "header but no data rows")
 
@@ -655,7 +659,7 @@ def _is_index(s) -> bool:
     return int(v[0]) in (0, 1) and bool(np.all(np.diff(v) == 1))
 
 
-def _parse(p: Path, section: str, fit: _Fit, table_lines, first_lineno: int):
+def _parse(p: Path, data: bytes, fit: _Fit, table_lines, first_lineno: int):
     """The data block ``section`` parsed by pandas, one spare column to catch long rows."""
     import pandas as pd
 
@@ -667,11 +671,13 @@ def _parse(p: Path, section: str, fit: _Fit, table_lines, first_lineno: int):
         return first_lineno + k
 
     try:
-        frame = pd.read_csv(io.StringIO(section), sep=r"\s+" if fit.sep is None else fit.sep,
+        # bytes, not a StringIO: that would hold a 4-byte-per-character copy of the file
+        frame = pd.read_csv(io.BytesIO(data),
+                            sep=r"\s+" if fit.sep is None else fit.sep, encoding="utf-8",
                             decimal=fit.decimal, header=None, names=list(range(n + 1)),
                             index_col=False, keep_default_na=False, na_values=[""],
                             skipinitialspace=True, skip_blank_lines=False, quotechar='"',
-                            engine="c", low_memory=False)
+                            engine="c")
     except pd.errors.ParserError as exc:
         msg = str(exc)
         m = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", msg)
