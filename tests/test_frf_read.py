@@ -166,3 +166,14 @@ def test_bundled_examples_read():
     assert np.median(real.H[:20].real) == pytest.approx(-2.75, rel=0.05)
     lic = example_frf_path("cubespec").parent / "cubespec_fsm_LICENCE.txt"
     assert "CC BY 4.0" in lic.read_text() and "Floren" in lic.read_text()
+
+
+def test_inferred_notes_travel_with_the_frf(tmp_path):
+    header, rows = _forms()["db_deg_wrapped"]
+    p = _write(tmp_path, "semi.csv", header, rows, delim=";")
+    frf = read_frf(p)
+    assert frf.inferred == ("separator ';'",)
+    assert frf.band(20, 200).inferred == frf.inferred
+    assert FRF.from_dict(frf.to_dict()).inferred == frf.inferred
+    # a canonical file: nothing inferred
+    assert read_frf(_write(tmp_path, "c.csv", header, rows)).inferred == ()

@@ -103,3 +103,14 @@ def test_output_lag_realigns():
     ts = TimeSeries(t, u, y).with_output_lag(1)
     np.testing.assert_array_equal(ts.output, ts.input)
     assert ts.n == 19
+
+
+def test_iso_date_times_with_a_time_zone(tmp_path):
+    rows = _rows()
+    f = tmp_path / "iso.csv"
+    f.write_text("timestamp,u,y\n" + "\n".join(
+        f"2025-12-15T14:03:{10 + i * 0.01:06.3f}+01:00,{b!r},{c!r}" for i, (a, b, c) in enumerate(rows)))
+    ts = read_timeseries(f)
+    np.testing.assert_allclose(ts.time_s, np.arange(len(rows)) * 0.01, atol=1e-9)
+    assert "time from date-times" in ts.inferred[0]
+    assert ts.slice(2, 10).inferred == ts.inferred

@@ -119,6 +119,17 @@ class Table:
         empty for a canonical comma-separated UTF-8 file.
     decimal : str
         The decimal mark of the numbers.
+    sep : str or None
+        The separator (None: runs of whitespace).
+    first_line : int
+        File line of the first data row.
+    line_numbers : numpy.ndarray or None
+        File line of each data row when comment or blank lines interrupt the data (None: the
+        rows are the consecutive lines from ``first_line``; see :attr:`lines`).
+    raw : bytes or list of str
+        The data rows as written (UTF-8 bytes, or the lines), for error messages.
+    field_offset : int
+        Fields of the file left of column 0 (1 when an index column was dropped).
     """
 
     path: Path

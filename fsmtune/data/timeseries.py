@@ -242,12 +242,12 @@ def _datetimes(table: Table, j: int):
     import pandas as pd
 
     try:
-        d = pd.to_datetime(table.frame[j], format="ISO8601", errors="coerce")
-    except (ValueError, TypeError):
+        d = pd.to_datetime(table.frame[j], format="ISO8601", errors="coerce", utc=True)
+        if d.isna().any():
+            return None
+        ns = d.dt.tz_localize(None).to_numpy(dtype="datetime64[ns]").astype(np.int64)
+    except (ValueError, TypeError, OverflowError, AttributeError):
         return None
-    if d.isna().any():
-        return None
-    ns = d.to_numpy(dtype="datetime64[ns]").astype(np.int64)
     return (ns - ns[0]) * 1e-9
 
 
