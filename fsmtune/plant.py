@@ -243,15 +243,15 @@ def load_plant(spec) -> PlantModel:
     InputError
         The file is missing, not JSON, of another schema, or not a valid plant.
     """
-    from ._io import read_json
     from .errors import InputError
+    from .validate import read_document
 
     if isinstance(spec, PlantModel):
         return spec
     if str(spec) == "paper":
         return PAPER_PLANT
     path = Path(spec)
-    data = read_json(path)
+    data = read_document(path)
     if data.get("schema") != "fsmtune.plant/1":
         raise InputError(path, f"not a plant file (schema {data.get('schema')!r}, expected 'fsmtune.plant/1')")
     try:

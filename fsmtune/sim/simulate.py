@@ -211,6 +211,14 @@ def simulate(plant, params, scenarios="paper-table1", hysteresis=None, *, seed: 
     if engine not in ("auto", "numpy", "casadi"):
         raise ValueError(f"engine must be 'auto', 'numpy' or 'casadi', got {engine!r}")
     eng = "casadi" if engine == "auto" else engine
+    if hysteresis is not None:
+        from ..validate import check_samples
+
+        # the hysteresis model's own sub-steps multiply the work of every sample
+        hs = int(getattr(hysteresis, "substeps", 1) or 1)
+        for sc in scs:
+            check_samples(sc.n_samples * sc.n_substeps * hs,
+                          key=f"scenario {sc.name!r}: duration_s/ts_s x substeps x hysteresis substeps")
     norms = [None] * len(scs)
     if ilc:
         from .analysis import ilc_norm

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from ..controllers.base import ParamSet
 from ..controllers.registry import check_names
 from ..errors import AcceptanceError
+from ..validate import LIMITS
 from .acceptance import (RMSE_RATIO_MAX, VARIANT_NAMES, Acceptance, _f, acceptance,
                          robustness_variants)
 from .optimize import RATE_WEIGHT
@@ -188,8 +189,9 @@ def ilc_trial_for(scs, given=None) -> int:
 
     if given is not None:
         n = int(given)
-        if n != given or not 1 <= n <= 20000:
-            raise ValueError(f"ilc_trial_len must be an integer in [1, 20000], got {given!r}")
+        hi = LIMITS["ilc_trial_len"][1]
+        if n != given or not 1 <= n <= hi:
+            raise ValueError(f"ilc_trial_len must be an integer in [1, {hi}], got {given!r}")
         return n
     own = [sc.trial_len for sc in scs]
     n = 1
@@ -211,8 +213,10 @@ def _resolve_budget(budget, fb_kind) -> dict:
         check_names("budget", [budget], tuple(BUDGETS))
         bud = dict(BUDGETS[budget])
     else:
+        from .space import check_budget
+
         check_names("budget key", dict(budget), tuple(BUDGETS["default"]))
-        bud = {**BUDGETS["default"], **dict(budget)}
+        bud = {**BUDGETS["default"], **check_budget(budget, path="budget")}
     if fb_kind == "improved-adrc":
         # improved-adrc and the feedback part of improved-adrc-ilc are one problem, so that a
         # run tunes it once and learns on top of it (``feedback=``): every observer choice is
@@ -221,6 +225,11 @@ def _resolve_budget(budget, fb_kind) -> dict:
         # removes, so that variant's RMSE would stay far above 3x the learned nominal
         bud["polish_spaces"] = bud.get("polish_spaces_ilc", bud["polish_spaces"])
         bud["variant_radius"] = bud.get("variant_radius_ilc", bud.get("variant_radius", 0.999))
+    elif fb_kind == "adrc":
+        # the smoothed fal of the surrogate can hide a limit cycle of the exact law on the k x1.3
+        # variant at the global optimum: carry a second start into the tight stage, so that
+        # the acceptance test has a robust alternative
+        bud["keep"] = max(int(bud.get("keep", 1)), 2)
     return bud
 
 
