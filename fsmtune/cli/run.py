@@ -79,7 +79,6 @@ def add_arguments(parser) -> None:
 
 def options_from_args(args):
     """:class:`~fsmtune.pipeline.RunOptions` from the parsed arguments (errors: exit 2)."""
-    from ..errors import InputError
     from ..pipeline import RunOptions
 
     # the numeric options were checked as they were parsed (their type= functions); a
