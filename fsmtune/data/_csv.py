@@ -176,7 +176,9 @@ class Table:
             return self.raw[r]
         data, pos = self.raw, 0
         for _ in range(r):
-            pos = data.index(b"\n", pos) + 1
+            pos = data.find(b"\n", pos) + 1
+            if pos == 0:  # fewer lines than rows cannot happen after read_table's check
+                return ""
         end = data.find(b"\n", pos)
         return (data[pos:] if end < 0 else data[pos:end]).decode("utf-8", "replace")
 
@@ -429,8 +431,10 @@ def _decode(p: Path, raw: bytes) -> tuple[str, str | None, int | None]:
     controls = sum(1 for ch in head if unicodedata.category(ch) == "Cc" and ch not in "\t\n\r\f\v")
     if "\x00" in head or controls > max(4, len(head) // 100):
         raise InputError(p, "binary data, expected a text CSV file")
-    if "\r" in text and "\n" not in text:  # old Mac line ends; CRLF is left to the parser
-        text = text.replace("\r", "\n")
+    if "\r" in text and text.count("\r") != text.count("\r\n"):
+        # a lone CR ends a line for the parser too: make every line end \n so that line
+        # numbers agree (plain CRLF is left to the parser, saving a copy)
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
     if not text.strip():
         raise InputError(p, "empty file")
     return text, note, legacy
@@ -627,6 +631,9 @@ def _read_table(p: Path, min_rows: int, want_header: bool) -> Table:
     if raw is None:
         raw = data  # the rows as written, for error messages: bytes are the compact copy
     frame = _parse(p, data, fit, table_lines, first.lineno)
+    n_lines = len(raw) if isinstance(raw, list) else data.count(b"\n") + 1
+    if len(frame) != n_lines:
+        raise InputError(p, "a quoted field spans several lines; expected one row per line")
     if len(frame) == 0:
         raise InputError(p, "header but no data rows")
 
