@@ -179,6 +179,12 @@ HOSTILE = {
         r.encode() + b",\xe9" for r in _frf_rows()), "not UTF-8 text", None, None),
     "huge_re_im": (_frf_text([f"{10 + i},1.7e308,1.7e308" for i in range(10)], "freq_hz,re,im"),
                    "response magnitude overflows", 2, None),
+    "quoted_newline": (_frf_text([r + (',"a\nb"' if i == 5 else ",ok") for i, r in enumerate(_frf_rows())],
+                                 "freq_hz,mag_db,phase_deg,note"),
+                       "quoted field spans several lines", None, None),
+    "mixed_line_ends_row_number": ("freq_hz,mag_db,phase_deg\r\n" + "\r".join(_frf_rows()[:4])
+                                   + "\r\n20,x,1\r\n" + "\r\n".join(_frf_rows()[4:]),
+                                   "not a number: 'x'", 6, "mag_db"),
     "very_long_line": ("freq_hz,mag_db,phase_deg\n" + "1" * (_csv.MAX_LINE_CHARS + 5) + "\n",
                        "line longer than", 2, None),
 }
