@@ -225,11 +225,6 @@ def _resolve_budget(budget, fb_kind) -> dict:
         # removes, so that variant's RMSE would stay far above 3x the learned nominal
         bud["polish_spaces"] = bud.get("polish_spaces_ilc", bud["polish_spaces"])
         bud["variant_radius"] = bud.get("variant_radius_ilc", bud.get("variant_radius", 0.999))
-    elif fb_kind == "adrc":
-        # the smoothed fal of the surrogate can hide a limit cycle of the exact law on the k x1.3
-        # variant at the global optimum: carry a second start into the tight stage, so that
-        # the acceptance test has a robust alternative
-        bud["keep"] = max(int(bud.get("keep", 1)), 2)
     return bud
 
 
