@@ -177,3 +177,27 @@ def test_inferred_notes_travel_with_the_frf(tmp_path):
     assert FRF.from_dict(frf.to_dict()).inferred == frf.inferred
     # a canonical file: nothing inferred
     assert read_frf(_write(tmp_path, "c.csv", header, rows)).inferred == ()
+
+
+def test_every_documented_alias_and_realistic_header_is_classified():
+    from fsmtune.data import frf_columns as fc
+
+    expected = {"FREQ_HZ_ALIASES": ("freq", "hz"), "FREQ_RAD_ALIASES": ("freq", "rad/s"),
+                "MAG_DB_ALIASES": ("mag", "db"), "MAG_LIN_ALIASES": ("mag", ""),
+                "PHASE_DEG_ALIASES": ("phase", "deg"), "PHASE_RAD_ALIASES": ("phase", "rad"),
+                "RE_ALIASES": ("re", None), "IM_ALIASES": ("im", None),
+                "COHERENCE_ALIASES": ("coh", None)}
+    for name, (role, unit) in expected.items():
+        for alias in getattr(fc, name):
+            got = fc.classify(alias)
+            assert got is not None and got[0] == role, (alias, got)
+            if unit == "":
+                assert got[1] in fc._LINEAR_UNITS, (alias, got)
+            elif unit is not None:
+                assert fc._PHASE_UNITS.get(got[1], got[1]) == unit, (alias, got)
+    assert fc.classify("Gain [dB]")[:2] == ("mag", "db")
+    assert fc.classify("f_khz")[:2] == ("freq", "khz")
+    assert fc.classify("Frequency in Hz")[:2] == ("freq", "hz")
+    assert fc.classify("Phase/deg")[:2] == ("phase", "deg")
+    assert fc.classify("Magnitude (um/V)")[:2] == ("mag", "um/v")
+    assert fc.classify("time") is None and fc.classify("status") is None
