@@ -447,14 +447,21 @@ def check_gain(spec, value, *, path=None, key=None) -> float:
     return v
 
 
+def _bound(x) -> str:
+    """A bound as written: integer limits in full (``4294967295``, not ``4.29497e+09``)."""
+    if isinstance(x, numbers.Integral):
+        return str(int(x))
+    return f"{x:g}"
+
+
 def _range_text(lo, hi, lo_open, hi_open) -> str:
     if lo is None and hi is None:
         return ""
     if hi is None:
-        return f" (allowed: {'>' if lo_open else '>='} {lo:g})"
+        return f" (allowed: {'>' if lo_open else '>='} {_bound(lo)})"
     if lo is None:
-        return f" (allowed: {'<' if hi_open else '<='} {hi:g})"
-    return f" (allowed: {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'})"
+        return f" (allowed: {'<' if hi_open else '<='} {_bound(hi)})"
+    return f" (allowed: {'(' if lo_open else '['}{_bound(lo)}, {_bound(hi)}{')' if hi_open else ']'})"
 
 
 def _describe(value) -> str:

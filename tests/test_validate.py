@@ -71,7 +71,7 @@ def _raises(fn, path, *needles):
     ({"noise_rms": False}, "noise_rms", "expected a number, got boolean false"),
     ({"beam": {"amplitude": 1.0}}, "beam", "expected a list"),
     ({"name": ["a"]}, "name", "expected a string"),
-    ({"seed": -1}, "seed", "[0, 4.29497e+09]"),
+    ({"seed": -1}, "seed", "[0, 4294967295]"),
     # the products: samples, samples x sub-steps, held noise values
     ({"duration_s": 3600.0, "ts_s": 1e-4}, "duration_s/ts_s", "2e+07"),
     ({"duration_s": 1000.0, "substeps": 100}, "duration_s/ts_s x substeps", "2e+07"),

@@ -24,7 +24,7 @@ BASELINE_KINDS = ("improved-adrc", "adrc", "pid", "integrator")
 #: fixed reference sets simulated beside the tuned ones: the paper's gains.
 PAPER_REFERENCE = {"improved-adrc-ilc": "paper:improved-adrc-ilc",
                    "improved-adrc": "paper:improved-adrc"}
-_C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # the export's rule (docs/formats.md#prefix)
+_C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")  # the export's rule (docs/formats.md#prefix)
 
 
 class OptionError(InputError, ValueError):
