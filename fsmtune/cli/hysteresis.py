@@ -40,6 +40,11 @@ def _summary(fit, path) -> str:
     lines.append(f"  Prandtl–Ishlinskii: {len(fit.pi.weights)} play operators; NRMSE "
                  f"{fit.pi_nrmse_pct:.2f} % (RMSE {fit.pi_rmse:.3g} {ou})")
     lines.append(f"  simulator model: {fit.simulator_model} (normalised to unit mean slope)")
+    masked = list(getattr(fit, "masked_rows", ()))
+    if masked:
+        shown = ", ".join(f"sample {m['sample']} {m['column']}="
+                          + ("non-finite" if m["value"] is None else f"{m['value']:.3g}") for m in masked[:3])
+        lines.append(f"  masked {len(masked)} glitch sample(s): {shown}" + (", …" if len(masked) > 3 else ""))
     return "\n".join(lines)
 
 
@@ -65,7 +70,11 @@ def run(args) -> int:
     if png is not None:
         outputs[args.plot] = png
     write_files(outputs)
-    print(_summary(fit, args.log), file=sys.stderr)
+    summary = _summary(fit, args.log)
+    if getattr(ts, "inferred", ()):
+        first, _, rest = summary.partition("\n")
+        summary = f"{first} (read as: {'; '.join(ts.inferred)})\n{rest}"
+    print(summary, file=sys.stderr)
     if args.json:
         sys.stdout.write(dumps_json(fit))
     return 0

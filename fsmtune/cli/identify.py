@@ -70,7 +70,8 @@ def run(args) -> int:
         png = fit_figure_png(frf, fit)  # rendered before anything is written
     p = fit.plant
     name = Path(args.frf).name
-    print(f"fsmtune identify: {name}: {frf.n} points, {describe_columns(frf)}", file=sys.stderr)
+    read_as = f" (read as: {'; '.join(frf.inferred)})" if getattr(frf, "inferred", ()) else ""
+    print(f"fsmtune identify: {name}: {frf.n} points, {describe_columns(frf)}{read_as}", file=sys.stderr)
     print(f"  k = {p.k:.5g}, wn = {p.wn_rad_s:.5g} rad/s ({p.wn_rad_s / 2 / math.pi:.5g} Hz), "
           f"zeta = {p.zeta:.4g}, delay = {p.delay_s * 1e6:.2f} us; "
           f"rms log error {fit.metrics['rms_log_error']:.3g} over "

@@ -40,8 +40,23 @@ def plot_loops(ts, fit, lag: int = 0) -> bytes:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ts = ts.with_output_lag(lag) if lag else ts
-    u, y = ts.input, ts.output
+    import numpy as np
+
+    u, y = np.array(ts.input, dtype=float), np.array(ts.output, dtype=float)
+    # the fit's masked glitch samples are drawn as their neighbours' interpolation: one 1e20
+    # sample would otherwise set the axes (and the model's path through it)
+    good = np.ones(u.size, dtype=bool)
+    for m in getattr(fit, "masked_rows", ()):
+        k = int(m["sample"]) - 1
+        if 0 <= k < u.size:
+            good[k] = False
+    if not good.all() and good.sum() >= 2:
+        idx = np.arange(u.size)
+        u = np.where(good, u, np.interp(idx, idx[good], u[good]))
+        y = np.where(good, y, np.interp(idx, idx[good], y[good]))
+    lag = int(lag)
+    if lag:
+        u, y = u[:-lag], y[lag:]
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
     ax.plot(u, y, ".", ms=1.5, color="0.6", label="measured")
     ax.plot(u, fit.predict(u, "bouc-wen"), "-", lw=0.8, color="C0",
