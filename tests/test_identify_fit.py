@@ -71,6 +71,76 @@ def test_parameter_recovery_full_grid():
         assert e["zeta_rel"] < 0.045 or e["zeta_abs"] < 0.0075, (c, e)
 
 
+# ---------------------------------------------------------------- well-damped plants with delay
+# The single-mode fit's hard corner: a well-damped mode (zeta 0.7..1.2) with a delay, measured
+# from far below its resonance up to 4..8x wn; the Levy scan alone then lands in the basin of a
+# third of the delay and zeta ~1.5. Tolerances: k, wn 1.5 %; zeta 4 %; delay 15 us.
+DAMPED_ZETAS = (0.05, 0.3, 0.7, 0.85, 1.0, 1.2)
+DAMPED_FN = (100.0, 600.0, 2000.0)
+DAMPED_TOPS = (4.0, 5.0, 8.0)            # upper end of the band / fn
+DAMPED_LOWS = ("fn/10", "1Hz")          # lower end of the band
+DAMPED_GRID = list(itertools.product(DAMPED_ZETAS, DAMPED_FN, DELAYS, DAMPED_TOPS, DAMPED_LOWS,
+                                     NOISES, GRIDS))
+DAMPED_SEEDS = 20
+
+
+def damped_case(zeta, fn, tau, top, low, noise, grid, seed, tmp):
+    """Fit one noisy log written to CSV (even seeds as mag_db, odd as linear mag) and read back;
+    returns ``(ok, errors)``."""
+    truth = PlantModel(1.59, 2 * np.pi * fn, zeta, tau)
+    lo = fn / 10 if low == "fn/10" else 1.0
+    f = np.geomspace(lo, top * fn, 200) if grid == "log" else np.linspace(lo, top * fn, 200)
+    frf = synthetic_frf(truth, f, noise, seed)
+    path = tmp / "frf.csv"
+    if seed % 2 == 0:
+        frf.write_csv(path)
+    else:
+        rows = [f"{a:.9g},{m:.9g},{p:.9g}" for a, m, p in
+                zip(frf.f_hz, np.abs(frf.H), np.degrees(np.angle(frf.H)))]
+        path.write_text("freq_hz,mag,phase_deg\n" + "\n".join(rows) + "\n")
+    p = fit_plant(read_frf(path), n_modes=1).plant
+    errs = {"k": abs(p.k / truth.k - 1), "wn": abs(p.wn_rad_s / truth.wn_rad_s - 1),
+            "zeta_rel": abs(p.zeta / zeta - 1), "delay_s": abs(p.delay_s - tau)}
+    ok = errs["k"] < 0.015 and errs["wn"] < 0.015 and errs["zeta_rel"] < 0.04 and errs["delay_s"] < 15e-6
+    return ok, errs
+
+
+def damped_seed(case, i):
+    return zlib.crc32(repr((case, i)).encode())
+
+
+def test_well_damped_delayed_plants_sampled(tmp_path):
+    """A seeded sample of the grid, the blind spot's corner (zeta 0.85..1.2, delay >= 0.5 ms,
+    3 % noise, from 1 Hz) weighted in; every one must pass."""
+    rng = np.random.default_rng(12)
+    corner = [c for c in DAMPED_GRID if c[0] >= 0.85 and c[2] >= 0.5e-3 and c[4] == "1Hz"
+              and c[5] == 0.03]
+    cases = [corner[i] for i in rng.choice(len(corner), 12, replace=False)]
+    cases += [DAMPED_GRID[i] for i in rng.choice(len(DAMPED_GRID), 8, replace=False)]
+    failures = []
+    for c in cases:
+        for i in range(2):
+            ok, errs = damped_case(*c, damped_seed(c, i), tmp_path)
+            if not ok:
+                failures.append((c, i, errs))
+    assert not failures, failures
+
+
+@pytest.mark.long
+@pytest.mark.skipif(not FULL, reason="the whole grid (34560 fits) runs with FSMTUNE_FULL=1")
+def test_well_damped_delayed_plants_full_grid(tmp_path):
+    """The whole grid, DAMPED_SEEDS noise seeds per case: at least 99.5 % within tolerances."""
+    n = 0
+    failures = []
+    for c in DAMPED_GRID:
+        for i in range(DAMPED_SEEDS):
+            ok, errs = damped_case(*c, damped_seed(c, i), tmp_path)
+            n += 1
+            if not ok:
+                failures.append((c, i, errs))
+    assert len(failures) <= 0.005 * n, (len(failures), n, failures[:20])
+
+
 def test_noise_free_recovery_is_exact():
     truth = PlantModel(-0.7, 2 * np.pi * 450, 0.12, 1.3e-3)
     fit = fit_plant(synthetic_frf(truth, np.geomspace(20, 3000, 120)))
@@ -132,10 +202,11 @@ def test_no_delay_option_and_band():
     lo, hi = band.metrics["freq_range_hz"]
     assert 50 <= lo and hi <= 1000
     assert band.metrics["n_points"] == int(np.sum((frf.f_hz >= 50) & (frf.f_hz <= 1000)))
-    # a delayed plant fitted without delay is clearly worse than with it
+    # a delayed plant fitted by one mode without delay is clearly worse than with it (with
+    # modes chosen automatically, extra modes would mimic the delay's phase)
     delayed = synthetic_frf(truth.scaled(delay_add_s=0.5e-3), frf.f_hz, 0.01, 5)
-    assert fit_plant(delayed, fit_delay=False).metrics["rms_log_error"] > \
-        10 * fit_plant(delayed).metrics["rms_log_error"]
+    assert fit_plant(delayed, fit_delay=False, n_modes=1).metrics["rms_log_error"] > \
+        10 * fit_plant(delayed, n_modes=1).metrics["rms_log_error"]
 
 
 def test_flat_response_is_not_accepted():
@@ -147,8 +218,9 @@ def test_flat_response_is_not_accepted():
 
 def test_bad_options_raise_value_error():
     frf = synthetic_frf(PlantModel(1, 1000, 0.5), np.geomspace(10, 1000, 30))
-    with pytest.raises(ValueError, match="n_modes"):
-        fit_plant(frf, n_modes=4)
+    for bad in (0, 21, "many", 2.5, True):
+        with pytest.raises(ValueError, match="n_modes"):
+            fit_plant(frf, n_modes=bad)
     with pytest.raises(ValueError, match="weighting"):
         fit_plant(frf, weighting="bogus")
     with pytest.raises(ValueError, match="no coherence"):
@@ -178,13 +250,15 @@ def test_two_modes_recovered_and_single_mode_stays_default():
     m1 = PlantModel(1.0, 2 * np.pi * 300, 0.1, 0.2e-3)
     fit0 = PlantFit(m1, {}, {}, extra_modes=({"k": 0.05, "wn_rad_s": 2 * np.pi * 1500, "zeta": 0.03},))
     frf = synthetic_frf(fit0, np.geomspace(20, 3000, 300), 0.01, 8)
-    one = fit_plant(frf)
-    assert one.extra_modes == () and one.metrics["n_modes"] == 1
+    one = fit_plant(frf, n_modes=1)
+    assert one.extra_modes == () and one.metrics["n_modes"] == 1 and not one.plant.is_modal
     two = fit_plant(frf, n_modes=2)
-    assert len(two.extra_modes) == 1
+    assert len(two.extra_modes) == 1 and len(two.plant.modes) == 2
+    # the dominant mode (largest |k|) gives wn, zeta; k is the low-frequency gain of both
     assert two.plant.wn_rad_s == pytest.approx(m1.wn_rad_s, rel=0.01)
     assert two.plant.zeta == pytest.approx(0.1, rel=0.03)
-    assert two.plant.k == pytest.approx(1.0, rel=0.01)
+    assert two.plant.k == pytest.approx(1.05, rel=0.01)
+    assert two.plant.modes[0][0] == pytest.approx(1.0, rel=0.01)
     assert two.plant.delay_s == pytest.approx(0.2e-3, abs=10e-6)
     e = two.extra_modes[0]
     assert e["wn_rad_s"] == pytest.approx(2 * np.pi * 1500, rel=0.01)
@@ -224,12 +298,12 @@ def test_real_fsm_channel_what_fits_and_what_does_not():
     """CubeSpec G11 (real, several resonances). One mode over the whole band does not fit; below
     the first resonance one mode fits (static gain, delay); three modes fit up to 1.1 kHz."""
     frf = read_frf(example_frf_path("cubespec"))
-    whole = fit_plant(frf)
+    whole = fit_plant(frf, n_modes=1)
     assert not whole.accepted and whole.metrics["rms_log_error"] > 1.0
     assert any("rms log error" in i for i in whole.acceptance_issues)
     # below the first resonance the static gain and the delay are determined, the damping not:
     # the fit says so instead of passing a made-up zeta downstream
-    low = fit_plant(frf, fmax_hz=500)
+    low = fit_plant(frf, fmax_hz=500, n_modes=1)
     assert low.plant.k == pytest.approx(-2.7, rel=0.05)          # um/V, sign inversion
     assert low.ci95["k"][1] - low.ci95["k"][0] < 0.05
     assert 50e-6 < low.plant.delay_s < 250e-6
@@ -237,5 +311,5 @@ def test_real_fsm_channel_what_fits_and_what_does_not():
     assert any("zeta" in i for i in low.acceptance_issues)
     three = fit_plant(frf, fmax_hz=1100, n_modes=3)
     assert three.accepted
-    found = sorted([three.plant.wn_rad_s] + [m["wn_rad_s"] for m in three.extra_modes])
+    found = sorted(m[1] for m in three.plant.all_modes)
     np.testing.assert_allclose(np.array(found) / (2 * math.pi), [638, 811, 1000], rtol=0.02)

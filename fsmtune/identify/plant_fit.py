@@ -19,14 +19,17 @@ Method (robust to a bad start, no user-supplied initial guess):
 3. **Uncertainty.** 95 % intervals from the Jacobian at the optimum (``cov = s²·(JᵀJ)⁻¹``,
    Student-t quantile); when they cannot be computed the result says why.
 
-Optional extra modes (``n_modes`` = 2 or 3): the model becomes
-``e^(−s·tau)·Σ_i k_i·wn_i²/(s² + 2·zeta_i·wn_i·s + wn_i²)``; each extra mode is seeded at the
-largest remaining peak of the log-magnitude residual. The first mode stays the plant
-(``k, wn, zeta``) that the rest of fsmtune uses; the extra modes are reported beside it.
+Modes (``n_modes="auto"``, the default, or a number): the model becomes
+``e^(−s·tau)·(Σ_i k_i·wn_i²/(s² + 2·zeta_i·wn_i·s + wn_i²) + d)``. From the single-mode fit,
+modes are added one at a time at the residual's largest peaks while the BIC improves and the
+residual is above the noise level; modes on a bound, undetermined or cancelling each other are
+dropped (:mod:`.plant_fit_modal`). A log the single mode fits to its noise level keeps exactly
+the single-mode result. With more than one mode the result's ``plant`` is the whole modal
+:class:`~fsmtune.plant.PlantModel`.
 
 Modules: the model and residual in :mod:`.plant_fit_model`, step 1 in :mod:`.plant_fit_starts`,
-steps 2–3 in :mod:`.plant_fit_lsq`, the result type :class:`PlantFit` in
-:mod:`.plant_fit_result`.
+steps 2–3 in :mod:`.plant_fit_lsq`, the modes in :mod:`.plant_fit_modal`, the result type
+:class:`PlantFit` in :mod:`.plant_fit_result`.
 """
 from __future__ import annotations
 
@@ -39,7 +42,7 @@ from ..plant import PlantModel
 from .plant_fit_lsq import _add_modes, _bound_note, _fit_metrics, _intervals, _Refiner, _refine_starts
 from .plant_fit_model import _Problem, _unpack
 from .plant_fit_result import DEFAULT_MAX_RMS_LOG_ERROR, PlantFit
-from .plant_fit_starts import _starts
+from .plant_fit_starts import _basin_starts, _starts
 
 __all__ = ["PlantFit", "fit_plant", "WEIGHTINGS", "DEFAULT_DELAY_MAX_S",
            "DEFAULT_MAX_RMS_LOG_ERROR"]
@@ -71,9 +74,10 @@ def _weights(frf, weighting):
 
 def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
               fit_delay: bool = True, weighting: Literal["auto", "none", "coherence"] = "auto",
-              n_modes: int = 1, delay_max_s: float = DEFAULT_DELAY_MAX_S,
+              n_modes: int | Literal["auto"] = 1, delay_max_s: float = DEFAULT_DELAY_MAX_S,
               max_rms_log_error: float = DEFAULT_MAX_RMS_LOG_ERROR) -> PlantFit:
-    """Fit ``k, wn, zeta, tau`` of ``k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`` to an FRF.
+    """Fit the delayed modal plant ``e^(−s·tau)·(Σ_i k_i·wn_i²/(s² + 2·zeta_i·wn_i·s + wn_i²)
+    + d)`` to an FRF; one mode ``k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`` when that fits.
 
     Parameters
     ----------
@@ -89,9 +93,13 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
         Per-point weights of the log residual: ``coherence`` weights by
         ``sqrt(γ²/(1 − γ²))`` (inverse of the estimate's standard deviation); ``auto`` uses
         coherence when the FRF has it, else none.
-    n_modes : {1, 2, 3}
-        Number of second-order modes; 1 (default) is the plant of docs/model.md#the-plant, 2 or
-        3 add extra modes for mirrors whose FRF shows more than one resonance.
+    n_modes : int or "auto"
+        Number of second-order modes (default 1). ``"auto"`` chooses it: modes are added while
+        the BIC of the weighted log residual improves and the residual is above the noise level
+        (docs/model.md#plant-identification), up to the stated limit
+        (``fsmtune.validate.LIMITS["modes"]``) and the band's points. A number asks for that
+        many (1 is the single-mode plant of docs/model.md#the-plant); modes the data do not
+        support are still dropped (``metrics["order"]["dropped"]``).
     delay_max_s : float
         Upper end of the delay search and bound of ``tau`` (s).
     max_rms_log_error : float
@@ -114,38 +122,108 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
     wt, weighting_used = _weights(sub, weighting)
     prob = _Problem(w, H, wt, fit_delay)
 
-    # 1. delay search with linear starts; 2. nonlinear refinement, then the extra modes
+    # 1. delay search with linear starts, a second look at other delay basins; 2. nonlinear
+    # refinement of the single mode
     taus, starts = _starts(w, H, wt, fit_delay, delay_max_s)
     ref = _Refiner(prob, w, fit_delay, delay_max_s, least_squares)
-    best = _add_modes(ref, _refine_starts(ref, starts), w, H, n_modes)
+    more = None
+    if fit_delay:
+        def more(below_cost):
+            return _basin_starts(w, H, wt, taus, below_cost, exclude=[st[0] for st in starts])
+    best = _refine_starts(ref, starts, more)
+    tau, modes = _unpack(best.x, fit_delay)
+    units = {"input_unit": frf.input_unit or "V", "output_unit": frf.output_unit or "urad"}
+    options = {"fmin_hz": fmin_hz, "fmax_hz": fmax_hz, "fit_delay": bool(fit_delay),
+               "weighting": weighting, "n_modes": n_modes if n_modes == "auto" else int(n_modes),
+               "delay_max_s": delay_max_s}
+    common = {"source": frf.source, "options": options, "max_rms_log_error": max_rms_log_error}
+
+    if n_modes != 1:
+        from .plant_fit_modal import grow, noise_sd
+        from .plant_fit_result_modal import modal_result
+
+        if n_modes == "auto":
+            fitm, order = grow(w, H, wt, noise_sd(w, H, sub.coherence), fit_delay, tau, modes,
+                               n_modes, delay_max_s, _max_modes(w.size, fit_delay))
+        else:
+            # a number of modes: each added at one of the largest residual peaks while it
+            # lowers the cost (scipy's trust region), then the checks of the modal fit
+            from .plant_fit_modal import ModalProblem, _Fit, _prune
+
+            best = _add_modes(ref, best, w, H, n_modes)
+            fitm = _Fit(ModalProblem(w, H, wt, fit_delay, False), best.x, 2.0 * best.cost,
+                        bool(best.status > 0), 0)
+            dropped = []
+            fitm = _prune(fitm, w, 2 * w.size, delay_max_s, dropped)
+            order = {"criterion": f"{int(n_modes)} modes requested", "history": [],
+                     "dropped": dropped}
+            tau, modes = _unpack(fitm.x, fit_delay)
+        if len(fitm.modes) > 1 or fitm.prob.feedthrough:
+            return modal_result(fitm, order, w, weighting_used, taus, starts, ref.nfev, units,
+                                ref.hi_tau, t0, common)
+        metrics_order = order
+    else:
+        metrics_order = None
 
     # 3. statistics and 95 % intervals from the Jacobian
-    tau, modes = _unpack(best.x, fit_delay)
     metrics = _fit_metrics(prob, best, w, modes, weighting_used, taus, starts, ref.nfev)
     ci, note = _intervals(prob, best, fit_delay, tau, modes, w.size, len(best.x), ref.hi_tau)
     note, metrics["undetermined"] = _bound_note(best, fit_delay, ci, note)
+    if metrics_order is not None:
+        metrics["order"] = metrics_order
 
     k1, wn1, z1 = modes[0]
-    units = {"input_unit": frf.input_unit or "V", "output_unit": frf.output_unit or "urad"}
     plant = PlantModel(float(k1), float(wn1), float(z1), float(tau), **units)
-    extra = tuple({"k": float(k), "wn_rad_s": float(wn_), "zeta": float(z)}
-                  for k, wn_, z in modes[1:])
     metrics["fit_time_s"] = time.perf_counter() - t0
-    options = {"fmin_hz": fmin_hz, "fmax_hz": fmax_hz, "fit_delay": bool(fit_delay),
-               "weighting": weighting, "n_modes": int(n_modes), "delay_max_s": delay_max_s}
-    return PlantFit(plant=plant, ci95=ci, metrics=metrics, ci95_note=note, extra_modes=extra,
-                    source=frf.source, options=options, max_rms_log_error=max_rms_log_error)
+    return PlantFit(plant=plant, ci95=ci, metrics=metrics, ci95_note=note, extra_modes=(),
+                    covariance=_single_covariance(prob, best, fit_delay, w.size), **common)
+
+
+def _max_modes(n_points, fit_delay):
+    """Modes at most: the stated limit, and 4 points more than parameters (with ``d``)."""
+    from ..validate import LIMITS
+
+    return int(max(1, min(LIMITS["modes"][1], (n_points - 4 - 1 - (1 if fit_delay else 0)) // 3)))
+
+
+def _single_covariance(prob, best, fit_delay, m):
+    """Covariance of the single-mode fit in physical units (names as ``PlantFit.covariance``),
+    or ``None`` when ``JᵀJ`` is singular."""
+    from .plant_fit_result_modal import physical_covariance
+
+    n_par = len(best.x)
+    dof = 2 * m - n_par
+    if dof <= 0:
+        return None
+    J = prob.jac(best.x)
+    if not np.all(np.isfinite(J)):
+        return None
+    A = J.T @ J
+    sc = np.sqrt(np.diag(A))
+    if np.any(sc == 0):
+        return None
+    ev, V = np.linalg.eigh(A / np.outer(sc, sc))
+    if ev[0] <= ev[-1] * 1e-14:
+        return None
+    cov = (V / ev) @ V.T / np.outer(sc, sc) * (2.0 * best.cost / dof)
+    tau, modes = _unpack(best.x, fit_delay)
+    return physical_covariance(cov, fit_delay, False, modes, list(range(len(modes))))
 
 
 def _fit_band(frf, fmin_hz, fmax_hz, fit_delay, n_modes):
     """The points of ``frf`` in the fit band, after checking ``n_modes``, the band's order and
-    that it holds at least 4 points more than there are parameters."""
-    if n_modes not in (1, 2, 3):
-        raise ValueError(f"n_modes must be 1, 2 or 3, got {n_modes!r}")
+    that it holds at least 4 points more than there are parameters (of one mode for
+    ``"auto"``)."""
+    from ..validate import LIMITS
+
+    hi_modes = LIMITS["modes"][1]
+    if not (n_modes == "auto" or (isinstance(n_modes, (int, np.integer)) and not isinstance(n_modes, bool)
+                                  and 1 <= n_modes <= hi_modes)):
+        raise ValueError(f"n_modes must be 'auto' or an integer 1..{hi_modes}, got {n_modes!r}")
     if fmin_hz is not None and fmax_hz is not None and fmin_hz >= fmax_hz:
         raise ValueError(f"fmin ({fmin_hz:g} Hz) must be below fmax ({fmax_hz:g} Hz)")
     sub = frf.band(fmin_hz, fmax_hz)
-    n_par = 3 * n_modes + (1 if fit_delay else 0)
+    n_par = 3 * (1 if n_modes == "auto" else int(n_modes)) + (1 if fit_delay else 0)
     if sub.n < n_par + 4:
         lo = f"{fmin_hz:g}" if fmin_hz is not None else f"{frf.f_hz[0]:.4g}"
         hi = f"{fmax_hz:g}" if fmax_hz is not None else f"{frf.f_hz[-1]:.4g}"

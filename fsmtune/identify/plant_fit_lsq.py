@@ -1,6 +1,6 @@
-"""Steps 2–3 of :func:`~fsmtune.identify.plant_fit.fit_plant` (docs/model.md#plant-identification):
-bounded nonlinear least squares of the complex log residual from each start, the extra modes,
-and the fit's statistics (metrics and 95 % intervals from the Jacobian).
+"""Steps 2–3 of :func:`~fsmtune.identify.plant_fit.fit_plant` (docs/model.md#plant-identification)
+for the single mode: bounded nonlinear least squares of the complex log residual from each
+start, and the fit's statistics (metrics and 95 % intervals from the Jacobian).
 """
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import numpy as np
 
 from .plant_fit_model import _model, _unpack
 from .plant_fit_starts import _local_minima
+
 
 _PARAMS = ("k", "wn_rad_s", "zeta", "delay_s")
 
@@ -64,13 +65,20 @@ class _Refiner:
         return res
 
 
-def _refine_starts(ref, starts):
-    """The lowest-cost single-mode solution over the linear ``starts``."""
+def _refine_starts(ref, starts, more_starts=None):
+    """The lowest-cost single-mode solution over the linear ``starts``, then over the starts
+    ``more_starts(best_cost)`` returns (other delay basins; a later start replaces the best
+    only when clearly lower, so a fit already in the best basin keeps its exact numbers)."""
     best = None
     for tau0, modes0 in starts:
         res = ref.solve(ref.pack(tau0, modes0), 1)
         if best is None or res.cost < best.cost:
             best = res
+    if more_starts is not None:
+        for tau0, modes0 in more_starts(2.0 * best.cost):
+            res = ref.solve(ref.pack(tau0, modes0), 1)
+            if res.cost < best.cost * (1.0 - 1e-6):
+                best = res
     return best
 
 

@@ -25,7 +25,9 @@ class PlantFit:
     Attributes
     ----------
     plant : PlantModel
-        The fitted plant (``k``, ``wn_rad_s`` in rad/s, ``zeta``, ``delay_s`` in s).
+        The fitted plant (``k``, ``wn_rad_s`` in rad/s, ``zeta``, ``delay_s`` in s): with
+        several modes the whole modal model (``plant.modes``, ``plant.feedthrough``; ``k`` the
+        low-frequency gain, ``wn_rad_s``/``zeta`` the dominant mode's).
     ci95 : dict
         ``{name: (lo, hi)}`` for ``k``, ``wn_rad_s``, ``zeta``, ``delay_s``; an entry is
         ``None`` when it could not be computed (see ``ci95_note``).
@@ -37,7 +39,8 @@ class PlantFit:
         ``weighting``, ``delay_search`` (grid and chosen start), ``nfev``, ``status``,
         ``fit_time_s``.
     extra_modes : tuple of dict
-        ``{"k", "wn_rad_s", "zeta"}`` of each additional mode (empty for the default single mode).
+        ``{"k", "wn_rad_s", "zeta"}`` of each mode but the dominant one (empty for a single
+        mode); with a modal ``plant`` these are also in ``plant.modes``.
     source : dict or None
         ``{"file", "sha256"}`` of the FRF log.
     options : dict
@@ -45,6 +48,11 @@ class PlantFit:
         ``n_modes``).
     max_rms_log_error : float
         Acceptance threshold on ``metrics["rms_log_error"]``.
+    covariance : dict or None
+        ``{"names": [...], "matrix": ndarray}``: the covariance of every fitted parameter
+        (``delay_s``, then ``k[i]``, ``wn_rad_s[i]``, ``zeta[i]`` of each mode i = 1.. in the
+        order of ``plant.all_modes``, then ``feedthrough``), in their physical units; ``None``
+        when it could not be computed.
     """
 
     plant: PlantModel
@@ -55,13 +63,37 @@ class PlantFit:
     source: dict | None = None
     options: dict = field(default_factory=dict)
     max_rms_log_error: float = DEFAULT_MAX_RMS_LOG_ERROR
+    covariance: dict | None = None
 
     # ------------------------------------------------------------------ model
     def freqresp(self, w_rad_s) -> np.ndarray:
         """Complex response of the whole fitted model (all modes) at ``w_rad_s`` (rad/s)."""
+        if self.plant.is_modal or not self.extra_modes:
+            return self.plant.freqresp(np.asarray(w_rad_s, dtype=float))
+        # a document written before the plant carried its modes: mode 1 + extra_modes
         modes = [(self.plant.k, self.plant.wn_rad_s, self.plant.zeta)]
         modes += [(m["k"], m["wn_rad_s"], m["zeta"]) for m in self.extra_modes]
         return _model(np.asarray(w_rad_s, dtype=float), self.plant.delay_s, modes)
+
+    @property
+    def standard_errors(self) -> dict:
+        """``{name: standard error}`` of every fitted parameter (names of ``covariance``);
+        empty without a covariance."""
+        if not self.covariance:
+            return {}
+        sd = np.sqrt(np.abs(np.diag(np.asarray(self.covariance["matrix"], dtype=float))))
+        return dict(zip(self.covariance["names"], (float(v) for v in sd)))
+
+    @property
+    def correlation(self):
+        """The correlation matrix of the fitted parameters (rows/columns in the order of
+        ``covariance["names"]``), or ``None`` without a covariance."""
+        if not self.covariance:
+            return None
+        c = np.asarray(self.covariance["matrix"], dtype=float)
+        sd = np.sqrt(np.abs(np.diag(c)))
+        sd[sd == 0] = 1.0
+        return c / np.outer(sd, sd)
 
     @property
     def acceptance_issues(self) -> list:
@@ -98,7 +130,10 @@ class PlantFit:
         fit["accepted"] = self.accepted
         fit["acceptance_issues"] = self.acceptance_issues
         fit["max_rms_log_error"] = self.max_rms_log_error
-        return {
+        if self.covariance:
+            fit["covariance"] = {"names": list(self.covariance["names"]),
+                                 "matrix": np.asarray(self.covariance["matrix"], dtype=float).tolist()}
+        doc = {
             "schema": "fsmtune.plant/1", "version": __version__,
             "k": p.k, "wn_rad_s": p.wn_rad_s, "zeta": p.zeta, "delay_s": p.delay_s,
             "a0": p.a0, "a1": p.a1, "b": p.b,
@@ -111,6 +146,10 @@ class PlantFit:
             "source": self.source,
             "options": dict(self.options),
         }
+        if p.is_modal:
+            pd = p.to_dict()
+            doc["modes"], doc["feedthrough"] = pd["modes"], pd["feedthrough"]
+        return doc
 
     @classmethod
     def from_dict(cls, d: dict) -> "PlantFit":
@@ -126,10 +165,17 @@ class PlantFit:
             fit["freq_range_hz"] = list(fit["freq_range_hz"])
         ci = {n: (None if v is None else (float(v[0]), float(v[1])))
               for n, v in (d.get("ci95") or {}).items()}
+        cov = fit.pop("covariance", None)
+        if cov is not None:
+            names = [str(n) for n in cov["names"]]
+            mat = np.asarray(cov["matrix"], dtype=float)
+            if mat.shape != (len(names), len(names)):
+                raise ValueError(f"fit.covariance: matrix of shape {mat.shape} for {len(names)} names")
+            cov = {"names": names, "matrix": mat}
         return cls(plant=plant, ci95=ci, metrics=fit, ci95_note=d.get("ci95_note"),
                    extra_modes=tuple(dict(m) for m in d.get("extra_modes") or ()),
                    source=d.get("source"), options=dict(d.get("options") or {}),
-                   max_rms_log_error=thr)
+                   max_rms_log_error=thr, covariance=cov)
 
     def fit_report(self) -> str:
         """A readable multi-line report: values, 95 % intervals, fit statistics."""
@@ -160,9 +206,29 @@ class PlantFit:
                    if ci is not None else "(not computed)")
             lines.append(f"    {label:<5}= {f.format(val):>12}  95% {cis}{unit}")
         lines.append(f"    a0 = {p.a0:.6g}  a1 = {p.a1:.6g}  b = {p.b:.6g}")
-        for i, md in enumerate(self.extra_modes, start=2):
-            lines.append(f"    mode {i}: k = {md['k']:.4g}, wn = {md['wn_rad_s']:.5g} rad/s "
-                         f"({md['wn_rad_s'] / 2 / math.pi:.5g} Hz), zeta = {md['zeta']:.4g}")
+        if p.is_modal:
+            se = self.standard_errors
+            lines.append(f"[[Modes]]  {len(p.all_modes)} modes, feedthrough d = {p.feedthrough:.4g}"
+                         + (f" ± {se['feedthrough']:.2g}" if "feedthrough" in se else "")
+                         + "  (± one standard error)")
+            for i, (k, wn, z) in enumerate(p.all_modes, start=1):
+                def pm(name, scale=1.0):
+                    v = se.get(f"{name}[{i}]")
+                    return f" ± {v * scale:.2g}" if v is not None else ""
+                dom = "  (dominant)" if (wn, z) == (p.wn_rad_s, p.zeta) else ""
+                lines.append(f"    mode {i}: k = {k:.4g}{pm('k')}, f = {wn / 2 / math.pi:.5g}"
+                             f"{pm('wn_rad_s', 1 / 2 / math.pi)} Hz, zeta = {z:.4g}{pm('zeta')}{dom}")
+            corr = self.correlation
+            if corr is not None and corr.shape[0] > 1:
+                names = self.covariance["names"]
+                iu = np.triu_indices(corr.shape[0], 1)
+                j = int(np.argmax(np.abs(corr[iu])))
+                lines.append(f"    largest correlation: {names[iu[0][j]]} / {names[iu[1][j]]} "
+                             f"= {corr[iu][j]:+.3f}")
+        else:
+            for i, md in enumerate(self.extra_modes, start=2):
+                lines.append(f"    mode {i}: k = {md['k']:.4g}, wn = {md['wn_rad_s']:.5g} rad/s "
+                             f"({md['wn_rad_s'] / 2 / math.pi:.5g} Hz), zeta = {md['zeta']:.4g}")
         if self.ci95_note:
             lines.append(f"    note: {self.ci95_note}")
         return "\n".join(lines)

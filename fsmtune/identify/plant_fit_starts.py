@@ -7,6 +7,12 @@ half a radian at the highest frequency; at most 4000 trials). A cheap Levy scan 
 trial at once; near its 8 best minima Sanathanan–Koerner iterations refine the linear fit and
 score it by the complex log residual; the best few (within 4× the best cost) are the starts of
 the nonlinear refinement.
+
+The Levy scan's fixed initial weights can miss the right delay altogether (a well-damped mode
+with a delay, measured from far below its resonance: the equation error then favours a third of
+the true delay and ``zeta ≈ 1.5``). :func:`_basin_starts` is the second look: Sanathanan–Koerner
+fits at *every* trial delay on at most :data:`_N_BASIN_POINTS` of the points, whose best local
+minima become further starts when their linear cost beats the refined optimum.
 """
 from __future__ import annotations
 
@@ -20,6 +26,8 @@ _MAX_TRIALS = 4000
 _N_SCAN_MINIMA = 8
 #: linear starts handed to the nonlinear refinement at most.
 _N_STARTS = 3
+#: points of the basin scan (:func:`_basin_starts`): a subsample keeps it a few ms.
+_N_BASIN_POINTS = 64
 
 
 def _starts(w, H, wt, fit_delay, delay_max_s):
@@ -31,6 +39,36 @@ def _starts(w, H, wt, fit_delay, delay_max_s):
     taus = _delay_grid(w, fit_delay, delay_max_s)
     taus_b = _scan_neighbourhood(w, H, taus, wt)
     return taus, _linear_starts(w, H, taus_b, wt)
+
+
+def _basin_starts(w, H, wt, taus, below_cost, exclude=()):
+    """Further starts ``[(tau, [(k, wn, zeta)]), ...]`` from other delay basins.
+
+    Sanathanan–Koerner fits at every trial delay of ``taus`` on an evenly spaced subsample of
+    the points score the delays; around their 4 best local minima the fit on all points gives
+    the start. Only starts whose linear cost (sum of squared weighted complex log residuals, the
+    scale of ``2·least_squares.cost``) is below ``below_cost`` are returned — a start that
+    cannot beat the refined optimum is not worth a nonlinear run — and none within two grid
+    steps of a delay in ``exclude`` (those basins were refined already).
+    """
+    if taus.size <= 1:
+        return []
+    step = max(1, int(math.ceil(w.size / _N_BASIN_POINTS)))
+    sub = slice(0, None, step)
+    pw = np.ones(w.size) if wt is None else np.asarray(wt, dtype=float)
+    cost_sub = _levy_sk_batch(w[sub], H[sub], taus, pw[sub])[3]
+    dt = float(taus[1] - taus[0])
+    cand = [j for j in _local_minima(cost_sub, 4)
+            if all(abs(taus[j] - t) > 2.5 * dt for t in exclude)]
+    if not cand:
+        return []
+    a0, a1, b, cost = _levy_sk_batch(w, H, taus[cand], pw)
+    out = []
+    for i, j in enumerate(cand):
+        if cost[i] < below_cost:
+            wn0 = math.sqrt(a0[i])
+            out.append((float(taus[j]), [(b[i] / a0[i], wn0, a1[i] / (2 * wn0))]))
+    return out
 
 
 def _delay_grid(w, fit_delay, delay_max_s):
