@@ -1,0 +1,78 @@
+#!/usr/bin/env python3
+"""Modal fit of the real CubeSpec channel against scikit-rf's vector fitting.
+
+For the whole measured band and for the band up to 1.1 kHz: fsmtune's modal fit
+(``fit_plant(n_modes="auto")``) beside ``skrf.vectorFitting.VectorFitting`` with as many
+complex pole pairs as the modal fit has modes, on the same points, the delay of the modal fit
+removed first (vector fitting has no delay). Columns: modes (pole pairs), rms magnitude error
+(dB), rms phase error (deg), rms complex log error, wall time (s).
+
+scikit-rf is an optional extra (``pip install scikit-rf`` or ``pip install .[bench]``); without
+it only fsmtune's rows are printed. Usage: ``python benchmarks/bench_modal_fit.py``.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from fsmtune.data.frf import example_frf_path, read_frf  # noqa: E402
+from fsmtune.identify.plant_fit import fit_plant  # noqa: E402
+
+
+def errors(H, G):
+    r = np.log(H / G)
+    r = r.real + 1j * np.angle(np.exp(1j * r.imag))
+    return (float(np.sqrt(np.mean((20 / math.log(10) * r.real) ** 2))),
+            float(np.degrees(np.sqrt(np.mean(r.imag ** 2)))), float(np.sqrt(np.mean(np.abs(r) ** 2))))
+
+
+def vector_fit(frf, n_pairs, tau):
+    import skrf
+    from skrf.vectorFitting import VectorFitting
+
+    f = frf.f_hz
+    Hc = frf.H * np.exp(1j * frf.w_rad_s * tau)
+    nw = skrf.Network(frequency=skrf.Frequency.from_f(f, unit="hz"), s=Hc.reshape(-1, 1, 1))
+    t = time.perf_counter()
+    vf = VectorFitting(nw)
+    vf.vector_fit(n_poles_real=0, n_poles_cmplx=n_pairs)
+    G = vf.get_model_response(0, 0, freqs=f) * np.exp(-1j * frf.w_rad_s * tau)
+    return time.perf_counter() - t, G
+
+
+def main():
+    frf_all = read_frf(example_frf_path("cubespec"))
+    try:
+        import skrf  # noqa: F401
+        have_skrf = True
+    except ImportError:
+        have_skrf = False
+        print("scikit-rf is not installed (pip install scikit-rf): fsmtune rows only")
+    print(f"{'band':<14}{'method':<22}{'modes':>6}{'dB rms':>9}{'deg rms':>9}{'log rms':>9}{'time s':>9}")
+    for label, fmax in (("whole band", None), ("<= 1.1 kHz", 1100.0)):
+        frf = frf_all.band(None, fmax)
+        fit_plant(frf, n_modes=1)  # imports out of the timing
+        t = time.perf_counter()
+        fit = fit_plant(frf, n_modes="auto")
+        dt = time.perf_counter() - t
+        n = len(fit.plant.all_modes)
+        db, deg, lg = errors(frf.H, fit.freqresp(frf.w_rad_s))
+        print(f"{label:<14}{'fsmtune modal':<22}{n:>6}{db:>9.2f}{deg:>9.1f}{lg:>9.3f}{dt:>9.2f}")
+        if have_skrf:
+            try:
+                dt, G = vector_fit(frf, n, fit.plant.delay_s)
+                db, deg, lg = errors(frf.H, G)
+                print(f"{label:<14}{'skrf VectorFitting':<22}{n:>6}{db:>9.2f}{deg:>9.1f}{lg:>9.3f}{dt:>9.2f}")
+            except Exception as exc:  # a failed comparison is a row, not a crash
+                print(f"{label:<14}{'skrf VectorFitting':<22}{n:>6}  failed: {exc}")
+
+
+if __name__ == "__main__":
+    main()
