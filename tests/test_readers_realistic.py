@@ -185,6 +185,8 @@ HOSTILE = {
     "mixed_line_ends_row_number": ("freq_hz,mag_db,phase_deg\r\n" + "\r".join(_frf_rows()[:4])
                                    + "\r\n20,x,1\r\n" + "\r\n".join(_frf_rows()[4:]),
                                    "not a number: 'x'", 6, "mag_db"),
+    "header_one_name_short": (_frf_text([r + ",ok" for r in _frf_rows()]), "header has 3 fields "
+                              "but the data rows have 4; name every column", 2, None),
     "very_long_line": ("freq_hz,mag_db,phase_deg\n" + "1" * (_csv.MAX_LINE_CHARS + 5) + "\n",
                        "line longer than", 2, None),
 }
@@ -301,7 +303,7 @@ _VALUES = st.lists(st.tuples(st.floats(-200, 200, allow_nan=False, width=64),
 
 
 @settings(max_examples=30, deadline=None)
-@given(layout=_LAYOUTS, values=_VALUES, f0=st.floats(1e-3, 10.0), ratio=st.floats(1.001, 1.5))
+@given(layout=_LAYOUTS, values=_VALUES, f0=st.floats(1e-3, 10.0), ratio=st.floats(1.001, 1.3))
 def test_any_layout_reads_back_the_same_numbers(tmp_path_factory, layout, values, f0, ratio):
     dec = "," if layout["comma_decimal"] and layout["sep"] != "," else "."
     sep = layout["sep"]

@@ -637,18 +637,19 @@ def _read_table(p: Path, min_rows: int, want_header: bool) -> Table:
     if len(frame) == 0:
         raise InputError(p, "header but no data rows")
 
-    index_dropped = False
+    index_dropped = row_names = False
     if want_header:
         while len(header) > n and not header[-1]:  # a trailing separator on the header
             header = header[:-1]
+        short = f"header has {len(header)} fields but the data rows have {n}"
         if len(header) == n - 1:
             if all(r and not r[-1] for r in fit.rows[fit.start:fit.start + 20]):
                 header = header + [""]  # trailing separators on the data rows
             else:
                 header = [""] + header  # R's write.csv: no header field over the row names
+                row_names = True
         elif len(header) != n:
-            raise InputError(p, f"header has {len(header)} fields but the data rows have {n}",
-                             row=first.lineno)
+            raise InputError(p, short, row=first.lineno)
         if units is not None:
             header = [h if not u.strip() or _BRACKET_RE.match(h) else f"{h} [{u.strip('()[]')}]"
                       for h, u in zip(header, units)]
@@ -658,6 +659,8 @@ def _read_table(p: Path, min_rows: int, want_header: bool) -> Table:
             header = header[1:]
             index_dropped = True
             notes.append("index column dropped")
+        elif row_names:  # not row names after all: which column lacks a name is unknown
+            raise InputError(p, short + "; name every column", row=first.lineno)
         columns = tuple(h if h else f"column {j + 1}" for j, h in enumerate(header))
     else:
         columns = tuple(range(1, n + 1))
