@@ -202,14 +202,6 @@ class Table:
                                 skip_blank_lines=False, engine="c").iloc[:, 0]
         return [str(c).strip() for c in cells]
 
-    def is_numeric(self, index: int) -> bool:
-        """Whether every cell of column ``index`` is a finite number (no error raised)."""
-        try:
-            self.column(index)
-            return True
-        except InputError:
-            return False
-
     def column(self, index: int) -> np.ndarray:
         """The values of column ``index`` as finite floats.
 
