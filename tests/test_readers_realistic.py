@@ -152,6 +152,7 @@ HOSTILE = {
     "non_numeric_required": (_with_row(6, "30,abc,1"), "not a number: 'abc'", 8, "mag_db"),
     "empty_required_cell": (_with_row(6, "30,,1"), "empty value", 8, "mag_db"),
     "long_row": (_with_row(1, "30,1,1,7"), "expected 3 fields, found 4", 3, None),
+    "long_first_row": (_with_row(0, "30,1,1,,2"), "expected 3 fields, found 5", 2, None),
     "short_row": (_with_row(1, "30,1"), "expected 3 fields, found 2", 3, None),
     "duplicate_frequency": (_frf_text(_frf_rows() + [_frf_rows()[2]]), "duplicate frequency",
                             14, "freq_hz"),

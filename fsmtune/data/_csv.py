@@ -683,14 +683,22 @@ def _parse(p: Path, data: bytes, fit: _Fit, table_lines, first_lineno: int):
             return int(table_lines[min(k, len(table_lines) - 1)])
         return first_lineno + k
 
+    # pandas truncates a first row longer than the names (with only a warning): refuse it here
+    if len(fit.rows[fit.start]) > n:
+        raise InputError(p, f"expected {n} fields, found {len(fit.rows[fit.start])}",
+                         row=line_of(0))
     try:
-        # bytes, not a StringIO: that would hold a 4-byte-per-character copy of the file
-        frame = pd.read_csv(io.BytesIO(data),
-                            sep=r"\s+" if fit.sep is None else fit.sep, encoding="utf-8",
-                            decimal=fit.decimal, header=None, names=list(range(n + 1)),
-                            index_col=False, keep_default_na=False, na_values=[""],
-                            skipinitialspace=True, skip_blank_lines=False, quotechar='"',
-                            engine="c")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            # bytes, not a StringIO: that would hold a 4-byte-per-character copy of the file
+            frame = pd.read_csv(io.BytesIO(data),
+                                sep=r"\s+" if fit.sep is None else fit.sep, encoding="utf-8",
+                                decimal=fit.decimal, header=None, names=list(range(n + 1)),
+                                index_col=False, keep_default_na=False, na_values=[""],
+                                skipinitialspace=True, skip_blank_lines=False, quotechar='"',
+                                engine="c")
+        if any("loss of data" in str(w.message) for w in caught):
+            raise InputError(p, f"expected {n} fields, found more", row=line_of(0))
     except pd.errors.ParserError as exc:
         msg = str(exc)
         m = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", msg)
