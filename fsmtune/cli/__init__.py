@@ -165,7 +165,10 @@ def main(argv=None) -> int:
 
     if argv is not None:
         sys.argv = [sys.argv[0], *argv]
-    args = build_parser().parse_args(sys.argv[1:])
+    try:
+        args = build_parser().parse_args(sys.argv[1:])
+    except SystemExit as exc:  # usage error (already printed, one line), --help, --version
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     if getattr(args, "_unavailable", None):
         msg = "not available in this version"
         if "--json" in sys.argv[1:]:

@@ -51,6 +51,7 @@ BUDGET_LIMITS = MappingProxyType({
     "jit": ("bool", None, None), "screen_start": ("bool", None, None), "global": ("bool", None, None),
     "variant_radius": ("float", 0.5, 1.0), "variant_radius_ilc": ("float", 0.5, 1.0),
     "polish_gap": ("float", 0.0, math.inf),
+    "race_generations": ("int", 0, 1000), "race_gap": ("float", 0.0, math.inf),
 })
 
 

@@ -117,9 +117,16 @@ def _global_phase(plant, spaces, build, *, ts, D, max_sensitivity, lin_var, tria
     """Phase A of :func:`_solve_spaces`, for every space: the screen (a hopeless space is
     skipped), the first stage's problem, the starts and the global stage. Returns
     ``([(global objective, space, first-stage problem, starts)], global records, skipped
-    records, iterations)``."""
-    stage_a, glob_rec, skipped = [], [], []
+    records, iterations)``.
+
+    With several spaces the global stages race (docs/tuning.md#global-stage): each space's DE
+    runs ``race_generations`` generations first, and only the spaces within ``race_gap`` of the
+    best short run get their full DE — rerun from the start with the same seed, so a space that
+    stays in the race ends exactly where an unraced run would. A space stopped in the race is
+    farther behind than ``polish_gap`` and would not be polished anyway."""
+    glob_rec, skipped = [], []
     iters = 0
+    built = []
     for sp in spaces:
         frac, xbest, vbest = _screen(plant, sp, ts, D, max_sensitivity, lin_var, trial_lens, seed=seed)
         if frac == 0.0 and vbest > 0.5:
@@ -134,14 +141,35 @@ def _global_phase(plant, spaces, build, *, ts, D, max_sensitivity, lin_var, tria
         starts = starts_fn(sp)
         if xbest is not None and frac < 0.05 and budget.get("screen_start", True):
             starts.append(("screen", xbest))
-        if budget.get("global", True):
-            glob, xg, fg = global_stage(P1, starts, seed, popsize=budget["popsize"],
-                                        maxiter=budget["maxiter_global"], progress=say)
-            glob_rec.append(glob)
-            iters += glob["iterations"]
-            starts.append(("global", xg))
+        built.append((sp, P1, starts))
+    if not budget.get("global", True):
+        stage_a = [(min((P1.objective(x) for _, x in starts), default=BAD), sp, P1, starts)
+                   for sp, P1, starts in built]
+        return stage_a, glob_rec, skipped, iters
+    maxiter = int(budget["maxiter_global"])
+    n_race = int(budget.get("race_generations", 0))
+    racing = len(built) > 1 and 0 < n_race < maxiter
+    short = {}
+    if racing:
+        for sp, P1, starts in built:
+            rec, xg, fg = global_stage(P1, starts, seed, popsize=budget["popsize"], maxiter=n_race)
+            short[sp.label] = (rec, xg, fg)
+            iters += rec["iterations"]
+        f_race = min(v[2] for v in short.values())
+        gap = float(budget.get("race_gap", math.inf))
+    stage_a = []
+    for sp, P1, starts in built:
+        if racing and short[sp.label][2] > f_race + gap:
+            rec, xg, fg = short[sp.label]
+            rec = {**rec, "raced_out": True}
+            say(f"[{sp.label}] global stopped after {rec['iterations']} generations: objective "
+                f"{fg:.4g}, more than {gap:g} behind the best ({f_race:.4g})")
         else:
-            fg = min((P1.objective(x) for _, x in starts), default=BAD)
+            rec, xg, fg = global_stage(P1, starts, seed, popsize=budget["popsize"], maxiter=maxiter,
+                                       progress=say)
+            iters += rec["iterations"]
+        glob_rec.append(rec)
+        starts.append(("global", xg))
         stage_a.append((fg, sp, P1, starts))
     return stage_a, glob_rec, skipped, iters
 

@@ -49,12 +49,13 @@ __all__ = ["TuneResult", "Acceptance", "tune", "acceptance", "robustness_variant
 #: stages, candidates simulated exactly per space, starts kept into the later stages, spaces
 #: polished (best by global objective), ILC learning spaces optimised and their DE effort, the
 #: bound on the linear loop's spectral radius on every robustness variant for the ILC kind's
-#: feedback part
+#: feedback part, and the race of the spaces' global stages (after ``race_generations`` DE
+#: generations a space more than ``race_gap`` behind the best is stopped)
 BUDGETS = {
     "default": dict(popsize=5, maxiter_global=10, maxiter_polish=(30, 20), eps=(1.0, 0.1), per_space=2,
                     keep=1, polish_spaces=2, polish_spaces_ilc=2, ilc_spaces=2, ilc_popsize=5, ilc_maxiter=6,
                     jit=True, variant_radius_ilc=0.98, variant_radius=0.999, screen_start=True,
-                    polish_gap=5.0,
+                    polish_gap=5.0, race_generations=3, race_gap=10.0,
                     **{"global": True}),
     "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=(15,), eps=(1.0,), per_space=1, keep=1,
                  polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False,
