@@ -22,7 +22,8 @@ _GLOB_CHARS = set("*?[")
 def expand_inputs(specs) -> tuple[list, bool]:
     """The FRF logs named by ``specs`` (files, folders, globs) and whether this is a batch.
 
-    Folders contribute their ``*.csv`` files (sorted); globs are expanded (sorted). A batch is
+    Folders contribute their ``*.csv`` files (sorted; a ``summary.csv`` batch table is not a
+    log); globs are expanded (sorted). A batch is
     more than one spec, a folder, or a glob. Raises InputError for a spec that names nothing."""
     from .errors import InputError
 
@@ -30,7 +31,9 @@ def expand_inputs(specs) -> tuple[list, bool]:
     for s in specs:
         p = Path(s)
         if p.is_dir():
-            found = sorted(q for q in p.iterdir() if q.suffix.lower() == ".csv" and q.is_file())
+            # the batch table fsmtune writes itself is not a unit's log
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() == ".csv" and q.is_file()
+                           and q.name != "summary.csv")
             if not found:
                 raise InputError(p, "folder holds no .csv FRF logs")
             files += found
