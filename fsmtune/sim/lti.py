@@ -5,18 +5,49 @@ One set of tools for the loop analysis (:mod:`fsmtune.sim.analysis`, which re-ex
 the tuner's linear checks (:mod:`fsmtune.tune.constraints`), so that the report, the acceptance
 test and the optimiser compute stability and ``Ms`` the same way
 (docs/model.md#stability, docs/model.md#sensitivity-and-margins). Pure numpy (and
-``scipy.linalg`` for the left eigenvectors).
+``scipy.linalg`` for the left eigenvectors and the balancing).
+
+:func:`peak_gain` evaluates ``H`` on its ~800 grid points from one eigendecomposition (a sum of
+first-order terms, :func:`modal_response`) instead of one linear solve per point, to find the
+largest sample; the values it returns are solved (:func:`freq_response`) at that sample and on
+the refinement, so they are those of the solve everywhere. A defective or nearly defective
+``A`` is solved on the whole grid.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
 
-__all__ = ["EXCITABLE_RTOL", "excitable_radius", "freq_response", "freq_grid", "peak_gain"]
+__all__ = ["EXCITABLE_RTOL", "MODAL_COND_MAX", "excitable_radius", "freq_response", "freq_grid",
+           "modal_response", "peak_gain"]
 
 #: relative tolerance of the controllability test in :func:`excitable_radius`
 EXCITABLE_RTOL = 1e-9
+
+#: largest condition number (1-norm) of the eigenvector matrix that :func:`modal_response`
+#: accepts (the error of the modal sum is of order ``cond·eps`` relative to the residues)
+MODAL_COND_MAX = 1e8
+
+# grid points whose modal |H| is within this fraction of the modal maximum are re-evaluated by
+# the solve in peak_gain: far above the modal sum's error, so the solve's own argmax is among them
+_PEAK_TIE = 1e-6
+
+# set by :func:`solve_path` (the reference the modal path is tested and benchmarked against)
+_SOLVE_ONLY = False
+
+
+@contextlib.contextmanager
+def solve_path():
+    """Within this context :func:`peak_gain` always uses the batched solve of
+    :func:`freq_response` (the reference for tests and benchmarks of the modal path)."""
+    global _SOLVE_ONLY
+    old, _SOLVE_ONLY = _SOLVE_ONLY, True
+    try:
+        yield
+    finally:
+        _SOLVE_ONLY = old
 
 
 def excitable_radius(A, B, rtol: float = EXCITABLE_RTOL) -> float:
@@ -109,6 +140,87 @@ def freq_response(A, b, c, d, z):
     return (x * np.asarray(c)[None, :]).sum(axis=1) + d
 
 
+def _core(A, b, c):
+    """Indices of the states that ``b`` reaches and that reach ``c`` through the nonzero pattern
+    of ``A``. The others do not enter ``c·(zI − A)⁻¹·b`` at all (they stay exactly zero, or
+    are never seen): dropping them is exact, and it removes the loop's decoupled defective
+    blocks (a tracking differentiator's double pole, unused states at 0) that would make the
+    eigenvector matrix singular."""
+    S = A != 0
+
+    def closure(S, seed):
+        r = seed
+        while True:
+            r2 = r | S[:, r].any(axis=1)
+            if np.array_equal(r2, r):
+                return r
+            r = r2
+
+    return np.flatnonzero(closure(S, b != 0) & closure(S.T, c != 0))
+
+
+def modal_response(A, b, c, d, max_cond=MODAL_COND_MAX):
+    """``c·(zI − A)⁻¹·b + d`` as a sum of first-order terms ``Σ_i r_i/(z − λ_i) + d`` from one
+    eigendecomposition, or ``None`` where that is not accurate.
+
+    Only the states that ``b`` reaches and ``c`` sees (through the nonzero pattern of ``A``)
+    are kept, and their matrix is balanced (an exact diagonal similarity by powers of two)
+    before ``A = V·Λ·V⁻¹``; then ``r_i = (c·V)_i·(V⁻¹·b)_i``. The evaluation at ``N`` points
+    costs ``N·n`` divisions instead of ``N`` linear solves.
+
+    Parameters
+    ----------
+    A : numpy.ndarray, shape (n, n)
+        State matrix (discrete time).
+    b : array_like, shape (n,)
+        One input column.
+    c : array_like, shape (n,)
+        One output row.
+    d : float
+        Feedthrough from that input to that output.
+    max_cond : float
+        Largest accepted condition number (1-norm) of the eigenvector matrix of the kept,
+        balanced states (:data:`MODAL_COND_MAX`).
+
+    Returns
+    -------
+    callable or None
+        ``H(z)`` for an array of complex points ``z`` (the values of :func:`freq_response`
+        to rounding), or ``None`` when the matrices are not finite, the kept part of ``A`` is
+        defective or its eigenvector matrix is worse conditioned than ``max_cond``.
+    """
+    from scipy.linalg import matrix_balance
+
+    A = np.asarray(A, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c = np.asarray(c, dtype=float)
+    d = complex(d)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b)) and np.all(np.isfinite(c))):
+        return None
+    k = _core(A, b, c)
+    if k.size == 0:
+        return lambda z: np.full(np.shape(np.atleast_1d(z)), d)
+    Ak = A[np.ix_(k, k)]
+    Ab, (s, _) = matrix_balance(Ak, permute=False, separate=True)
+    try:
+        lam, V = np.linalg.eig(Ab)
+        Vi = np.linalg.inv(V)
+    except np.linalg.LinAlgError:
+        return None
+    cond = np.abs(V).sum(axis=0).max() * np.abs(Vi).sum(axis=0).max()
+    if not cond <= max_cond:
+        return None
+    # T⁻¹·A·T = Ab with T = diag(s): b → T⁻¹·b, c → c·T
+    r = (c[k] * s) @ V * (Vi @ (b[k] / s))
+
+    def H(z):
+        z = np.atleast_1d(np.asarray(z, dtype=complex))
+        # elementwise and summed, not a matrix product (see freq_response)
+        return (r[None, :] / (z[:, None] - lam[None, :])).sum(axis=1) + d
+
+    return H
+
+
 def freq_grid(ts_s, n_log=500, n_lin=300):
     """The frequency grid of the ``Ms`` computation: log-spaced over four decades below
     Nyquist plus linear, so that both low-frequency and near-Nyquist peaks are sampled.
@@ -137,6 +249,8 @@ def peak_gain(A, b, c, d, ts_s, grid=None):
     """``(max_ω |H(e^{jωTs})|, ω at the peak)``, on :func:`freq_grid` and refined on 41 points
     between the grid neighbours of the largest sample (sharp peaks of lightly damped loops).
     The one ``Ms`` computation of the package (docs/model.md#sensitivity-and-margins).
+    The largest grid sample is located with :func:`modal_response` when that accepts the
+    system; every value returned is computed by :func:`freq_response`.
 
     Parameters
     ----------
@@ -157,9 +271,21 @@ def peak_gain(A, b, c, d, ts_s, grid=None):
     """
 
     w = freq_grid(ts_s) if grid is None else grid
-    H = np.abs(freq_response(A, b, c, d, np.exp(1j * w * ts_s)))
-    i = int(np.argmax(H))
+    z = np.exp(1j * w * ts_s)
+    modal = None if _SOLVE_ONLY else modal_response(A, b, c, d)
+    Hm = None if modal is None else np.abs(modal(z))
+    if Hm is None or not np.all(np.isfinite(Hm)):
+        H = np.abs(freq_response(A, b, c, d, z))
+        i = int(np.argmax(H))
+        Hi = H[i]
+    else:
+        # the solve's argmax is among the samples near the modal maximum: solve only those,
+        # first maximum wins as in np.argmax, so i and H[i] are the full solve's
+        cand = np.flatnonzero(Hm >= np.max(Hm) * (1.0 - _PEAK_TIE))
+        Hc = np.abs(freq_response(A, b, c, d, z[cand]))
+        j = int(np.argmax(Hc))
+        i, Hi = int(cand[j]), Hc[j]
     wf = np.linspace(w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)], 41)
     Hf = np.abs(freq_response(A, b, c, d, np.exp(1j * wf * ts_s)))
     j = int(np.argmax(Hf))
-    return (float(H[i]), float(w[i])) if H[i] >= Hf[j] else (float(Hf[j]), float(wf[j]))
+    return (float(Hi), float(w[i])) if Hi >= Hf[j] else (float(Hf[j]), float(wf[j]))
