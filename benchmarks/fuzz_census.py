@@ -48,7 +48,7 @@ def _classes(work: Path):
             d = F._fresh(work, name)
             src = work / f"{name}.json"
             src.write_text(F._json_text(doc))
-            return F.check_contract(args_fn(src, d), d, [src])
+            return F.check_contract(args_fn(src, d), d, [src], F.nonfinite(doc))
         return run
 
     tiny = F._tiny_scenarios(work)

@@ -152,8 +152,21 @@ def _listing(root: Path) -> dict:
     return {str(p.relative_to(root)): p.stat().st_mtime_ns for p in sorted(root.rglob("*"))}
 
 
-def check_contract(args, out_root: Path, inputs=()):
-    """Run ``fsmtune args`` in-process and check the contract; returns the exit code."""
+def nonfinite(obj) -> bool:
+    """True when the document holds a NaN or an infinity anywhere (it must then be refused:
+    a NaN noise level once ran as no noise)."""
+    if isinstance(obj, float):
+        return not math.isfinite(obj)
+    if isinstance(obj, dict):
+        return any(nonfinite(v) for v in obj.values())
+    if isinstance(obj, (list, tuple)):
+        return any(nonfinite(v) for v in obj)
+    return False
+
+
+def check_contract(args, out_root: Path, inputs=(), must_fail=False):
+    """Run ``fsmtune args`` in-process and check the contract; returns the exit code.
+    ``must_fail``: the input is invalid, so exit 0 breaks the contract too."""
     before = _listing(out_root)
     sin = {str(p): Path(p).read_bytes() for p in inputs if Path(p).is_file()}
     out, err = io.StringIO(), io.StringIO()
@@ -168,6 +181,7 @@ def check_contract(args, out_root: Path, inputs=()):
     assert code in (0, 2, 3), (args, code, text[-2000:])
     assert "Traceback" not in text, (args, text[-3000:])
     assert elapsed < CASE_LIMIT_S, (args, elapsed)
+    assert not (must_fail and code == 0), (args, "an invalid (non-finite) value was accepted")
     for p, data in sin.items():
         assert Path(p).read_bytes() == data, f"{p}: an input was written over"
     if code == 2:
@@ -228,7 +242,7 @@ def test_simulate_on_any_plant_document(work, doc):
     src = work / "plant.json"
     src.write_text(_json_text(doc))
     check_contract(["simulate", "--plant", src, "--params", "paper:improved-adrc",
-                    "--scenarios", _tiny_scenarios(work), "--json"], d, [src])
+                    "--scenarios", _tiny_scenarios(work), "--json"], d, [src], nonfinite(doc))
 
 
 @SETTINGS
@@ -238,7 +252,7 @@ def test_simulate_on_any_scenario_document(work, doc):
     src = work / "scen.json"
     src.write_text(_json_text(doc))
     check_contract(["simulate", "--plant", "paper", "--params", "paper:improved-adrc",
-                    "--scenarios", src, "--plot", d / "plots"], d, [src])
+                    "--scenarios", src, "--plot", d / "plots"], d, [src], nonfinite(doc))
 
 
 @SETTINGS
@@ -248,8 +262,8 @@ def test_simulate_and_export_on_any_params_document(work, doc):
     src = work / "params.json"
     src.write_text(_json_text(doc))
     check_contract(["simulate", "--plant", "paper", "--params", src,
-                    "--scenarios", _tiny_scenarios(work)], d, [src])
-    check_contract(["export", src, "--c-dir", d / "c", "--toml", d / "p.toml"], d, [src])
+                    "--scenarios", _tiny_scenarios(work)], d, [src], nonfinite(doc))
+    check_contract(["export", src, "--c-dir", d / "c", "--toml", d / "p.toml"], d, [src], nonfinite(doc))
 
 
 @SETTINGS
@@ -260,7 +274,7 @@ def test_simulate_on_any_hysteresis_document(work, changes):
     src = work / "hyst.json"
     src.write_text(_json_text(doc))
     check_contract(["simulate", "--plant", "paper", "--params", "paper:improved-adrc",
-                    "--hysteresis", src, "--scenarios", _tiny_scenarios(work)], d, [src])
+                    "--hysteresis", src, "--scenarios", _tiny_scenarios(work)], d, [src], nonfinite(doc))
 
 
 OPTION_VALUES = st.one_of(NUMBERS.map(repr), st.sampled_from(["", "nan", "-1", "1e9", "abc", "0"]))
