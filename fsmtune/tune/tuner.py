@@ -226,6 +226,10 @@ def _resolve_budget(budget, fb_kind) -> dict:
         # removes, so that variant's RMSE would stay far above 3x the learned nominal
         bud["polish_spaces"] = bud.get("polish_spaces_ilc", bud["polish_spaces"])
         bud["variant_radius"] = bud.get("variant_radius_ilc", bud.get("variant_radius", 0.999))
+    elif fb_kind == "adrc" and isinstance(budget, str):
+        # the traditional ADRC is a baseline: only its best space by global objective is
+        # polished (a second space's polish is 60 % of the kind's time on the paper plant)
+        bud["polish_spaces"] = 1
     return bud
 
 
