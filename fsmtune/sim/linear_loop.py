@@ -18,7 +18,7 @@ from ..controllers.base import ParamSet, linearize_law
 from ..controllers.ilc import learning_arch
 from .discretise import plant_ss
 
-__all__ = ["closed_loop_ss", "assemble_closed_loop"]
+__all__ = ["closed_loop_ss", "assemble_closed_loop", "ClosedLoopStack"]
 
 
 def closed_loop_ss(plant, ps: ParamSet, delay_frames=None, ts_s=None, gains=None):
@@ -129,3 +129,91 @@ def assemble_closed_loop(ctrl, plant_ss, Dn: int, arch: str = "serial"):
     C[2] = u_x
     D[2] = u_u
     return A, B, C, D
+
+
+class ClosedLoopStack:
+    """:func:`assemble_closed_loop` for many controllers on fixed plants and delays.
+
+    Everything that does not depend on the controller (plant blocks, delay line, output rows)
+    is built once; the (plant, delay) pairs are assembled together as one stack along a
+    leading axis, so a robustness check over several variants is a handful of array
+    operations. The arithmetic is that of :func:`assemble_closed_loop`, operation for
+    operation, so the matrices are equal to its to the last bit.
+
+    Parameters
+    ----------
+    loops : sequence of (tuple of numpy.ndarray, int)
+        The pairs ``((Ap, Bp, Cp), Dn)``: a discrete plant (:func:`fsmtune.sim.discretise.plant_ss`,
+        further entries ignored) and its frames of measurement delay. All must have the same
+        number of plant states and the same ``Dn``.
+    nc : int
+        States of the controller's linear part.
+    arch : {'serial', 'parallel'}
+        Where the ILC correction enters (as for :func:`assemble_closed_loop`).
+    """
+
+    def __init__(self, loops, nc: int, arch: str = "serial"):
+        loops = list(loops)
+        Dn = int(loops[0][1])
+        Ap = np.stack([np.asarray(p[0], dtype=float) for p, _ in loops])
+        Bp = np.stack([np.asarray(p[1], dtype=float)[:, 0] for p, _ in loops])
+        Cp = np.stack([np.asarray(p[2], dtype=float)[0] for p, _ in loops])
+        if any(int(d) != Dn for _, d in loops) or Ap.ndim != 3:
+            raise ValueError("ClosedLoopStack: every loop needs the same plant size and delay")
+        m, npl = Ap.shape[0], Ap.shape[1]
+        n = nc + npl + Dn
+        self.nc, self.n, self.Dn, self.size = int(nc), n, Dn, m
+        self._ic, self._ip = slice(0, nc), slice(nc, nc + npl)
+        ys_x = np.zeros((m, n))
+        ys_u = np.zeros(3)
+        if Dn:
+            ys_x[:, nc + npl] = 1.0
+        else:
+            ys_x[:, self._ip] = Cp
+            ys_u[0] = 1.0
+        self._ys_x, self._ys_u = ys_x, ys_u
+        self._rc_u = np.array([0.0, 1.0, 1.0 if arch == "serial" else 0.0])
+        self._ff_u = np.array([0.0, 0.0, 1.0 if arch == "parallel" else 0.0])
+        self._Bp = Bp
+        A0 = np.zeros((m, n, n))
+        A0[:, self._ip, self._ip] += Ap
+        B0 = np.zeros((m, n, 3))
+        if Dn:
+            for i in range(Dn - 1):
+                A0[:, nc + npl + i, nc + npl + i + 1] = 1.0
+            A0[:, n - 1, self._ip] = Cp
+            B0[:, n - 1, 0] = 1.0
+        C0 = np.zeros((m, 3, n))
+        D0 = np.zeros((m, 3, 3))
+        C0[:, 0, self._ip] = Cp
+        D0[:, 0, 0] = 1.0
+        C0[:, 1] = ys_x
+        D0[:, 1] = ys_u
+        self._A0, self._B0, self._C0, self._D0 = A0, B0, C0, D0
+
+    def __call__(self, ctrl):
+        """The closed loops ``(A, B, C, D)`` of every pair with the controller ``ctrl``
+        (``(Ac, Bc, Cc, Dc)``, inputs ``[r, y, u_ff]``), stacked: shapes ``(m, n, n)``,
+        ``(m, n, 3)``, ``(m, 3, n)``, ``(m, 3, 3)``; each entry as :func:`assemble_closed_loop`."""
+        Ac, Bc, Cc, Dc = ctrl
+        ic, ip = self._ic, self._ip
+        ys_x, ys_u, rc_u, ff_u = self._ys_x, self._ys_u, self._rc_u, self._ff_u
+        u_x = np.zeros_like(ys_x)
+        u_x[:, ic] = Cc[0]
+        u_x += Dc[0, 1] * ys_x
+        u_u = Dc[0, 0] * rc_u + Dc[0, 1] * ys_u + Dc[0, 2] * ff_u
+        A = self._A0.copy()
+        B = self._B0.copy()
+        # the rows of the delay line in B are set after the plant rows in assemble_closed_loop;
+        # here they are in B0 already and the controller/plant rows below do not touch them
+        A[:, ic, ic] += Ac
+        A[:, ic, :] += Bc[None, :, 1, None] * ys_x[:, None, :]
+        B[:, ic, :] += (np.outer(Bc[:, 0], rc_u) + np.outer(Bc[:, 1], ys_u)
+                        + np.outer(Bc[:, 2], ff_u))[None]
+        A[:, ip, :] += self._Bp[:, :, None] * u_x[:, None, :]
+        B[:, ip, :] += self._Bp[:, :, None] * u_u[None, None, :]
+        C = self._C0.copy()
+        D = self._D0.copy()
+        C[:, 2] = u_x
+        D[:, 2] = u_u
+        return A, B, C, D

@@ -79,8 +79,6 @@ def excitable_radius(A, B, rtol: float = EXCITABLE_RTOL) -> float:
         modulus inside it (0 if none).
     """
 
-    from scipy.linalg import eig
-
     A = np.asarray(A, dtype=float)
     n = A.shape[0]
     if n == 0:
@@ -92,6 +90,15 @@ def excitable_radius(A, B, rtol: float = EXCITABLE_RTOL) -> float:
     mag = np.abs(lam)
     if np.max(mag) < 1.0:
         return float(np.max(mag))
+    return _hautus_radius(A, B, rtol)
+
+
+def _hautus_radius(A, B, rtol=EXCITABLE_RTOL):
+    """The part of :func:`excitable_radius` for a finite ``A`` (n ≥ 1) with an eigenvalue on or
+    outside the unit circle, ``B`` of shape (n, m): the Hautus test on its left eigenvectors."""
+    from scipy.linalg import eig
+
+    n = A.shape[0]
     lam, W = eig(A, left=True, right=False)
     mag = np.abs(lam)
     cols = np.linalg.norm(B, axis=0)

@@ -3,12 +3,20 @@
 The tuner evaluates its constraints thousands of times, so it builds the law's linear part
 (:func:`fsmtune.controllers.base.linear_part_function`, the one linearisation) once as a CasADi
 ``Function`` of the free gains and then works in numpy with the tools of
-:mod:`fsmtune.sim.analysis`: the closed loop assembled by
+:mod:`fsmtune.sim.analysis`: the closed loop of
 :func:`~fsmtune.sim.analysis.assemble_closed_loop` (inputs ``[w, r, c]``, outputs
 ``[y_true, y_seen, u]``), stability by :func:`~fsmtune.sim.analysis.excitable_radius`, ``Ms`` by
 :func:`~fsmtune.sim.analysis.peak_gain`, the lifted ILC norm by
 :func:`~fsmtune.controllers.ilc.ilc_norm_from_response` on the trial's DFT bins, and the
 spectral radius of the observer's own error matrix (the "ESO discrete stability" constraint).
+
+What does not depend on the gains is prepared once: the discrete plants (cached across
+evaluators, :func:`_plant_ss`), and for the nominal loop and the robustness variants the
+controller-free part of the closed loop (:class:`~fsmtune.sim.linear_loop.ClosedLoopStack`;
+the variants of one size are assembled and their eigenvalues computed as one stack). The
+numbers are those of :func:`~fsmtune.sim.analysis.assemble_closed_loop`,
+:func:`~fsmtune.sim.analysis.excitable_radius` and :func:`~fsmtune.sim.analysis.peak_gain` on
+each loop, to the last bit.
 """
 from __future__ import annotations
 
@@ -20,11 +28,34 @@ import numpy as np
 from ..controllers import base
 from ..controllers.base import ParamSet, linear_part_function, linear_part_matrices
 from ..controllers.ilc import ilc_gains, learning_arch
-from ..sim.analysis import (assemble_closed_loop, excitable_radius, freq_grid, freq_response,
+from ..sim.analysis import (excitable_radius, freq_grid, freq_response,
                             ilc_norm_of_loop, peak_gain)
 from ..sim.discretise import plant_ss
+from ..sim.linear_loop import ClosedLoopStack
+from ..sim.lti import _hautus_radius
 
 __all__ = ["LinearChecks", "CheckValues"]
+
+# discrete plants by (plant, period): the tuner builds several evaluators on the same plant and
+# variants, and each ZOH costs matrix exponentials
+_PLANT_SS: dict = {}
+
+
+def _plant_ss(plant, ts):
+    """``plant_ss(plant, ts)[:3]``, computed once per (plant, period) when the plant is hashable."""
+    try:
+        key = (plant, float(ts))
+        hit = _PLANT_SS.get(key)
+    except TypeError:  # a plant carrying arrays (a measured FRF) is not hashable
+        return plant_ss(plant, ts)[:3]
+    if hit is None:
+        hit = tuple(np.array(m, dtype=float) for m in plant_ss(plant, ts)[:3])
+        for m in hit:
+            m.setflags(write=False)
+        if len(_PLANT_SS) >= 256:
+            _PLANT_SS.clear()
+        _PLANT_SS[key] = hit
+    return hit
 
 
 @dataclass(frozen=True)
@@ -87,11 +118,20 @@ class LinearChecks:
         self.trial_lens = tuple(int(n) for n in trial_lens) if self.arch else ()
         self._lin = linear_part_function(self.ps, self.free)
         self._nc = law.state_size(self.ps)
-        self._plant = plant_ss(plant, self.ts)[:3]
+        self._plant = _plant_ss(plant, self.ts)
         self._w = freq_grid(self.ts)
         self._has_eso = hasattr(law, "feedback")
         self._base_gains = {**getattr(law, "defaults", {}), **dict(ps.gains)}
-        self._variants = [(plant_ss(pv, self.ts)[:3], int(dv)) for pv, dv in variants]
+        self._variants = [(_plant_ss(pv, self.ts), int(dv)) for pv, dv in variants]
+        arch = self.arch or "serial"
+        self._stack = ClosedLoopStack([(self._plant, self.D)], self._nc, arch)
+        # one stack per (plant size, delay), and each variant's place in it
+        groups = {}
+        for i, (pss, dv) in enumerate(self._variants):
+            groups.setdefault((pss[0].shape[0], dv), []).append(i)
+        self._groups = [(idx, ClosedLoopStack([self._variants[i] for i in idx], self._nc, arch))
+                        for idx in groups.values()]
+        self._single = [ClosedLoopStack([v], self._nc, arch) for v in self._variants]
         self._Pd = None
         if getattr(plant, "measured", None) is not None:
             from ..sim.data_loop import sampled_frf
@@ -125,11 +165,18 @@ class LinearChecks:
     def variant_radii(self, pvec) -> tuple:
         """Spectral radius of the linear closed loop on each variant (plant, delay) pair."""
         ctrl = self.controller_ss(pvec)
-        out = []
+        out = [math.inf] * len(self._variants)
         with np.errstate(all="ignore"):
-            for i in range(len(self._variants)):
-                A, B = self.closed_loop(pvec, i, ctrl)[:2]
-                out.append(excitable_radius(A, B))
+            for idx, stack in self._groups:
+                A, B = stack(ctrl)[:2]
+                ok = np.isfinite(A).all(axis=(1, 2)) & np.isfinite(B).all(axis=(1, 2))
+                if not ok.any():
+                    continue
+                # the same LAPACK call per matrix as excitable_radius makes, in one go
+                mag = np.abs(np.linalg.eigvals(A[ok])).max(axis=1)
+                for j, m in zip(np.flatnonzero(ok), mag):
+                    # on or outside the circle: excitable_radius decides which modes count
+                    out[idx[j]] = float(m) if m < 1.0 else _hautus_radius(A[j], B[j])
         return tuple(out)
 
     # -- numeric pieces ----------------------------------------------------------------------
@@ -146,10 +193,9 @@ class LinearChecks:
         ``[y_true, y_seen, u]`` (the realisation of :func:`fsmtune.sim.analysis.closed_loop_ss`).
 
         ``variant``: index into :attr:`variants` (another plant / delay), ``None`` nominal."""
-        Ac, Bc, Cc, Dc = self.controller_ss(pvec) if ctrl is None else ctrl
-        Ap, Bp, Cp = self._plant if variant is None else self._variants[variant][0]
-        Dn = self.D if variant is None else self._variants[variant][1]
-        return assemble_closed_loop((Ac, Bc, Cc, Dc), (Ap, Bp, Cp), Dn, self.arch or "serial")
+        ctrl = self.controller_ss(pvec) if ctrl is None else ctrl
+        stack = self._stack if variant is None else self._single[variant]
+        return tuple(m[0] for m in stack(ctrl))
 
     def sensitivity(self, pvec, w_rad_s=None):
         """``S(e^{jωTs})`` (``w → y_true``) on the check grid or at ``w_rad_s``."""

@@ -1,0 +1,195 @@
+"""The fast paths of the linear checks against the plain computations they replace: the modal
+frequency response against the batched solve, peak_gain against its solve-only path, the
+stacked closed-loop assembly against assemble_closed_loop, and LinearChecks against the
+per-loop reference (assemble_closed_loop + excitable_radius + peak_gain by solving)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fsmtune.controllers.base import ParamSet
+from fsmtune.plant import PAPER_PLANT
+from fsmtune.sim import lti
+from fsmtune.sim.discretise import plant_ss
+from fsmtune.sim.linear_loop import ClosedLoopStack, assemble_closed_loop
+from fsmtune.tune import constraints
+from fsmtune.tune.constraints import LinearChecks
+from fsmtune.tune.space import feedback_spaces
+from fsmtune.tune.stages import _lin_variants
+
+TS = 1e-3
+
+
+def _random_system(rng, n, radius):
+    """A random discrete system whose eigenvalues have moduli up to ``radius``."""
+    A = rng.standard_normal((n, n))
+    A *= radius / np.max(np.abs(np.linalg.eigvals(A)))
+    return A, rng.standard_normal(n), rng.standard_normal(n), float(rng.standard_normal())
+
+
+def _circle(n=400):
+    return np.exp(1j * np.linspace(1e-3, math.pi, n))
+
+
+@pytest.mark.parametrize("radius", [0.6, 0.97, 1.4])
+def test_modal_response_equals_solve_on_random_systems(radius):
+    rng = np.random.default_rng(11)
+    z = _circle()
+    for n in (1, 2, 5, 9, 14):
+        A, b, c, d = _random_system(rng, n, radius)
+        H = lti.modal_response(A, b, c, d)
+        assert H is not None
+        ref = lti.freq_response(A, b, c, d, z)
+        np.testing.assert_allclose(H(z), ref, rtol=0, atol=1e-10 * np.max(np.abs(ref)))
+
+
+def test_modal_response_drops_unreachable_and_unseen_states():
+    # a Jordan block that w never reaches (a tracking differentiator's double pole) and a state
+    # that never reaches the output: both would make the eigenvector matrix singular
+    rng = np.random.default_rng(3)
+    A0, b0, c0, d = _random_system(rng, 4, 0.8)
+    A = np.zeros((7, 7))
+    A[:4, :4] = A0
+    A[4:6, 4:6] = [[0.9, 1.0], [0.0, 0.9]]          # defective, fed by nothing
+    A[:4, 4] = rng.standard_normal(4)                # ... but it drives the core
+    A[6, :4] = rng.standard_normal(4)                # reached, never seen
+    b = np.concatenate([b0, [0.0, 0.0, 0.3]])
+    c = np.concatenate([c0, [0.0, 0.0, 0.0]])
+    assert np.linalg.cond(np.linalg.eig(A)[1]) > 1e7   # the whole matrix is nearly defective
+    H = lti.modal_response(A, b, c, d)
+    assert H is not None
+    z = _circle()
+    ref = lti.freq_response(A, b, c, d, z)
+    np.testing.assert_allclose(H(z), ref, rtol=0, atol=1e-10 * np.max(np.abs(ref)))
+    # the last state reaches nothing that c sees: H is the feedthrough
+    H0 = lti.modal_response(A, np.eye(7)[6], c, 0.25)
+    np.testing.assert_array_equal(H0(z), np.full(z.shape, 0.25 + 0j))
+
+
+@pytest.mark.parametrize("split", [0.0, 1e-16, 1e-12])
+def test_near_defective_falls_back_to_the_solve(split):
+    # a Jordan block split by sqrt(split): eigenvector matrix of condition ~1e8 (0, 1e-16:
+    # solved) or ~4e6 (1e-12: modal, still accurate)
+    rng = np.random.default_rng(5)
+    J = np.array([[0.7, 1.0, 0.0], [split, 0.7, 1.0], [0.0, 0.0, 0.2]])
+    T = rng.standard_normal((3, 3))
+    A = T @ J @ np.linalg.inv(T)
+    b, c = rng.standard_normal(3), rng.standard_normal(3)
+    H = lti.modal_response(A, b, c, 0.1)
+    if split < 1e-14:
+        assert H is None
+    else:
+        z = _circle()
+        ref = lti.freq_response(A, b, c, 0.1, z)
+        np.testing.assert_allclose(H(z), ref, rtol=0, atol=1e-9 * np.max(np.abs(ref)))
+    fast = lti.peak_gain(A, b, c, 0.1, TS)
+    with lti.solve_path():
+        assert lti.peak_gain(A, b, c, 0.1, TS) == fast
+
+
+def test_non_finite_matrices_are_not_modal():
+    A = np.array([[0.5, np.nan], [0.0, 0.2]])
+    assert lti.modal_response(A, [1.0, 1.0], [1.0, 0.0], 0.0) is None
+    assert lti.modal_response(np.eye(2) * 0.5, [np.inf, 0.0], [1.0, 0.0], 0.0) is None
+
+
+def test_peak_gain_equals_solve_path_on_random_systems():
+    rng = np.random.default_rng(7)
+    n_modal = 0
+    for _ in range(40):
+        n = int(rng.integers(1, 12))
+        A, b, c, d = _random_system(rng, n, float(rng.uniform(0.3, 0.999)))
+        n_modal += lti.modal_response(A, b, c, d) is not None
+        fast = lti.peak_gain(A, b, c, d, TS)
+        with lti.solve_path():
+            ref = lti.peak_gain(A, b, c, d, TS)
+        assert fast == ref
+    assert n_modal == 40
+
+
+def test_solve_path_restores_the_fast_path():
+    with lti.solve_path():
+        assert lti._SOLVE_ONLY
+        with lti.solve_path():
+            pass
+        assert lti._SOLVE_ONLY
+    assert not lti._SOLVE_ONLY
+
+
+@pytest.mark.parametrize("Dn", [0, 1, 3])
+@pytest.mark.parametrize("arch", ["serial", "parallel"])
+def test_closed_loop_stack_is_assemble_closed_loop_bit_for_bit(Dn, arch):
+    rng = np.random.default_rng(Dn + 10 * (arch == "parallel"))
+    plants = [plant_ss(PAPER_PLANT.scaled(k=kf, wn=wf), TS)[:3] for kf, wf in ((1, 1), (1.3, 1), (1, 0.8))]
+    nc = 4
+    stack = ClosedLoopStack([(p, Dn) for p in plants], nc, arch)
+    for _ in range(5):
+        ctrl = (rng.standard_normal((nc, nc)), rng.standard_normal((nc, 3)),
+                rng.standard_normal((1, nc)), rng.standard_normal((1, 3)))
+        got = stack(ctrl)
+        for v, p in enumerate(plants):
+            for m_got, m_ref in zip(got, assemble_closed_loop(ctrl, p, Dn, arch)):
+                assert m_got[v].shape == m_ref.shape
+                np.testing.assert_array_equal(m_got[v], m_ref)
+
+
+def test_closed_loop_stack_refuses_mixed_delays():
+    p = plant_ss(PAPER_PLANT, TS)[:3]
+    with pytest.raises(ValueError):
+        ClosedLoopStack([(p, 1), (p, 2)], 3)
+
+
+def test_plant_cache_gives_the_plant_ss_numbers_read_only():
+    plant = PAPER_PLANT.scaled(k=0.9, wn=1.1)
+    got = constraints._plant_ss(plant, TS)
+    assert constraints._plant_ss(plant, TS) is got
+    for m_got, m_ref in zip(got, plant_ss(plant, TS)[:3]):
+        np.testing.assert_array_equal(m_got, m_ref)
+        assert not m_got.flags.writeable
+
+
+def _reference(lc, pv, loops):
+    """The checks of one point the plain way: assemble_closed_loop, excitable_radius, the
+    solve-only peak_gain, on each of ``loops`` (nominal first)."""
+    ctrl = lc.controller_ss(pv)
+    out = []
+    with np.errstate(all="ignore"), lti.solve_path():
+        for k, (pss, dv) in enumerate(loops):
+            A, B, C, D = assemble_closed_loop(ctrl, pss, dv, lc.arch or "serial")
+            rho = lti.excitable_radius(A, B)
+            ms = math.inf
+            if k == 0 and rho < 1.0:
+                ms = lti.peak_gain(A, B[:, 0], C[0], D[0, 0], TS, lc._w)[0]
+            out.append((rho, ms))
+    return out
+
+
+@pytest.mark.parametrize("kind,D", [("improved-adrc", 1), ("adrc", 1), ("pid", 1), ("improved-adrc", 2)])
+def test_linear_checks_equal_the_reference_path(kind, D):
+    rng = np.random.default_rng(23)
+    variants = _lin_variants(PAPER_PLANT, D)
+    loops = [(plant_ss(p, TS)[:3], int(d)) for p, d in [(PAPER_PLANT, D)] + variants]
+    n_stable = n_modal = 0
+    for sp in feedback_spaces(kind, PAPER_PLANT, TS, D):
+        ps = ParamSet(sp.kind, TS, D, math.inf, dict(sp.fixed), dict(sp.options))
+        lc = LinearChecks(PAPER_PLANT, ps, sp.names, D, TS, (), variants)
+        for x in rng.random((40, sp.dim)):
+            pv = sp.from_unit(x)
+            v = lc(pv)
+            ref = _reference(lc, pv, loops)
+            assert v.rho_cl == ref[0][0]
+            assert v.ms == ref[0][1]
+            assert lc.variant_radii(pv) == tuple(r for r, _ in ref[1:])
+            with lti.solve_path():
+                assert lc(pv) == v
+            if v.stable:
+                n_stable += 1
+                A, B, C, Dm = lc.closed_loop(pv)
+                n_modal += lti.modal_response(A, B[:, 0], C[0], Dm[0, 0]) is not None
+    assert n_stable >= 10
+    # one frame of delay: the fast path is taken; two (a delay-compensated observer's stored
+    # inputs, a nilpotent chain) mostly solve
+    if D == 1:
+        assert n_modal == n_stable
