@@ -159,3 +159,18 @@ def test_the_ilc_kind_learns_on_the_improved_adrc_set_of_the_same_run(full_size)
     assert [s.rmse for s in own.predicted.scenarios] == [s.rmse for s in reused.predicted.scenarios]
     for name in fb.params.gains:  # the feedback gains are the improved-adrc set's
         assert own.params.gains[name] == fb.params.gains[name]
+
+
+def test_a_sign_inverted_mirror_gets_the_negated_set_and_the_same_loop():
+    # u -> -u with y -> -y is the same loop: the tuner must find it (bit for bit: every step of
+    # the search is symmetric), the gains acting through the plant negated
+    import dataclasses
+
+    neg = dataclasses.replace(PAPER_PLANT, k=-PAPER_PLANT.k)
+    a = tune(PAPER_PLANT, "pid", seed=1, on_reject="return")
+    b = tune(neg, "pid", seed=1, on_reject="return")
+    assert a.accepted and b.accepted
+    assert [s.rmse for s in b.predicted.scenarios] == [s.rmse for s in a.predicted.scenarios]
+    for name in ("kp", "ki", "kd"):
+        assert b.params.gains[name] == -a.params.gains[name]
+    assert [s.rmse for s in b.baseline.scenarios] == [s.rmse for s in a.baseline.scenarios]

@@ -108,24 +108,29 @@ FEEDBACK_KIND = {"improved-adrc-ilc": "improved-adrc"}
 
 @dataclass(frozen=True)
 class Var:
-    """One decision variable, searched as ``log10(value)`` in ``[log10(lo), log10(hi)]``."""
+    """One decision variable, searched as ``log10(|value|)`` in ``[log10(lo), log10(hi)]``;
+    ``sign`` (±1) is the value's sign — a gain that acts through the plant's gain takes the
+    plant's sign (a mirror whose gain is negative, docs/tuning.md#bounds)."""
 
     name: str
     lo: float
     hi: float
+    sign: float = 1.0
 
     def __post_init__(self):
-        if not (0 < self.lo < self.hi and math.isfinite(self.hi)):
-            raise ValueError(f"bad bounds for {self.name}: [{self.lo}, {self.hi}]")
+        if not (0 < self.lo < self.hi and math.isfinite(self.hi)) or self.sign not in (1.0, -1.0):
+            raise ValueError(f"bad bounds for {self.name}: [{self.lo}, {self.hi}], sign {self.sign}")
 
     def to_unit(self, v: float) -> float:
-        """``[lo, hi]`` → ``[0, 1]`` in log space (values outside are clipped)."""
-        v = min(max(float(v), self.lo), self.hi)
+        """``|v|`` in ``[lo, hi]`` → ``[0, 1]`` in log space (values outside are clipped). The
+        magnitude: a start written for a plant of the other sign maps to the same point."""
+        v = abs(float(v))
+        v = min(max(v, self.lo), self.hi)
         return (math.log10(v) - math.log10(self.lo)) / (math.log10(self.hi) - math.log10(self.lo))
 
     def from_unit(self, x: float) -> float:
         x = min(max(float(x), 0.0), 1.0)
-        return 10.0 ** (math.log10(self.lo) + x * (math.log10(self.hi) - math.log10(self.lo)))
+        return self.sign * 10.0 ** (math.log10(self.lo) + x * (math.log10(self.hi) - math.log10(self.lo)))
 
 
 @dataclass(frozen=True)
@@ -166,12 +171,15 @@ class Space:
 
     def to_dict(self) -> dict:
         return {"label": self.label, "options": dict(self.options), "fixed": dict(self.fixed),
-                "variables": [{"name": v.name, "lo": v.lo, "hi": v.hi} for v in self.variables]}
+                "variables": [{"name": v.name, "lo": v.lo, "hi": v.hi, **({"sign": -1} if v.sign < 0 else {})}
+                              for v in self.variables]}
 
 
 def _adrc_common(plant, ts_s, model):
     w0 = Var("w0", 1.0, 1.9 / ts_s)
-    b0 = Var("b0", plant.b * 1e-2, plant.b * 1e2) if model == "plant" else Var("b0", 1.0, 1e8)
+    sb = 1.0 if plant.b > 0 else -1.0
+    b0 = (Var("b0", abs(plant.b) * 1e-2, abs(plant.b) * 1e2, sb) if model == "plant"
+          else Var("b0", 1.0, 1e8, sb))
     fixed = {"r": PAPER_GAINS["r"], "h": PAPER_GAINS["h"]}
     if model == "plant":
         fixed.update(a0=plant.a0, a1=plant.a1)
@@ -211,8 +219,9 @@ def feedback_spaces(kind: str, plant, ts_s: float = 1e-3, delay_frames: int = 1)
         return [Space(kind, (Var("g", 1e-3, 2.0), Var("g2", 1e-6, 1.0)),
                       {"leak": 1.0, "k": plant.k}, {}, "double integrator")]
     if kind_fb == "pid":
-        return [Space(kind, (Var("kp", 1e-4 / k, 2.0 / k), Var("ki", 1.0 / k, 2.0 / ts_s / k),
-                             Var("kd", 1e-8 / k, 1e-2 / k), Var("tf_s", ts_s / 10, 100 * ts_s)),
+        sk = 1.0 if plant.k > 0 else -1.0
+        return [Space(kind, (Var("kp", 1e-4 / k, 2.0 / k, sk), Var("ki", 1.0 / k, 2.0 / ts_s / k, sk),
+                             Var("kd", 1e-8 / k, 1e-2 / k, sk), Var("tf_s", ts_s / 10, 100 * ts_s)),
                       {"kaw": 1.0 / (10 * ts_s)}, {}, "pid")]
     out = []
     # discrete observer choices; the plant-model Euler observer is kept: its exclusion (spectral

@@ -90,18 +90,25 @@ def baseline_params(kind, plant, ts_s, delay_frames, u_max) -> ParamSet:
     from ..controllers.base import get_law
     from ..controllers.presets import PRESETS
 
+    # a mirror whose gain is negative gets the same sets with the sign of the plant's gain in
+    # the gains that act through it (the ADRC's b0, the PID's kp, ki, kd)
+    flip = -1.0 if plant.k < 0 else 1.0
     if kind in ("improved-adrc", "improved-adrc-ilc"):
         ps = PRESETS[f"paper:{kind}"]
-        return ParamSet(kind, ts_s, delay_frames, u_max, ps.gains, ps.options)
+        return ParamSet(kind, ts_s, delay_frames, u_max, {**ps.gains, "b0": flip * ps.gains["b0"]},
+                        ps.options)
     if kind == "adrc":
         src = PRESETS["paper:improved-adrc"]
         law = get_law("adrc")
         gains = {k: v for k, v in src.gains.items() if k in law.gain_names}
+        gains["b0"] = flip * gains["b0"]
         return ParamSet(kind, ts_s, delay_frames, u_max, gains,
                         {k: v for k, v in src.options.items() if k in law.default_options})
     gains = dict(get_law(kind).defaults)
     if kind == "integrator":
         gains["k"] = plant.k
+    else:
+        gains.update({n: flip * gains[n] for n in ("kp", "ki", "kd")})
     return ParamSet(kind, ts_s, delay_frames, u_max, gains, {})
 
 
