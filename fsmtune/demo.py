@@ -23,11 +23,9 @@ def demo_command(out_dir, options) -> str | None:
     flags cannot say them (then the report shows the equivalent ``fsmtune run``)."""
     from .pipeline import RunOptions
 
-    if not (isinstance(options.budget, str)
-            and options == RunOptions(budget=options.budget, seed=options.seed)):
+    if options != RunOptions(seed=options.seed):
         return None
     return (f"fsmtune demo --out {shlex.quote(str(out_dir))}"
-            + ("" if options.budget == "default" else f" --budget {options.budget}")
             + ("" if options.seed == 0 else f" --seed {options.seed}"))
 
 

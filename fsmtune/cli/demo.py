@@ -7,7 +7,7 @@ loop log: identify → hysteresis → tune ``improved-adrc-ilc`` and the baselin
 plot of ``fsmtune identify --plot``. The library function is :func:`fsmtune.demo.run_demo`.
 
 The demo runs the full tune (as ``fsmtune run`` does), the kinds in a pool of ``--workers``
-processes (default: 2, or 1 on a one-core machine); ``--budget fast`` is a shorter, weaker tune.
+processes (default: 2, or 1 on a one-core machine).
 """
 from __future__ import annotations
 
@@ -18,8 +18,6 @@ def add_arguments(parser) -> None:
     from ._options import integer
 
     parser.add_argument("--out", required=True, metavar="DIR", help="directory for the results")
-    parser.add_argument("--budget", default="default", choices=("default", "fast"),
-                        help="tuner effort (default: the full tune; 'fast' is shorter and weaker)")
     parser.add_argument("--workers", type=integer(limit="workers"), default=None, metavar="N",
                         help="processes for the kinds' tunes (default: 2, or 1 on a one-core machine)")
     parser.add_argument("--seed", type=integer(limit="seed"), default=0, metavar="N", help="tuner and noise seed")
@@ -37,7 +35,7 @@ def run(args) -> int:
 
     check_unit_dir(args.out, "--out", example_inputs())
     n = args.workers if args.workers is not None else min(2, os.cpu_count() or 1)
-    opts = RunOptions(budget=args.budget, seed=args.seed)
+    opts = RunOptions(seed=args.seed)
     if n == 1:
         res = run_demo(args.out, opts, progress=True)
     else:

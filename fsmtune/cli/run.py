@@ -64,7 +64,9 @@ def add_arguments(parser) -> None:
                         help="sensitivity peak bound of the tuning (default 2.0)")
     parser.add_argument("--no-robust", action="store_true", help="skip the robustness variants")
     parser.add_argument("--budget", default="default", choices=("default", "fast"),
-                        help="tuner effort (default: default; fast for a quick look)")
+                        help="solver effort (default: the full tune). 'fast' is a test-size budget for "
+                             "tiny scenario sets: on paper-table1 it is slower than default for the "
+                             "ADRC kinds and worse for every kind (docs/tuning.md#budgets)")
     parser.add_argument("--hysteresis-model", default="bouc-wen", choices=("bouc-wen", "pi"),
                         help="hysteresis model in front of the plant (default bouc-wen)")
     parser.add_argument("--fmin", type=freq, default=None, metavar="HZ", help="fit band, lower end")
