@@ -193,3 +193,67 @@ def test_linear_checks_equal_the_reference_path(kind, D):
     # inputs, a nilpotent chain) mostly solve
     if D == 1:
         assert n_modal == n_stable
+
+
+def _excitable_radius_loop(A, B, rtol=lti.EXCITABLE_RTOL):
+    """The Hautus test one mode at a time (the form the vectorised one must agree with)."""
+    from scipy.linalg import eig
+
+    A = np.asarray(A, dtype=float)
+    n = A.shape[0]
+    B = np.asarray(B, dtype=float).reshape(n, -1)
+    mag = np.abs(np.linalg.eigvals(A))
+    if np.max(mag) < 1.0:
+        return float(np.max(mag))
+    lam, W = eig(A, left=True, right=False)
+    mag = np.abs(lam)
+    cols = np.linalg.norm(B, axis=0)
+    Bn = B[:, cols > 0] / cols[cols > 0]
+    keep = np.ones(n, dtype=bool)
+    for i in np.flatnonzero(mag >= 1.0):
+        simple = np.sum(np.abs(lam - lam[i]) <= 1e-8 * max(1.0, mag[i])) == 1
+        w = W[:, i] / np.linalg.norm(W[:, i])
+        if simple and (Bn.shape[1] == 0 or np.max(np.abs(w.conj() @ Bn)) <= rtol):
+            keep[i] = False
+    return float(np.max(mag[keep])) if np.any(keep) else float(np.max(mag[mag < 1.0], initial=0.0))
+
+
+@pytest.mark.parametrize("offset", [None, 0.0, 1e-7, -1e-7, 1e-3, -1e-3])
+def test_vectorised_hautus_test_decides_as_one_mode_at_a_time(offset):
+    # modes at 1.3 (made unexcitable, or excitable by exactly about rtol), 1.05 ± 0.2j, a
+    # repeated 1.0 (never left out) and stable ones, in a random basis
+    rng = np.random.default_rng(17)
+    J = np.diag([1.3, 0.5, 1.0, 1.0, 0.2, 0.0, -0.4])
+    J[5:7, 5:7] = [[1.05, 0.2], [-0.2, 1.05]]
+    T = rng.standard_normal((7, 7))
+    A = T @ J @ np.linalg.inv(T)
+    from scipy.linalg import eig
+
+    lam, W = eig(A, left=True, right=False)
+    w = np.real(W[:, np.argmin(np.abs(lam - 1.3))])
+    w /= np.linalg.norm(w)
+    u = rng.standard_normal((7, 2))
+    u -= np.outer(w, w @ u)                       # orthogonal to the mode at 1.3
+    u /= np.linalg.norm(u, axis=0)
+    B = u.copy()
+    if offset is not None:
+        eps = lti.EXCITABLE_RTOL * (1.0 + offset)
+        B[:, 0] = (u[:, 0] + eps * w) / math.sqrt(1.0 + eps * eps)
+    got = lti.excitable_radius(A, B)
+    assert got == _excitable_radius_loop(A, B)
+    assert lti.excitable_radius(A, np.zeros((7, 3))) == _excitable_radius_loop(A, np.zeros((7, 3)))
+    # excitable at 1.3 exactly when the coupling clearly exceeds rtol
+    if offset is None or offset <= -1e-3:
+        assert got < 1.3
+    elif offset >= 1e-3:
+        assert got == pytest.approx(1.3)
+
+
+def test_vectorised_hautus_test_on_random_unstable_loops():
+    rng = np.random.default_rng(29)
+    for _ in range(60):
+        n = int(rng.integers(1, 10))
+        A = rng.standard_normal((n, n)) * rng.uniform(0.3, 1.5)
+        B = rng.standard_normal((n, int(rng.integers(0, 4))))
+        B[rng.random(B.shape) < 0.5] = 0.0
+        assert lti.excitable_radius(A, B) == _excitable_radius_loop(A, B)

@@ -104,10 +104,22 @@ def _hautus_radius(A, B, rtol=EXCITABLE_RTOL):
     cols = np.linalg.norm(B, axis=0)
     Bn = B[:, cols > 0] / cols[cols > 0]
     keep = np.ones(n, dtype=bool)
-    for i in np.flatnonzero(mag >= 1.0):
-        simple = np.sum(np.abs(lam - lam[i]) <= 1e-8 * max(1.0, mag[i])) == 1
+    out = np.flatnonzero(mag >= 1.0)
+    # all the modes at once; a mode whose test value is within 1e-6 of rtol (far more than the
+    # rounding differences between the two evaluations) is decided one by one as before
+    simple = (np.abs(lam[None, :] - lam[out, None])
+              <= 1e-8 * np.maximum(1.0, mag[out])[:, None]).sum(axis=1) == 1
+    if Bn.shape[1] == 0:
+        keep[out[simple]] = False
+        out = out[:0]
+    else:
+        Wo = W[:, out]
+        t = np.abs((Wo / np.linalg.norm(Wo, axis=0)).conj().T @ Bn).max(axis=1)
+        keep[out[simple & (t < rtol * (1.0 - 1e-6))]] = False
+        out = out[simple & (np.abs(t - rtol) <= 1e-6 * rtol)]
+    for i in out:
         w = W[:, i] / np.linalg.norm(W[:, i])
-        if simple and (Bn.shape[1] == 0 or np.max(np.abs(w.conj() @ Bn)) <= rtol):
+        if np.max(np.abs(w.conj() @ Bn)) <= rtol:
             keep[i] = False
     return float(np.max(mag[keep])) if np.any(keep) else float(np.max(mag[mag < 1.0], initial=0.0))
 
@@ -147,6 +159,10 @@ def freq_response(A, b, c, d, z):
     return (x * np.asarray(c)[None, :]).sum(axis=1) + d
 
 
+# _core by the nonzero patterns of (A, b, c): within one tuning run they hardly change
+_CORES: dict = {}
+
+
 def _core(A, b, c):
     """Indices of the states that ``b`` reaches and that reach ``c`` through the nonzero pattern
     of ``A``. The others do not enter ``c·(zI − A)⁻¹·b`` at all (they stay exactly zero, or
@@ -154,6 +170,10 @@ def _core(A, b, c):
     blocks (a tracking differentiator's double pole, unused states at 0) that would make the
     eigenvector matrix singular."""
     S = A != 0
+    key = (A.shape[0], S.tobytes(), (b != 0).tobytes(), (c != 0).tobytes())
+    hit = _CORES.get(key)
+    if hit is not None:
+        return hit
 
     def closure(S, seed):
         r = seed
@@ -163,7 +183,45 @@ def _core(A, b, c):
                 return r
             r = r2
 
-    return np.flatnonzero(closure(S, b != 0) & closure(S.T, c != 0))
+    hit = np.flatnonzero(closure(S, b != 0) & closure(S.T, c != 0))
+    if len(_CORES) >= 1024:
+        _CORES.clear()
+    _CORES[key] = hit
+    return hit
+
+
+def _modal(A, b, c, max_cond=MODAL_COND_MAX):
+    """``(λ, r)`` with ``c·(zI − A)⁻¹·b = Σ_i r_i/(z − λ_i)``, or ``None`` (see
+    :func:`modal_response`)."""
+    from scipy.linalg.lapack import dgebal
+
+    A = np.asarray(A, dtype=float)
+    b = np.asarray(b, dtype=float)
+    c = np.asarray(c, dtype=float)
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b)) and np.all(np.isfinite(c))):
+        return None
+    k = _core(A, b, c)
+    if k.size == 0:
+        return np.zeros(0, dtype=complex), np.zeros(0, dtype=complex)
+    # balancing by powers of two, no permutation: Ab = T⁻¹·A·T exactly, T = diag(s)
+    Ab, _, _, s, info = dgebal(A[np.ix_(k, k)], scale=1, permute=0)
+    if info != 0:
+        return None
+    try:
+        lam, V = np.linalg.eig(Ab)
+        Vi = np.linalg.inv(V)
+    except np.linalg.LinAlgError:
+        return None
+    cond = np.abs(V).sum(axis=0).max() * np.abs(Vi).sum(axis=0).max()
+    if not cond <= max_cond:
+        return None
+    return lam, (c[k] * s) @ V * (Vi @ (b[k] / s))
+
+
+def _modal_eval(modal, d, z):
+    lam, r = modal
+    # elementwise and summed, not a matrix product (see freq_response)
+    return (r[None, :] / (z[:, None] - lam[None, :])).sum(axis=1) + d
 
 
 def modal_response(A, b, c, d, max_cond=MODAL_COND_MAX):
@@ -196,36 +254,11 @@ def modal_response(A, b, c, d, max_cond=MODAL_COND_MAX):
         to rounding), or ``None`` when the matrices are not finite, the kept part of ``A`` is
         defective or its eigenvector matrix is worse conditioned than ``max_cond``.
     """
-    from scipy.linalg import matrix_balance
-
-    A = np.asarray(A, dtype=float)
-    b = np.asarray(b, dtype=float)
-    c = np.asarray(c, dtype=float)
+    modal = _modal(A, b, c, max_cond)
+    if modal is None:
+        return None
     d = complex(d)
-    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b)) and np.all(np.isfinite(c))):
-        return None
-    k = _core(A, b, c)
-    if k.size == 0:
-        return lambda z: np.full(np.shape(np.atleast_1d(z)), d)
-    Ak = A[np.ix_(k, k)]
-    Ab, (s, _) = matrix_balance(Ak, permute=False, separate=True)
-    try:
-        lam, V = np.linalg.eig(Ab)
-        Vi = np.linalg.inv(V)
-    except np.linalg.LinAlgError:
-        return None
-    cond = np.abs(V).sum(axis=0).max() * np.abs(Vi).sum(axis=0).max()
-    if not cond <= max_cond:
-        return None
-    # T⁻¹·A·T = Ab with T = diag(s): b → T⁻¹·b, c → c·T
-    r = (c[k] * s) @ V * (Vi @ (b[k] / s))
-
-    def H(z):
-        z = np.atleast_1d(np.asarray(z, dtype=complex))
-        # elementwise and summed, not a matrix product (see freq_response)
-        return (r[None, :] / (z[:, None] - lam[None, :])).sum(axis=1) + d
-
-    return H
+    return lambda z: _modal_eval(modal, d, np.atleast_1d(np.asarray(z, dtype=complex)))
 
 
 def freq_grid(ts_s, n_log=500, n_lin=300):
@@ -278,21 +311,39 @@ def peak_gain(A, b, c, d, ts_s, grid=None):
     """
 
     w = freq_grid(ts_s) if grid is None else grid
-    z = np.exp(1j * w * ts_s)
-    modal = None if _SOLVE_ONLY else modal_response(A, b, c, d)
-    Hm = None if modal is None else np.abs(modal(z))
+    return _peak_gain(A, b, c, d, ts_s, w, np.exp(1j * w * ts_s))
+
+
+def _peak_gain(A, b, c, d, ts_s, w, z):
+    """:func:`peak_gain` on the grid ``w`` with its points ``z = exp(j·w·Ts)`` given."""
+    modal = None if _SOLVE_ONLY else _modal(A, b, c)
+    Hm = None if modal is None else np.abs(_modal_eval(modal, d, z))
     if Hm is None or not np.all(np.isfinite(Hm)):
         H = np.abs(freq_response(A, b, c, d, z))
         i = int(np.argmax(H))
-        Hi = H[i]
+        wf = np.linspace(w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)], 41)
+        Hf = np.abs(freq_response(A, b, c, d, np.exp(1j * wf * ts_s)))
+        j = int(np.argmax(Hf))
+        return (float(H[i]), float(w[i])) if H[i] >= Hf[j] else (float(Hf[j]), float(wf[j]))
+    # The solve's argmax (first maximum, as np.argmax) is among the samples whose modal value
+    # is near the modal maximum: only those are solved, on the grid and on the refinement, so
+    # the indices and values are the full solve's.
+    cand = np.flatnonzero(Hm >= np.max(Hm) * (1.0 - _PEAK_TIE))
+    Hi = None
+    if cand.size == 1:
+        i = int(cand[0])
     else:
-        # the solve's argmax is among the samples near the modal maximum: solve only those,
-        # first maximum wins as in np.argmax, so i and H[i] are the full solve's
-        cand = np.flatnonzero(Hm >= np.max(Hm) * (1.0 - _PEAK_TIE))
         Hc = np.abs(freq_response(A, b, c, d, z[cand]))
         j = int(np.argmax(Hc))
         i, Hi = int(cand[j]), Hc[j]
     wf = np.linspace(w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)], 41)
-    Hf = np.abs(freq_response(A, b, c, d, np.exp(1j * wf * ts_s)))
-    j = int(np.argmax(Hf))
-    return (float(Hi), float(w[i])) if Hi >= Hf[j] else (float(Hf[j]), float(wf[j]))
+    zf = np.exp(1j * wf * ts_s)
+    Hfm = np.abs(_modal_eval(modal, d, zf))
+    fc = (np.flatnonzero(Hfm >= np.max(Hfm) * (1.0 - _PEAK_TIE)) if np.all(np.isfinite(Hfm))
+          else np.arange(len(zf)))
+    Hs = np.abs(freq_response(A, b, c, d, zf[fc] if Hi is not None else np.concatenate([z[i:i + 1], zf[fc]])))
+    if Hi is None:
+        Hi, Hs = Hs[0], Hs[1:]
+    jj = int(np.argmax(Hs))
+    j = int(fc[jj])
+    return (float(Hi), float(w[i])) if Hi >= Hs[jj] else (float(Hs[jj]), float(wf[j]))

@@ -28,11 +28,10 @@ import numpy as np
 from ..controllers import base
 from ..controllers.base import ParamSet, linear_part_function, linear_part_matrices
 from ..controllers.ilc import ilc_gains, learning_arch
-from ..sim.analysis import (excitable_radius, freq_grid, freq_response,
-                            ilc_norm_of_loop, peak_gain)
+from ..sim.analysis import excitable_radius, freq_grid, freq_response, ilc_norm_of_loop
 from ..sim.discretise import plant_ss
 from ..sim.linear_loop import ClosedLoopStack
-from ..sim.lti import _hautus_radius
+from ..sim.lti import _hautus_radius, _peak_gain
 
 __all__ = ["LinearChecks", "CheckValues"]
 
@@ -120,6 +119,7 @@ class LinearChecks:
         self._nc = law.state_size(self.ps)
         self._plant = _plant_ss(plant, self.ts)
         self._w = freq_grid(self.ts)
+        self._z = np.exp(1j * self._w * self.ts)
         self._has_eso = hasattr(law, "feedback")
         self._base_gains = {**getattr(law, "defaults", {}), **dict(ps.gains)}
         self._variants = [(_plant_ss(pv, self.ts), int(dv)) for pv, dv in variants]
@@ -249,7 +249,7 @@ class LinearChecks:
                 return CheckValues(math.inf, math.inf, math.inf, tuple(math.inf for _ in self.trial_lens))
             rho = excitable_radius(A, B)
             if rho < 1.0:
-                ms = peak_gain(A, B[:, 0], C[0], D[0, 0], self.ts, self._w)[0]
+                ms = _peak_gain(A, B[:, 0], C[0], D[0, 0], self.ts, self._w, self._z)[0]
                 if self._Pd is not None:
                     ms = max(ms, self.data_ms(pvec))
                 norms = tuple(self.ilc_norm(pvec, n, A, B, C, D, ilc_gains) for n in self.trial_lens)
