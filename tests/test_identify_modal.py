@@ -28,8 +28,6 @@ def assert_modes(fit, truth, rtol_wn=0.01, rtol_k=0.03, rtol_z=0.08):
         assert g[2] == pytest.approx(t[2], rel=rtol_z), (g, t)
 
 
-@pytest.mark.xfail(strict=True, reason="growth from a poor single-mode start keeps its misplaced "
-                   "mode: the order search needs a better first mode (see plant_fit_modal)")
 def test_three_modes_with_delay_recovered_and_order_chosen():
     truth = modal([(1.0, 300, 0.05), (-0.3, 900, 0.02), (0.2, 1800, 0.03)], 0.3e-3)
     fit = fit_plant(synthetic_frf(truth, np.geomspace(20, 3000, 400), 0.01, 31), n_modes="auto")
@@ -38,6 +36,19 @@ def test_three_modes_with_delay_recovered_and_order_chosen():
     assert fit.plant.delay_s == pytest.approx(0.3e-3, abs=5e-6)
     assert fit.plant.k == pytest.approx(truth.k, rel=0.02)
     assert fit.plant.wn_rad_s == pytest.approx(TWO_PI * 300, rel=0.01)  # dominant: largest |k|
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4, 5])
+def test_five_modes_recovered_with_the_right_order(seed):
+    # the single-mode fit's delay (~470 us) is far from the truth: the vector-fitting start
+    # has its own delay search
+    truth = modal([(1.0, 250, 0.04), (-0.2, 600, 0.02), (0.15, 1100, 0.03), (-0.1, 1700, 0.015),
+                   (0.08, 2500, 0.02)], 0.15e-3)
+    fit = fit_plant(synthetic_frf(truth, np.geomspace(20, 3500, 600), 0.01, seed))
+    assert fit.metrics["n_modes"] == 5, fit.metrics["order"]
+    assert_modes(fit, truth, rtol_z=0.05)
+    assert fit.plant.delay_s == pytest.approx(0.15e-3, abs=2e-6)
+    assert fit.metrics["rms_log_error"] < 0.0105  # the noise: 0.01
 
 
 def test_two_mode_log_is_not_over_fitted():
@@ -53,6 +64,35 @@ def test_single_mode_log_keeps_the_single_mode_result():
     auto, one = fit_plant(frf, n_modes="auto"), fit_plant(frf, n_modes=1)
     assert auto.plant == one.plant and not auto.plant.is_modal
     assert auto.ci95 == one.ci95
+
+
+def test_paper_log_stops_at_one_mode_with_todays_numbers():
+    frf = read_frf(example_frf_path("paper"))
+    auto, one = fit_plant(frf), fit_plant(frf, n_modes=1)  # auto is the default
+    assert auto.options["n_modes"] == "auto"
+    assert auto.metrics["order"]["history"][-1]["stop"] == "residual at the noise level"
+    assert auto.plant == one.plant and not auto.plant.is_modal and auto.ci95 == one.ci95
+    # the single-mode fit's numbers, as before the modal fit existed
+    assert one.plant.k == pytest.approx(1.5916423458522344, rel=1e-9)
+    assert one.plant.wn_rad_s == pytest.approx(3770.511864168591, rel=1e-9)
+    assert one.plant.zeta == pytest.approx(0.8012111422300444, rel=1e-9)
+    assert one.plant.delay_s == pytest.approx(0.0010000705109597398, rel=1e-9)
+
+
+def test_cubespec_whole_band_meets_the_target():
+    """The real channel, 0.8-3000 Hz, 7 resonances and an anti-resonance: complex log rms
+    <= 0.15 (its noise level is ~0.12), every mode with a standard error."""
+    frf = read_frf(example_frf_path("cubespec"))
+    fit = fit_plant(frf)
+    assert fit.metrics["rms_log_error"] <= 0.15, fit.metrics["order"]["history"]
+    assert 8 <= fit.metrics["n_modes"] <= 16
+    for m in fit.plant.all_modes:
+        assert 1e-4 < m[2] < 20 and frf.w_rad_s[0] / 20 < m[1] < frf.w_rad_s[-1] * 20
+    se = fit.standard_errors
+    for i in range(1, fit.metrics["n_modes"] + 1):
+        assert se[f"wn_rad_s[{i}]"] > 0 and se[f"k[{i}]"] > 0
+    low = fit_plant(frf, fmax_hz=1100)
+    assert low.metrics["rms_log_error"] < 0.1 and 3 <= low.metrics["n_modes"] <= 8
 
 
 def test_cancelling_and_bound_modes_are_dropped():

@@ -28,13 +28,26 @@ def add_arguments(parser) -> None:
     parser.add_argument("--fmin", type=freq, default=None, metavar="HZ", help="lower end of the fit band (Hz)")
     parser.add_argument("--fmax", type=freq, default=None, metavar="HZ", help="upper end of the fit band (Hz)")
     parser.add_argument("--no-delay", action="store_true", help="fix the delay at 0 instead of fitting it")
-    parser.add_argument("--modes", type=int, default=1, choices=(1, 2, 3),
-                        help="number of resonant modes (1 = the single-mode plant of docs/model.md; 2-3 add extra modes)")
+    parser.add_argument("--modes", type=_modes, default="auto", metavar="auto|N",
+                        help="number of resonant modes: auto (default: chosen by BIC and the "
+                             "noise level; a single-mode log gives the single-mode plant) or 1-20")
     parser.add_argument("--weighting", default="auto", choices=("auto", "none", "coherence"),
                         help="residual weights (auto: by coherence when the log has it)")
     parser.add_argument("--max-rms-log-error", type=number(lo=0.0, lo_open=True), default=None, metavar="E",
                         help="acceptance limit on the rms complex log residual (default 0.3)")
     parser.add_argument("--json", action="store_true", help="print the plant document to stdout")
+
+
+def _modes(text):
+    """``--modes``: ``auto`` or an integer within ``LIMITS["modes"]``."""
+    if text.strip().lower() == "auto":
+        return "auto"
+    from ._options import integer
+
+    return integer(limit="modes")(text)
+
+
+_modes.__name__ = "modes"
 
 
 def describe_columns(frf) -> str:

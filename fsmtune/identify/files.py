@@ -14,15 +14,16 @@ import math
 __all__ = ["identify_file", "min_fit_points"]
 
 
-def min_fit_points(n_modes: int = 1, fit_delay: bool = True) -> int:
+def min_fit_points(n_modes: int | str = 1, fit_delay: bool = True) -> int:
     """Fewest points in the band :func:`~fsmtune.identify.plant_fit.fit_plant` fits: the
     number of parameters (3 per mode, plus the delay) + 4 (docs/model.md#plant-identification).
 
     Parameters
     ----------
-    n_modes : int
-        Resonant modes fitted (``k, wn, zeta`` each): 1 (default, the plant), 2 or 3
-        (``fsmtune identify --modes``).
+    n_modes : int or "auto"
+        Resonant modes fitted (``k, wn, zeta`` each), 1 to ``LIMITS["modes"][1]``
+        (``fsmtune identify --modes``); ``"auto"`` needs the points of one mode (the order
+        search stops where the band runs out of points).
     fit_delay : bool
         Whether the pure delay is a fitted parameter (default ``True``; ``--no-delay``
         fixes it at 0).
@@ -32,7 +33,7 @@ def min_fit_points(n_modes: int = 1, fit_delay: bool = True) -> int:
     int
         The number of FRF points (frequencies) the band must hold.
     """
-    return 3 * n_modes + (1 if fit_delay else 0) + 4
+    return 3 * (1 if n_modes == "auto" else int(n_modes)) + (1 if fit_delay else 0) + 4
 
 
 def _check_options(fmin_hz, fmax_hz, n_modes, weighting, max_rms_log_error) -> None:
@@ -42,8 +43,14 @@ def _check_options(fmin_hz, fmax_hz, n_modes, weighting, max_rms_log_error) -> N
     for name, v in (("--fmin", fmin_hz), ("--fmax", fmax_hz)):
         if v is not None and not (math.isfinite(v) and v > 0):
             raise InputError(None, f"{name} must be a positive frequency in Hz, got {v:g}")
-    if n_modes not in (1, 2, 3):
-        raise InputError(None, f"--modes must be 1, 2 or 3, got {n_modes!r}")
+    if n_modes != "auto":
+        from ..validate import LIMITS, integer
+
+        lo, hi = LIMITS["modes"]
+        if isinstance(n_modes, bool) or not isinstance(n_modes, (int, float)):
+            raise InputError(None, f"--modes must be 'auto' or an integer {lo}..{hi}, "
+                                   f"got {n_modes!r}")
+        integer(n_modes, key="--modes", lo=lo, hi=hi)
     if weighting not in WEIGHTINGS:
         raise InputError(None, f"--weighting must be one of {', '.join(WEIGHTINGS)}, got {weighting!r}")
     if max_rms_log_error is not None and not (math.isfinite(max_rms_log_error)
@@ -69,7 +76,7 @@ def _check_band(path, frf, fmin_hz, fmax_hz, n_modes, fit_delay, weighting) -> N
                                f"{need} for {need - 4} parameters")
 
 
-def identify_file(path, fmin_hz=None, fmax_hz=None, fit_delay=True, n_modes=1,
+def identify_file(path, fmin_hz=None, fmax_hz=None, fit_delay=True, n_modes="auto",
                   weighting="auto", max_rms_log_error=None):
     """Read ``path`` and fit the plant to it.
 
@@ -85,8 +92,9 @@ def identify_file(path, fmin_hz=None, fmax_hz=None, fit_delay=True, n_modes=1,
         frequency.
     fit_delay : bool
         Fit the pure delay (default) or fix it at 0.
-    n_modes : {1, 2, 3}
-        Resonant modes fitted; modes 2 and 3 are only reported beside the plant (mode 1)
+    n_modes : int or "auto"
+        Resonant modes: ``"auto"`` (default) chooses their number, a single-mode log giving
+        the single-mode plant; a number 1 to ``LIMITS["modes"][1]`` asks for that many
         (docs/model.md#plant-identification).
     weighting : {"auto", "none", "coherence"}
         Weights of the log residual: ``"coherence"`` by the log's coherence, ``"auto"`` so
@@ -111,7 +119,8 @@ def identify_file(path, fmin_hz=None, fmax_hz=None, fit_delay=True, n_modes=1,
     _check_options(fmin_hz, fmax_hz, n_modes, weighting, max_rms_log_error)
     frf = load_frf_log(path)
     _check_band(path, frf, fmin_hz, fmax_hz, n_modes, fit_delay, weighting)
-    fit = fit_plant(frf, fmin_hz=fmin_hz, fmax_hz=fmax_hz, fit_delay=fit_delay, n_modes=n_modes,
+    fit = fit_plant(frf, fmin_hz=fmin_hz, fmax_hz=fmax_hz, fit_delay=fit_delay,
+                    n_modes=n_modes if n_modes == "auto" else int(n_modes),
                     weighting=weighting,
                     max_rms_log_error=(DEFAULT_MAX_RMS_LOG_ERROR if max_rms_log_error is None
                                        else max_rms_log_error))

@@ -20,15 +20,17 @@ Method (robust to a bad start, no user-supplied initial guess):
    Student-t quantile); when they cannot be computed the result says why.
 
 Modes (``n_modes="auto"``, the default, or a number): the model becomes
-``e^(−s·tau)·(Σ_i k_i·wn_i²/(s² + 2·zeta_i·wn_i·s + wn_i²) + d)``. From the single-mode fit,
-modes are added one at a time at the residual's largest peaks while the BIC improves and the
-residual is above the noise level; modes on a bound, undetermined or cancelling each other are
-dropped (:mod:`.plant_fit_modal`). A log the single mode fits to its noise level keeps exactly
-the single-mode result. With more than one mode the result's ``plant`` is the whole modal
-:class:`~fsmtune.plant.PlantModel`.
+``e^(−s·tau)·(Σ_i k_i·wn_i²/(s² + 2·zeta_i·wn_i·s + wn_i²) + d)``. A log the single mode fits
+to its noise level keeps exactly the single-mode result. Otherwise the orders 2, 3, … are
+fitted, each from a vector-fitting start (all poles at once, :mod:`.plant_fit_vf`) and from the
+previous order with a mode added at its largest residual peak, and the order is chosen by the
+BIC and the noise level; modes on a bound or cancelling each other are dropped, weakly
+determined ones when the BIC says so (:mod:`.plant_fit_modal`). With more than one mode the
+result's ``plant`` is the whole modal :class:`~fsmtune.plant.PlantModel`.
 
 Modules: the model and residual in :mod:`.plant_fit_model`, step 1 in :mod:`.plant_fit_starts`,
-steps 2–3 in :mod:`.plant_fit_lsq`, the modes in :mod:`.plant_fit_modal`, the result type
+steps 2–3 in :mod:`.plant_fit_lsq`, the modes in :mod:`.plant_fit_modal` and
+:mod:`.plant_fit_vf`, the result type
 :class:`PlantFit` in :mod:`.plant_fit_result`.
 """
 from __future__ import annotations
@@ -39,7 +41,7 @@ from typing import Literal
 import numpy as np
 
 from ..plant import PlantModel
-from .plant_fit_lsq import _add_modes, _bound_note, _fit_metrics, _intervals, _Refiner, _refine_starts
+from .plant_fit_lsq import _bound_note, _fit_metrics, _intervals, _Refiner, _refine_starts
 from .plant_fit_model import _Problem, _unpack
 from .plant_fit_result import DEFAULT_MAX_RMS_LOG_ERROR, PlantFit
 from .plant_fit_starts import _basin_starts, _starts
@@ -74,7 +76,7 @@ def _weights(frf, weighting):
 
 def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
               fit_delay: bool = True, weighting: Literal["auto", "none", "coherence"] = "auto",
-              n_modes: int | Literal["auto"] = 1, delay_max_s: float = DEFAULT_DELAY_MAX_S,
+              n_modes: int | Literal["auto"] = "auto", delay_max_s: float = DEFAULT_DELAY_MAX_S,
               max_rms_log_error: float = DEFAULT_MAX_RMS_LOG_ERROR) -> PlantFit:
     """Fit the delayed modal plant ``e^(−s·tau)·(Σ_i k_i·wn_i²/(s² + 2·zeta_i·wn_i·s + wn_i²)
     + d)`` to an FRF; one mode ``k·wn²/(s² + 2·zeta·wn·s + wn²)·e^(−s·tau)`` when that fits.
@@ -94,12 +96,14 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
         ``sqrt(γ²/(1 − γ²))`` (inverse of the estimate's standard deviation); ``auto`` uses
         coherence when the FRF has it, else none.
     n_modes : int or "auto"
-        Number of second-order modes (default 1). ``"auto"`` chooses it: modes are added while
-        the BIC of the weighted log residual improves and the residual is above the noise level
-        (docs/model.md#plant-identification), up to the stated limit
-        (``fsmtune.validate.LIMITS["modes"]``) and the band's points. A number asks for that
-        many (1 is the single-mode plant of docs/model.md#the-plant); modes the data do not
-        support are still dropped (``metrics["order"]["dropped"]``).
+        Number of second-order modes. ``"auto"`` (default) chooses it: orders 1, 2, … are
+        fitted (vector-fitting start, nonlinear refinement) until the residual reaches the noise
+        level or the BIC of the weighted log residual has not improved for 3 orders, and the
+        lowest BIC wins (docs/model.md#plant-identification), up to 16 modes, the stated limit
+        (``fsmtune.validate.LIMITS["modes"]``) and the band's points; a log one mode fits to
+        its noise level gives exactly the single-mode result. A number asks for that many
+        (1 is the single-mode plant of docs/model.md#the-plant); modes the data do not support
+        are still dropped (``metrics["order"]["dropped"]``).
     delay_max_s : float
         Upper end of the delay search and bound of ``tau`` (s).
     max_rms_log_error : float
@@ -142,25 +146,17 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
         from .plant_fit_modal import grow, noise_sd
         from .plant_fit_result_modal import modal_result
 
-        if n_modes == "auto":
-            fitm, order = grow(w, H, wt, noise_sd(w, H, sub.coherence), fit_delay, tau, modes,
-                               n_modes, delay_max_s, _max_modes(w.size, fit_delay))
-        else:
-            # a number of modes: each added at one of the largest residual peaks while it
-            # lowers the cost (scipy's trust region), then the checks of the modal fit
-            from .plant_fit_modal import ModalProblem, _Fit, _prune
-
-            best = _add_modes(ref, best, w, H, n_modes)
-            fitm = _Fit(ModalProblem(w, H, wt, fit_delay, False), best.x, 2.0 * best.cost,
-                        bool(best.status > 0), 0)
-            dropped = []
-            fitm = _prune(fitm, w, 2 * w.size, delay_max_s, dropped)
-            order = {"criterion": f"{int(n_modes)} modes requested", "history": [],
-                     "dropped": dropped}
-            tau, modes = _unpack(fitm.x, fit_delay)
+        fitm, order = grow(w, H, wt, noise_sd(w, H, sub.coherence), fit_delay, tau, modes,
+                           n_modes, delay_max_s, _max_modes(w.size, fit_delay))
         if len(fitm.modes) > 1 or fitm.prob.feedthrough:
             return modal_result(fitm, order, w, weighting_used, taus, starts, ref.nfev, units,
                                 ref.hi_tau, t0, common)
+        if not np.array_equal(fitm.x, best.x):
+            # modes dropped down to one: the single-mode optimum from there, if it is lower
+            res = ref.solve(ref.pack(*_unpack(fitm.x, fit_delay)), 1)
+            if res.cost < best.cost * (1.0 - 1e-6):
+                best = res
+                tau, modes = _unpack(best.x, fit_delay)
         metrics_order = order
     else:
         metrics_order = None

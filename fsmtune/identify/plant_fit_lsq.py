@@ -82,34 +82,6 @@ def _refine_starts(ref, starts, more_starts=None):
     return best
 
 
-def _add_modes(ref, best, w, H, n_modes):
-    """Grow ``best`` to up to ``n_modes`` modes, each new one seeded at one of the largest
-    remaining peaks of the log-magnitude residual; stops at the first mode that does not lower
-    the cost. Mode 1 stays the primary (plant) mode."""
-    fit_delay = ref.fit_delay
-    for nm in range(2, n_modes + 1):
-        tau, modes = _unpack(best.x, fit_delay)
-        r = ref.prob.complex_residual(best.x)
-        cand = _local_minima(-r.real, 4)  # the 4 largest log-magnitude residual peaks
-        G_rat = _model(w, 0.0, modes)
-        trial_best = None
-        for i in cand:
-            wp = float(w[i])
-            z0 = 0.05
-            # the new mode supplies what the others miss at its peak, where it is ≈ k/(2j·zeta)
-            need = H[i] * np.exp(1j * wp * tau) - G_rat[i]
-            k0 = float(np.real(need * 2j * z0))
-            if k0 == 0 or not np.isfinite(k0):
-                continue
-            res = ref.solve(ref.pack(tau, modes + [(k0, wp, z0)]), nm)
-            if trial_best is None or res.cost < trial_best.cost:
-                trial_best = res
-        if trial_best is None or trial_best.cost >= best.cost:
-            break  # no extra mode improves the fit: keep what we have
-        best = trial_best
-    return best
-
-
 def _fit_metrics(prob, best, w, modes, weighting_used, taus, starts, nfev):
     """The ``metrics`` of :class:`~.plant_fit_result.PlantFit` up to ``converged`` (residual
     statistics, sizes, delay search, solver outcome)."""

@@ -1,27 +1,34 @@
 """Modal identification with an automatic number of modes (docs/model.md#plant-identification).
 
 The model is ``G(s) = e^(−s·tau)·(Σ_i k_i·wn_i²/(s² + 2·zeta_i·wn_i·s + wn_i²) + d)``; its
-parameter vector ``x = [tau?, (k, ln wn, ln zeta) per mode, d?]``. Starting from the single-mode
-fit, modes are added one at a time:
+parameter vector ``x = [tau?, (k, ln wn, ln zeta) per mode, d?]``. From the single-mode fit:
 
-* **Seed.** The residual's largest peaks, scored as ``|r_i|²/sigma_i²`` (complex log residual
-  over the point's noise level, smoothed over 7 points), are the candidates; at each a
-  Sanathanan–Koerner fit of one mode to what the model misses, ``H·e^(s·tau) − G_rat``, on the
-  points within ±2 % of the peak (weights ``1/|H|``, so relative) gives ``k, wn, zeta``.
-* **Refine.** Levenberg–Marquardt on the weighted complex log residual, first of the new mode
-  (and ``tau``, ``d``) alone, then of everything. It works on the normal equations (a p×p
-  solve per step): a tall SVD or QR per step is what multi-threaded BLAS makes 10–50× slower
-  on a loaded machine.
-* **Order.** With ``n_modes="auto"`` a mode is kept while the Bayesian information criterion
-  of the weighted residual, ``BIC = 2N·ln(RSS/2N) + p·ln(2N)`` (2N real residuals, p
-  parameters), decreases *and* the residual is above the measurement's noise level:
-  ``chi² = Σ|r_i|²/sigma_i² > 1.3·(2N − p)`` (:func:`noise_sd`). The feed-through ``d`` (modes
-  above the band) comes with the second mode and stays only while significant
-  (``|d| > 2·se(d)`` and a lower BIC without it).
-* **Checks.** A mode on a bound of the search box, a mode whose parameters the data do not
-  determine (95 % interval of ``k`` containing 0, of ``wn`` or ``zeta`` wider than a factor
-  e or e² either way) and two modes that cancel (their summed response below a quarter of
-  either's while each exceeds the whole model's peak) are dropped and the rest refitted.
+* **Orders.** For ``n = 2, 3, …`` two kinds of start are refined briefly (25
+  Levenberg–Marquardt steps): the vector fit of order ``n`` (:mod:`.plant_fit_vf`; all poles
+  at once, with the delay of its own search and with the previous order's), and the previous
+  order's fit with a mode seeded at the residual's largest peak (``|r_i|²/sigma_i²``
+  smoothed over 7 points; a Sanathanan–Koerner fit of one mode to what the model misses on
+  the points within ±2 % of the peak). The lower cost is the order's fit; one with a mode on
+  a bound or cancelling another is no candidate.
+* **Refine.** Levenberg–Marquardt on the weighted complex log residual. It works on the
+  normal equations (a p×p solve per step), formed in blocks of rows: one product of a tall
+  matrix, or a tall SVD or QR, is what multi-threaded BLAS makes 10–100× slower on a loaded
+  machine.
+* **Order.** With ``n_modes="auto"`` the order with the lowest Bayesian information
+  criterion of the weighted residual, ``BIC = 2N·ln(RSS/2N) + p·ln(2N)`` (2N real residuals,
+  p parameters), wins; the scan stops at an order whose residual is at the measurement's
+  noise level, ``chi² = Σ|r_i|²/sigma_i² <= 1.3·(2N − p)`` (:func:`noise_sd`), after 3
+  orders without a lower BIC, or at 16 modes. The feed-through ``d`` (modes above the band)
+  comes with the second mode and stays only while significant (``|d| > 2·se(d)`` and a lower
+  BIC without it). The chosen fit is polished (100 steps).
+* **Checks.** A mode on a bound of the search box, or two modes that cancel (their summed
+  response below a quarter of either's while each exceeds the whole model's peak) are dropped
+  and the rest refitted. A mode whose parameters the data do not determine on their own
+  (95 % interval of ``k`` containing 0, of ``wn`` or ``zeta`` wider than a factor e or e²
+  either way; outside the band; nearly cancelling a smaller one) is dropped when the BIC
+  without it is lower — correlated modes (a real pole just above the band, the feed-through)
+  have wide marginal intervals and may still be needed. Then backward elimination: the two
+  weakest modes are removed in turn when that lowers the BIC.
 
 :func:`covariance` gives the full covariance ``s²·(JᵀJ)⁻¹`` of the physical parameters.
 """
@@ -34,10 +41,17 @@ import numpy as np
 #: the noise test: the residual is "at the noise level" when ``Σ|r_i|²/sigma_i²`` is below
 #: this multiple of its expectation ``2N − p``.
 NOISE_RATIO = 1.3
-#: candidates (residual peaks) tried per added mode at most.
-_N_CANDIDATES = 2
-#: Levenberg–Marquardt iterations: new mode alone, all parameters per step, final polish.
-_ITER_STEP, _ITER_POLISH, _ITER_FINAL = 20, 15, 100
+#: the order ``n_modes="auto"`` scans up to (and the stated limit, and the band's points)
+AUTO_MAX_MODES = 16
+#: orders scanned past the lowest BIC before the scan stops
+_BIC_PATIENCE = 3
+#: Levenberg–Marquardt iterations: refits after a drop, final polish; per scanned order
+_ITER_STEP, _ITER_FINAL = 20, 100
+_ITER_SCAN, _FTOL_SCAN = 25, 1e-7
+#: modes backward elimination tries to remove (the weakest first)
+_ELIMINATE_TRIES = 2
+#: order of the vector fits that choose the delay of the vector-fitting starts
+_VF_DELAY_ORDER = 8
 
 
 # ---------------------------------------------------------------------- the model
@@ -136,6 +150,37 @@ class ModalProblem:
         return np.asarray(lo), np.asarray(hi)
 
 
+def normal_equations(M, v=None):
+    """``MᵀM`` (and ``Mᵀv``) of a tall ``M``, summed over blocks of rows.
+
+    One product of the whole matrix is what multi-threaded OpenBLAS runs on all cores; on a
+    loaded 2-core machine its threads wait for each other and a 3840 × 46 product took 117 ms
+    instead of 0.7 ms. Blocks of at most ~2·10⁵ multiply-adds stay single-threaded.
+
+    Parameters
+    ----------
+    M : numpy.ndarray
+        ``m × p`` real matrix.
+    v : numpy.ndarray, optional
+        ``m`` vector.
+
+    Returns
+    -------
+    numpy.ndarray or (numpy.ndarray, numpy.ndarray)
+        ``MᵀM``, or ``(MᵀM, Mᵀv)`` when ``v`` is given.
+    """
+    p = M.shape[1]
+    step = max(8, 200_000 // max(p * p, 1))
+    A = np.zeros((p, p))
+    g = np.zeros(p)
+    for i in range(0, M.shape[0], step):
+        c = M[i:i + step]
+        A += c.T @ c
+        if v is not None:
+            g += c.T @ v[i:i + step]
+    return A if v is None else (A, g)
+
+
 class _Fit:
     """One modal fit: the problem, its parameters and weighted cost ``RSS = Σ r²``."""
 
@@ -197,9 +242,7 @@ def levenberg_marquardt(prob, x0, lo, hi, free=None, max_iter=100, ftol=1e-10):
     converged = False
     it = 0
     while it < max_iter:
-        J = prob.jac(x)[:, free]
-        A = J.T @ J
-        g = J.T @ r
+        A, g = normal_equations(prob.jac(x)[:, free], r)
         dg = np.maximum(np.diag(A).copy(), 1e-12 * max(float(np.max(np.diag(A))), 1e-300))
         stepped = False
         while lam < 1e12:
@@ -230,9 +273,10 @@ def levenberg_marquardt(prob, x0, lo, hi, free=None, max_iter=100, ftol=1e-10):
     return x, cost, converged, it
 
 
-def _solve(prob, x0, delay_max_s, max_iter, free=None):
+def _solve(prob, x0, delay_max_s, max_iter, free=None, ftol=1e-10):
     lo, hi = prob.bounds(x0, delay_max_s)
-    x, rss, conv, it = levenberg_marquardt(prob, x0, lo, hi, free=free, max_iter=max_iter)
+    x, rss, conv, it = levenberg_marquardt(prob, x0, lo, hi, free=free, max_iter=max_iter,
+                                           ftol=ftol)
     return _Fit(prob, x, rss, conv, it)
 
 
@@ -367,15 +411,15 @@ def covariance(fit, n_res):
     J = fit.prob.jac(fit.x)
     if not np.all(np.isfinite(J)):
         return None
-    A = J.T @ J
+    A = normal_equations(J)
     sc = np.sqrt(np.diag(A))
     if np.any(sc == 0):
         return None
     As = A / np.outer(sc, sc)
-    ev, V = np.linalg.eigh(As)
+    ev = np.linalg.eigvalsh(As)
     if ev[0] <= ev[-1] * 1e-14:
         return None
-    inv = (V / ev) @ V.T
+    inv = np.linalg.inv(As)
     return inv / np.outer(sc, sc) * (fit.rss / dof)
 
 
@@ -420,9 +464,11 @@ def _flags(fit, cov, w, only=None):
             if only is not None and only not in (i, j):
                 continue
             small = min(peak[i], peak[j])
-            if small > gmax and np.max(np.abs(N[:, i] + N[:, j])) < 0.25 * small:
-                out.setdefault(i, "cancels another mode")
-                out.setdefault(j, "cancels another mode")
+            if np.max(np.abs(N[:, i] + N[:, j])) < 0.25 * small:
+                # larger than the whole model: surely an artefact; else the BIC decides
+                why = "cancels another mode" if small > gmax else "nearly cancels another mode"
+                out.setdefault(i, why)
+                out.setdefault(j, why)
     return out
 
 
@@ -435,32 +481,72 @@ def _without(fit, drop, delay_max_s, feedthrough=None):
         return None
     p2 = prob if ft == prob.feedthrough else ModalProblem(prob.w, np.exp(prob.logH), prob.wt,
                                                           prob.fit_delay, ft)
-    return _solve(p2, p2.pack(fit.tau, keep, fit.d), delay_max_s, _ITER_STEP * 3)
+    return _solve(p2, p2.pack(fit.tau, keep, fit.d), delay_max_s, _ITER_STEP * 2, ftol=1e-8)
 
 
-def _prune(fit, w, n_res, delay_max_s, dropped):
-    """Drop flagged modes and refit until none is flagged (records them in ``dropped``)."""
-    for _ in range(6):
+def _hard(reason):
+    """A flag that drops the mode whatever the fit loses: on a bound of the box, cancelling."""
+    return "bound" in reason or reason.startswith("cancels")
+
+
+def _prune(fit, w, n_res, delay_max_s, dropped, max_rounds=12):
+    """Drop flagged modes and refit (records them in ``dropped``).
+
+    A mode on a bound of the box or cancelling another goes whatever the fit loses. A mode
+    only *weakly determined* (its own interval, or outside the band) goes when the refit
+    without it has a BIC at least as low: its marginal interval is wide when it is correlated
+    with others (a real pole just above the band and the feed-through), and then the data may
+    still need it. Such a mode, kept, is not tested again.
+    """
+    kept = []  # wn of soft-flagged modes the BIC kept
+    for _ in range(max_rounds):
         flags = _flags(fit, covariance(fit, n_res), w)
+        flags = {i: why for i, why in flags.items()
+                 if _hard(why) or not any(abs(fit.modes[i][1] / u - 1) < 0.01 for u in kept)}
         if len(flags) >= len(fit.modes):  # keep one mode, the largest: the plant
             flags.pop(int(np.argmax([abs(m[0]) for m in fit.modes])), None)
         if not flags:
             return fit
         # a cancelling pair goes together; otherwise one mode at a time (the others may be
-        # determined once it is gone)
-        pair = [i for i, why in flags.items() if why.startswith("cancels")]
-        drop = set(pair[:2]) if pair else {next(iter(flags))}
-        for i in sorted(drop):
-            k, wn, z = fit.modes[i]
-            dropped.append({"k": k, "wn_rad_s": wn, "zeta": z, "reason": flags[i]})
+        # determined once it is gone), the hard cases first
+        pair = [i for i, why in flags.items() if "cancels" in why]
+        hard = [i for i, why in flags.items() if _hard(why)]
+        drop = set(pair[:2]) if pair else {hard[0] if hard else next(iter(flags))}
         new = _without(fit, drop, delay_max_s)
         if new is None:
             return fit
+        if not hard and new.bic(n_res) > fit.bic(n_res):
+            kept += [fit.modes[i][1] for i in drop]
+            continue
+        for i in sorted(drop):
+            k, wn, z = fit.modes[i]
+            dropped.append({"k": k, "wn_rad_s": wn, "zeta": z, "reason": flags[i]})
         fit = new
     return fit
 
 
-# ---------------------------------------------------------------------- the growth
+def _eliminate(fit, n_res, delay_max_s, dropped, tries=_ELIMINATE_TRIES):
+    """Backward elimination: the ``tries`` modes that contribute least (``Σ|term_i/G|²``) are
+    removed in turn, each for good when the refit without it has a lower BIC. A mode fitted to
+    a few noisy points, or left where an order's start put it, goes this way."""
+    for _ in range(tries):
+        if len(fit.modes) < 2:
+            return fit
+        prob = fit.prob
+        tau, k, wn, z, D, N, G = prob._parts(fit.x)
+        share = np.sum(np.abs(N / G[:, None]) ** 2 * (prob.wt ** 2)[:, None], axis=0)
+        i = int(np.argmin(share))
+        new = _without(fit, {i}, delay_max_s)
+        if new is None or new.bic(n_res) >= fit.bic(n_res):
+            return fit
+        kk, ww, zz = fit.modes[i]
+        dropped.append({"k": kk, "wn_rad_s": ww, "zeta": zz,
+                        "reason": "a lower BIC without it (backward elimination)"})
+        fit = new
+    return fit
+
+
+# ---------------------------------------------------------------------- the order scan
 
 def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes):
     """Grow the single-mode fit ``(tau, modes)`` into the modal fit.
@@ -489,8 +575,10 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
     (_Fit, dict)
         The fit, and the order selection's record (``history``, ``dropped``, ``noise``).
     """
+    from .plant_fit_vf import start as vf_start
+
     auto = n_modes == "auto"
-    target = max_modes if auto else int(n_modes)
+    target = min(max_modes, AUTO_MAX_MODES) if auto else int(n_modes)
     n_res = 2 * w.size
     prob1 = ModalProblem(w, H, wt, fit_delay, False)
     fit = _solve(prob1, prob1.pack(tau, modes), delay_max_s, 0)
@@ -500,6 +588,9 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
         r = f.prob.complex_residual(f.x)
         return float(np.sum(np.abs(r) ** 2 / sigma ** 2))
 
+    def at_noise(f):
+        return chi2(f) <= NOISE_RATIO * (n_res - f.n_params)
+
     def record(f, why):
         r = f.prob.complex_residual(f.x)
         return {"n_modes": len(f.modes), "feedthrough": f.prob.feedthrough,
@@ -508,19 +599,19 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
                 "step": why}
 
     history = [record(fit, "start")]
-    dropped, avoid = [], []
-    probd = ModalProblem(w, H, wt, fit_delay, True)
-    for _round in range(2):  # grow; drop what the checks flag; grow again avoiding it
-        n_before = len(dropped)
-        fit = _grow_loop(fit, probd, w, H, sigma, auto, target, max_modes, delay_max_s, n_res,
-                         chi2, history, record, avoid)
-        if len(fit.modes) > 1 or fit.prob.feedthrough:
-            fit = _solve(fit.prob, fit.x, delay_max_s, _ITER_FINAL)
-            fit = _prune(fit, w, n_res, delay_max_s, dropped)
-        if len(dropped) == n_before:
-            break
-        avoid += [m["wn_rad_s"] for m in dropped[n_before:]]
-        history.append(record(fit, "flagged modes dropped"))
+    dropped = []
+    if auto and at_noise(fit):
+        history[-1]["stop"] = "residual at the noise level"
+    else:
+        fit = _scan(fit, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at_noise,
+                    history, record, vf_start)
+    if len(fit.modes) > 1 or fit.prob.feedthrough:
+        fit = _solve(fit.prob, fit.x, delay_max_s, _ITER_FINAL)
+        fit = _prune(fit, w, n_res, delay_max_s, dropped)
+        if auto:
+            fit = _eliminate(fit, n_res, delay_max_s, dropped)
+        if dropped:
+            history.append(record(fit, "flagged modes dropped"))
     if fit.prob.feedthrough:
         fit = _settle_feedthrough(fit, n_res, delay_max_s)
     if len(fit.modes) > 1 or fit.prob.feedthrough:
@@ -530,56 +621,60 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
                  "chi2_per_dof": chi2(fit) / max(n_res - fit.n_params, 1)}
 
 
-def _grow_loop(fit, probd, w, H, sigma, auto, target, max_modes, delay_max_s, n_res, chi2,
-               history, record, avoid):
-    """Add modes to ``fit`` one at a time (see :func:`grow`); returns the last kept fit."""
-    for step in range(2 * max_modes + 2):  # each pass adds a mode or stops
-        if len(fit.modes) >= target:
+def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at_noise, history,
+          record, vf_start):
+    """The orders 2, 3, … ``target`` (see :func:`grow`): at each, the better after a short
+    refinement of the vector-fitting start and of the previous order's fit with a mode added
+    at its largest residual peak. Returns the chosen fit (the lowest BIC, or order ``target``),
+    ``fit1`` when no order beats it."""
+    probd = ModalProblem(w, H, wt, fit_delay, True)
+    lo, hi = probd.bounds(probd.pack(0.0, [(1.0, w[0], 0.1)]), delay_max_s)
+    wn_lo, wn_hi = math.exp(lo[-3]), math.exp(hi[-3])
+    q = wt / np.abs(H)
+    tau_vf = 0.0
+    if fit_delay:
+        from .plant_fit_vf import delay
+
+        tau_vf = delay(w, H, q, min(target, _VF_DELAY_ORDER),
+                       min(delay_max_s, max(2.0 * fit1.tau, 20.0 / w[-1])))
+    prev, best = fit1, fit1
+    for n in range(2, target + 1):
+        cands = []
+        # the vector fit with the delay of its own search and, once the refinement has moved
+        # it, with the previous order's
+        for t in ([tau_vf] if abs(prev.tau - tau_vf) * w[-1] < 0.05 or n == 2
+                  else [tau_vf, prev.tau]):
+            st = vf_start(w, H, q, t, n, wn_lo, wn_hi)
+            if st is not None:
+                cands.append(probd.pack(t, st[0], st[1]))
+        for _wi, seed in _seeds(prev, w, H, sigma, 1, []):
+            cands.append(probd.pack(prev.tau, prev.modes + [seed], prev.d))
+        fits = [_solve(probd, x0, delay_max_s, _ITER_SCAN, ftol=_FTOL_SCAN) for x0 in cands]
+        fits = [f for f in fits if math.isfinite(f.rss)]
+        if not fits:
+            history[-1]["stop"] = "no start for the next order"
             break
-        if auto and chi2(fit) <= NOISE_RATIO * (n_res - fit.n_params):
+        # a fit with a mode on a bound or cancelling is no candidate order; it
+        # still seeds the next order when no candidate of this one is clean
+        clean = [f for f in fits
+                 if not any(map(_hard, _flags(f, covariance(f, n_res), w).values()))]
+        prev = min(clean or fits, key=lambda f: f.rss)
+        history.append(record(prev, "order scanned" if clean else "order scanned (flagged)"))
+        if not auto:
+            best = prev
+            continue
+        if clean and prev.bic(n_res) < best.bic(n_res):
+            best = prev
+        if at_noise(prev):
             history[-1]["stop"] = "residual at the noise level"
             break
-        best = None
-        for wi, seed in _seeds(fit, w, H, sigma, _N_CANDIDATES, avoid):
-            x0 = probd.pack(fit.tau, fit.modes + [seed], fit.d)
-            f = _solve(probd, x0, delay_max_s, _ITER_STEP, free=_local_free(probd, x0, seed[1]))
-            if _flags(f, None, w, only=len(f.modes) - 1):
-                avoid.append(wi)
-                continue  # the new mode went to a bound or cancels another: not a mode
-            if best is None or f.bic(n_res) < best.bic(n_res):
-                best = f
-            if best.bic(n_res) < fit.bic(n_res):
-                break  # the largest peak gave a better model: no need for the others
-            avoid.append(wi)
-        if best is None:
-            history[-1]["stop"] = "no candidate peak left"
+        if n - len(best.modes) >= _BIC_PATIENCE:
+            history[-1]["stop"] = f"no lower BIC in {_BIC_PATIENCE} more orders"
             break
-        better = best.bic(n_res) < fit.bic(n_res) if auto else best.rss < fit.rss
-        if not better:
-            history[-1]["stop"] = ("no further mode lowers the BIC" if auto else
-                                   "no further mode lowers the cost")
-            break
-        fit = best
-        if len(fit.modes) % 4 == 0:
-            fit = _solve(fit.prob, fit.x, delay_max_s, _ITER_POLISH)
-        history.append(record(fit, "mode added"))
-    return fit
-
-
-def _local_free(prob, x, wn_new):
-    """The parameters a new mode at ``wn_new`` is refined with: its own, those of the modes
-    within ±15 % of its frequency, ``tau`` and ``d``."""
-    tau, k, wn, z, d = prob.unpack(x)
-    o = 1 if prob.fit_delay else 0
-    free = np.zeros(len(x), dtype=bool)
-    if prob.fit_delay:
-        free[0] = True
-    if prob.feedthrough:
-        free[-1] = True
-    for i in range(k.size):
-        if abs(math.log(wn[i] / wn_new)) < 0.15 or i == k.size - 1:
-            free[o + 3 * i:o + 3 * i + 3] = True
-    return free
+    else:
+        if auto:
+            history[-1]["stop"] = f"order limit {target}"
+    return best
 
 
 def _settle_feedthrough(fit, n_res, delay_max_s):
@@ -588,6 +683,8 @@ def _settle_feedthrough(fit, n_res, delay_max_s):
         return fit
     cov = covariance(fit, n_res)
     se = math.sqrt(abs(cov[-1, -1])) if cov is not None else math.inf
+    if abs(fit.d) > 4.0 * se:
+        return fit  # clearly significant: the BIC test's refit would not change the answer
     alt = _without(fit, set(), delay_max_s, feedthrough=False)
     if alt is None:
         return fit
