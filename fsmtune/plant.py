@@ -206,7 +206,7 @@ class PlantModel:
                     v.number(m.get("wn_rad_s"), path=path, key=f"{pre}wn_rad_s", lo=lo_w, hi=hi_w),
                     v.number(m.get("zeta"), path=path, key=f"{pre}zeta", lo=0.0, hi=100.0, lo_open=True))
 
-        units = v.mapping(d.get("units") or {}, path=path, key="units")
+        units = v.mapping(d.get("units") or {}, path=path, key="units", allowed=("input", "output"))
         unit_in = v.text(units.get("input", d.get("input_unit", "V")), path=path, key="units.input", max_len=32)
         unit_out = v.text(units.get("output", d.get("output_unit", "urad")), path=path, key="units.output", max_len=32)
         delay = v.number(d.get("delay_s", 0.0), path=path, key="delay_s", lo=lo_d, hi=hi_d)
@@ -216,10 +216,12 @@ class PlantModel:
 
             raise InputError(path, "k: must not be 0")
         modes = d.get("modes")
-        if modes is None:
-            return cls(k, wn, z, delay, unit_in, unit_out)
-        modes = [mode(m, f"modes[{i}]") for i, m in enumerate(v.sequence(modes, path=path, key="modes", max_len=v.LIMITS["modes"][1]))]
         d_ft = v.number(d.get("feedthrough", 0.0), path=path, key="feedthrough", lo=-1e12, hi=1e12)
+        if modes is None:
+            # a single mode, with a feed-through when the file gives one
+            return cls(k, wn, z, delay, unit_in, unit_out, feedthrough=d_ft)
+        modes = [mode(m, f"modes[{i}]") for i, m in enumerate(
+            v.sequence(modes, path=path, key="modes", max_len=v.LIMITS["modes"][1]))]
         return cls(k, wn, z, delay, unit_in, unit_out, modes=tuple(modes), feedthrough=d_ft)
 
 

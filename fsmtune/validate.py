@@ -179,8 +179,9 @@ def text(value, *, path=None, key=None, max_len=256) -> str:
     return value
 
 
-def mapping(value, *, path=None, key=None) -> dict:
-    """``value`` if it is a JSON object / TOML table (a ``dict``).
+def mapping(value, *, path=None, key=None, allowed=None) -> dict:
+    """``value`` if it is a JSON object / TOML table (a ``dict``), with only ``allowed`` keys
+    when given.
 
     Parameters
     ----------
@@ -190,9 +191,15 @@ def mapping(value, *, path=None, key=None) -> dict:
         The file named in the error.
     key : str, optional
         The key named in the error.
+    allowed : collection of str, optional
+        The keys the object may have (another one is an error listing them).
     """
     if not isinstance(value, dict):
         raise InputError(path, f"{_where(key)}expected an object, got {_describe(value)}")
+    if allowed is not None:
+        extra = sorted(str(k) for k in value if k not in allowed)
+        if extra:
+            raise InputError(path, f"{_where(key)}unknown key(s) {extra[:5]}; valid: {', '.join(sorted(allowed))}")
     return value
 
 

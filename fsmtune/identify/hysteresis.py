@@ -200,7 +200,10 @@ class HysteresisFit:
             v = m.get(key, default) if default is not None else get(m, key, where)
             return _v.number(v, path=path, key=f"{where}{key}", **kw)
 
-        metrics = _v.mapping(get(d, "metrics", ""), path=path, key="metrics")
+        metrics = _v.mapping(get(d, "metrics", ""), path=path, key="metrics",
+                             allowed=("loops", "max_width_pct"))
+        if "max_width_pct" in metrics:
+            _v.number(metrics["max_width_pct"], path=path, key="metrics.max_width_pct", lo=0.0)
         raw_loops = _v.sequence(get(metrics, "loops", "metrics."), path=path, key="metrics.loops",
                                 max_len=_v.LIMITS["loops"][1])
         if not raw_loops:
@@ -216,6 +219,13 @@ class HysteresisFit:
         big = _v.LIMITS["hysteresis_param"][1]
         bw = _v.mapping(get(d, "bouc_wen", ""), path=path, key="bouc_wen")
         pi = _v.mapping(get(d, "prandtl_ishlinskii", ""), path=path, key="prandtl_ishlinskii")
+        if "inverse" in pi:
+            # derived (recomputed from the model, never read), but written by fsmtune: a value
+            # of another type or a non-finite one means the file is not what it claims
+            inv = _v.mapping(pi["inverse"], path=path, key="prandtl_ishlinskii.inverse")
+            for ik, iv in inv.items():
+                for j, x in enumerate(iv if isinstance(iv, list) else [iv]):
+                    _v.number(x, path=path, key=f"prandtl_ishlinskii.inverse.{ik}[{j}]")
         bouc_wen = BoucWen.from_dict(bw, path=path, key="bouc_wen")
         pim = PrandtlIshlinskii.from_dict(pi, path=path, key="prandtl_ishlinskii")
         if pim.thresholds[0] != 0.0:
@@ -237,12 +247,18 @@ class HysteresisFit:
                                        f"by it; allowed: [{-big:g}, {big:g}], not 0)")
         sim = _v.mapping(d.get("simulator", {}), path=path, key="simulator")
         model = _v.one_of(sim.get("model", "bouc-wen"), MODELS, path=path, key="simulator.model")
-        units = _v.mapping(d.get("units", {}), path=path, key="units")
+        _v.text(sim.get("normalization", ""), path=path, key="simulator.normalization", max_len=1000)
+        units = _v.mapping(d.get("units", {}), path=path, key="units",
+                           allowed=("input", "output", "area", "thresholds"))
         unit_in = _v.text(units.get("input", ""), path=path, key="units.input", max_len=32)
         unit_out = _v.text(units.get("output", ""), path=path, key="units.output", max_len=32)
+        for extra in ("area", "thresholds"):  # informative, but of the stated type
+            _v.text(units.get(extra, ""), path=path, key=f"units.{extra}", max_len=80)
         source = d.get("source")
         if source is not None:
-            _v.mapping(source, path=path, key="source")
+            _v.mapping(source, path=path, key="source", allowed=("file", "sha256"))
+            for sk in ("file", "sha256"):
+                _v.text(source.get(sk, ""), path=path, key=f"source.{sk}", max_len=4096)
         lag = _v.integer(d.get("output_lag_samples", 0), path=path, key="output_lag_samples", lo=0)
         n = _v.integer(d.get("n_samples", 0), path=path, key="n_samples", lo=0)
         masked = []
