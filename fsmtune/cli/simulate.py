@@ -13,7 +13,7 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(parser) -> None:
-    from ._options import integer
+    from ._options import integer, number
 
     parser.add_argument("--plant", required=True, metavar="plant.json",
                         help="plant file, or 'paper' for the paper's identified plant")
@@ -23,6 +23,12 @@ def add_arguments(parser) -> None:
                         help="hysteresis model put in front of the plant")
     parser.add_argument("--scenarios", default="paper-table1", metavar="NAME|FILE",
                         help="scenario set (paper-table1, paper-sim) or a TOML/JSON file (default paper-table1)")
+    parser.add_argument("--ts", type=number(limit="ts_s"), default=None, metavar="S",
+                        help="controller period (s) for every scenario (default: the scenarios')")
+    parser.add_argument("--delay-frames", type=integer(limit="delay_frames"), default=None, metavar="N",
+                        help="camera delay (periods) for every scenario (default: the scenarios')")
+    parser.add_argument("--noise-rms", type=number(limit="noise_rms"), default=None, metavar="Y",
+                        help="measurement noise rms (output units) for every scenario (default: the scenarios')")
     parser.add_argument("--seed", type=integer(limit="seed"), default=0, help="noise seed (default 0)")
     parser.add_argument("--plot", default=None, metavar="DIR",
                         help="write time responses (and ILC error per trial) as PNG into DIR")
@@ -42,7 +48,8 @@ def run(args) -> int:
                   [args.plant, args.params, args.hysteresis, args.scenarios])
     plant = load_plant(args.plant)
     ps = load_params(args.params)
-    scs = get_scenarios(args.scenarios)
+    scs = get_scenarios(args.scenarios, ts_s=args.ts, delay_frames=args.delay_frames,
+                        noise_rms=args.noise_rms)
     hyst = None
     if args.hysteresis:
         from ..identify.hysteresis import load_hysteresis

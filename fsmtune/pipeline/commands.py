@@ -80,7 +80,9 @@ def _step_commands(frf, log, out: Path, opts, stages) -> list:
         cmds.append(f"fsmtune export {_q(out / 'params.json')} --c-dir {_q(out)}"
                     + _option_args(opts, ("prefix",)) + (f" --ilc-trial-len {tl}" if tl else ""))
         cmds.append(f"fsmtune simulate --plant {_q(out / 'plant-loop.json')} --params "
-                    f"{_q(out / 'params.json')}{hyst}" + _option_args(opts, ("scenarios",))
+                    f"{_q(out / 'params.json')}{hyst}"
+                    + _option_args(opts, ("scenarios", "ts_s", "delay_frames", "noise_rms"),
+                                   delay_frames=D)
                     + (f" --seed {opts.seed}" if opts.seed else ""))
     return cmds
 
