@@ -4,8 +4,10 @@ For each kind (default ``improved-adrc``, ``adrc``, ``pid``) and each of its fee
 (``fsmtune.tune.space.feedback_spaces``, paper plant, 1 ms, one frame), a
 ``LinearChecks`` with the tuner's five robustness variants is evaluated at ``--points``
 random points of the unit cube (seeded; the same points on both sides): the time of
-``LinearChecks.__call__`` and of ``variant_radii`` per call (the best of ``--repeat`` passes),
-and whether the values (``CheckValues`` and the radii) are the same on both sides.
+``LinearChecks.__call__`` per call over all points and over the stable ones only (where the
+``Ms`` peak is computed: most of a tuning run's evaluations), of ``variant_radii`` per call (the
+best of ``--repeat`` passes), and whether the values (``CheckValues`` and the radii) are the
+same on both sides.
 
 The other side is either a git revision (``--rev``, default the commit before the fast
 linear checks; its tree is exported with ``git archive`` to a temporary directory and
@@ -64,7 +66,8 @@ def measure(kinds, n_points, repeat, seed, reference=False):
                 pts = [sp.from_unit(x) for x in rng.random((n_points, sp.dim))]
                 vals = [lc(p) for p in pts]          # warm-up, and the values
                 radii = [lc.variant_radii(p) for p in pts]
-                t_call = t_radii = math.inf
+                stable = [p for p, v in zip(pts, vals) if v.stable]
+                t_call = t_radii = t_stable = math.inf
                 for _ in range(repeat):
                     t0 = time.perf_counter()
                     for p in pts:
@@ -73,11 +76,15 @@ def measure(kinds, n_points, repeat, seed, reference=False):
                     for p in pts:
                         lc.variant_radii(p)
                     t2 = time.perf_counter()
+                    for p in stable:
+                        lc(p)
+                    t3 = time.perf_counter()
                     t_call = min(t_call, (t1 - t0) / n_points)
                     t_radii = min(t_radii, (t2 - t1) / n_points)
+                    t_stable = min(t_stable, (t3 - t2) / max(len(stable), 1))
                 out.append({
                     "kind": kind, "space": sp.label, "stable": sum(v.stable for v in vals),
-                    "call_s": t_call, "radii_s": t_radii,
+                    "call_s": t_call, "radii_s": t_radii, "stable_s": t_stable,
                     "values": [[v.ms, v.rho_cl, v.eso_rho, list(v.ilc_norms)] for v in vals],
                     "radii": [list(r) for r in radii],
                 })
@@ -134,18 +141,23 @@ def main(argv=None):
         after = _run(ROOT, args)
     print(f"LinearChecks per call, {args.points} random points per space, best of {args.repeat}; "
           f"before = {label}, after = this checkout\n")
-    print("| kind | space | stable | `__call__` before µs | after µs | speed-up "
-          "| `variant_radii` before µs | after µs | speed-up | same values |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    tot = [0.0, 0.0, 0.0, 0.0]
+    print("µs per call, before → after (speed-up)\n")
+    print("| kind | space | stable | `__call__`, all points | `__call__`, stable points "
+          "| `variant_radii` | same values |")
+    print("|---|---|---|---|---|---|---|")
+    keys = ("call_s", "stable_s", "radii_s")
+    tot = {k: [0.0, 0.0] for k in keys}
+
+    def cell(tb, ta):
+        return f"{tb * 1e6:.0f} → {ta * 1e6:.0f} ({tb / ta:.2f}x)"
+
     for b, a in zip(before, after):
-        cb, ca, rb, ra = b["call_s"], a["call_s"], b["radii_s"], a["radii_s"]
-        tot = [tot[0] + cb, tot[1] + ca, tot[2] + rb, tot[3] + ra]
-        print(f"| {a['kind']} | {a['space']} | {a['stable']}/{args.points} | {cb * 1e6:.0f} | "
-              f"{ca * 1e6:.0f} | {cb / ca:.2f}x | {rb * 1e6:.0f} | {ra * 1e6:.0f} | {rb / ra:.2f}x | "
-              f"{'yes' if _same(a, b) else 'NO'} |")
-    print(f"| all | | | {tot[0] * 1e6:.0f} | {tot[1] * 1e6:.0f} | {tot[0] / tot[1]:.2f}x | "
-          f"{tot[2] * 1e6:.0f} | {tot[3] * 1e6:.0f} | {tot[2] / tot[3]:.2f}x | |")
+        for k in keys:
+            tot[k][0] += b[k]
+            tot[k][1] += a[k]
+        print(f"| {a['kind']} | {a['space']} | {a['stable']}/{args.points} | "
+              + " | ".join(cell(b[k], a[k]) for k in keys) + f" | {'yes' if _same(a, b) else 'NO'} |")
+    print("| sum | | | " + " | ".join(cell(*tot[k]) for k in keys) + " | |")
 
 
 if __name__ == "__main__":

@@ -30,9 +30,13 @@ EXCITABLE_RTOL = 1e-9
 #: accepts (the error of the modal sum is of order ``cond·eps`` relative to the residues)
 MODAL_COND_MAX = 1e8
 
-# grid points whose modal |H| is within this fraction of the modal maximum are re-evaluated by
-# the solve in peak_gain: far above the modal sum's error, so the solve's own argmax is among them
-_PEAK_TIE = 1e-6
+# samples whose modal |H| is within the fraction _PEAK_TIE + cond·_PEAK_TIE_COND of the modal
+# maximum are re-evaluated by the solve in peak_gain. The differences between the modal sum and
+# the solve seen on the tuner's loops stay below 1e-9 of the peak (cond ≤ 1e5), and below
+# cond·1e-16 on nearly defective blocks: ten to a hundred times less, so the solve's own argmax
+# is among them.
+_PEAK_TIE = 1e-8
+_PEAK_TIE_COND = 1e-14
 
 # set by :func:`solve_path` (the reference the modal path is tested and benchmarked against)
 _SOLVE_ONLY = False
@@ -191,8 +195,8 @@ def _core(A, b, c):
 
 
 def _modal(A, b, c, max_cond=MODAL_COND_MAX):
-    """``(λ, r)`` with ``c·(zI − A)⁻¹·b = Σ_i r_i/(z − λ_i)``, or ``None`` (see
-    :func:`modal_response`)."""
+    """``(λ, r, cond)`` with ``c·(zI − A)⁻¹·b = Σ_i r_i/(z − λ_i)`` and ``cond`` the condition
+    number of the eigenvector matrix, or ``None`` (see :func:`modal_response`)."""
     from scipy.linalg.lapack import dgebal
 
     A = np.asarray(A, dtype=float)
@@ -202,7 +206,7 @@ def _modal(A, b, c, max_cond=MODAL_COND_MAX):
         return None
     k = _core(A, b, c)
     if k.size == 0:
-        return np.zeros(0, dtype=complex), np.zeros(0, dtype=complex)
+        return np.zeros(0, dtype=complex), np.zeros(0, dtype=complex), 1.0
     # balancing by powers of two, no permutation: Ab = T⁻¹·A·T exactly, T = diag(s)
     Ab, _, _, s, info = dgebal(A[np.ix_(k, k)], scale=1, permute=0)
     if info != 0:
@@ -215,11 +219,11 @@ def _modal(A, b, c, max_cond=MODAL_COND_MAX):
     cond = np.abs(V).sum(axis=0).max() * np.abs(Vi).sum(axis=0).max()
     if not cond <= max_cond:
         return None
-    return lam, (c[k] * s) @ V * (Vi @ (b[k] / s))
+    return lam, (c[k] * s) @ V * (Vi @ (b[k] / s)), float(cond)
 
 
 def _modal_eval(modal, d, z):
-    lam, r = modal
+    lam, r, _ = modal
     # elementwise and summed, not a matrix product (see freq_response)
     return (r[None, :] / (z[:, None] - lam[None, :])).sum(axis=1) + d
 
@@ -328,7 +332,8 @@ def _peak_gain(A, b, c, d, ts_s, w, z):
     # The solve's argmax (first maximum, as np.argmax) is among the samples whose modal value
     # is near the modal maximum: only those are solved, on the grid and on the refinement, so
     # the indices and values are the full solve's.
-    cand = np.flatnonzero(Hm >= np.max(Hm) * (1.0 - _PEAK_TIE))
+    tie = _PEAK_TIE + modal[2] * _PEAK_TIE_COND
+    cand = np.flatnonzero(Hm >= np.max(Hm) * (1.0 - tie))
     Hi = None
     if cand.size == 1:
         i = int(cand[0])
@@ -339,7 +344,7 @@ def _peak_gain(A, b, c, d, ts_s, w, z):
     wf = np.linspace(w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)], 41)
     zf = np.exp(1j * wf * ts_s)
     Hfm = np.abs(_modal_eval(modal, d, zf))
-    fc = (np.flatnonzero(Hfm >= np.max(Hfm) * (1.0 - _PEAK_TIE)) if np.all(np.isfinite(Hfm))
+    fc = (np.flatnonzero(Hfm >= np.max(Hfm) * (1.0 - tie)) if np.all(np.isfinite(Hfm))
           else np.arange(len(zf)))
     Hs = np.abs(freq_response(A, b, c, d, zf[fc] if Hi is not None else np.concatenate([z[i:i + 1], zf[fc]])))
     if Hi is None:
