@@ -270,13 +270,17 @@ def read_document(path) -> dict:
         raise InputError(path, f"file of {size} bytes is larger than the limit of "
                                f"{LIMITS['file_bytes'][1]} bytes (docs/limits.md)")
     try:
-        return read_json(path)
+        doc = read_json(path)
     except InputError:
         raise
     except RecursionError:
         raise InputError(path, "invalid JSON: nested too deeply") from None
     except ValueError as exc:  # e.g. an integer literal beyond the interpreter's digit limit
         raise InputError(path, f"invalid JSON: {exc}") from None
+    for key in ("schema", "version"):  # every fsmtune document's header keys are text
+        if key in doc:
+            text(doc[key], path=path, key=key, max_len=64)
+    return doc
 
 
 def check_samples(n_samples, *, path=None, key=None, what="simulated samples") -> int:

@@ -143,14 +143,24 @@ def _run_command(args) -> int:
             else:
                 doc = error_document(args.command, str(exc), exc.exit_code)
             _print_json(doc)
-        print(f"fsmtune {args.command}: {exc}", file=sys.stderr)
+        print(_one_line(f"fsmtune {args.command}: {exc}"), file=sys.stderr)
         return exc.exit_code
     except last_resort as exc:
         what, where = _last_resort_message(exc), _input_file(args)
         if want_json:
             _print_json(error_document(args.command, what, 2, where))
-        print(f"fsmtune {args.command}: {where or '<input>'}: {what}", file=sys.stderr)
+        print(_one_line(f"fsmtune {args.command}: {where or '<input>'}: {what}"), file=sys.stderr)
         return 2
+
+
+#: characters that end a line (str.splitlines): a key or value quoted from a hostile file
+#: may hold them, and the error must stay one line
+_LINE_BREAKS = {c: f"\\x{c:02x}" if c < 0x100 else f"\\u{c:04x}"
+                for c in (0x0a, 0x0b, 0x0c, 0x0d, 0x1c, 0x1d, 0x1e, 0x85, 0x2028, 0x2029)}
+
+
+def _one_line(msg: str) -> str:
+    return msg.translate(_LINE_BREAKS)
 
 
 def main(argv=None) -> int:
