@@ -113,3 +113,19 @@ def test_modal_plant_json_round_trip_and_scaled_variants():
     # the design parameters: the low-frequency gain and the largest mode
     assert plant.k == pytest.approx(sum(m[0] for m in MODES) + 0.05)
     assert plant.wn_rad_s == pytest.approx(2 * np.pi * 1000)
+
+
+def test_the_limiting_mode_is_the_one_that_folds_onto_the_sensitivity_peak():
+    from fsmtune.sim.scenarios import get_scenarios
+    from fsmtune.tune.acceptance import limiting_mode
+
+    # 30 % of the gain in a light 800 Hz mode: at 1 kHz it folds to 200 Hz, where the
+    # integrator loop's |S| peaks (stable at g = 0.3, unstable at 0.9)
+    plant = PlantModel.modal([(1.59 * 0.7, 3768.0, 0.8), (1.59 * 0.3, 2 * np.pi * 800, 0.02),
+                              (0.01, 2 * np.pi * 50, 0.7)], delay_s=1e-4)
+    scs = get_scenarios("paper-table1")
+    for g in (0.3, 0.9):
+        text = limiting_mode(plant, ParamSet("integrator", TS, 1, 10.0, {"g": g, "k": 1.6}, {}), scs)
+        assert "mode at 800 Hz" in text
+    assert limiting_mode(PlantModel(1.59, 3768.0, 0.8), ParamSet("integrator", TS, 1, 10.0,
+                                                                 {"g": 0.3, "k": 1.6}, {}), scs) is None

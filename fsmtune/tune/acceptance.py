@@ -16,7 +16,8 @@ import numpy as np
 
 from ..controllers.base import ParamSet
 
-__all__ = ["Acceptance", "acceptance", "robustness_variants", "VARIANT_NAMES", "RMSE_RATIO_MAX"]
+__all__ = ["Acceptance", "acceptance", "robustness_variants", "limiting_mode", "VARIANT_NAMES",
+           "RMSE_RATIO_MAX"]
 
 #: robustness variants (docs/model.md#robustness-variants): (name, k factor, wn factor, extra frames)
 _VARIANTS = (("k x0.7", 0.7, 1.0, 0), ("k x1.3", 1.3, 1.0, 0), ("wn x0.8", 1.0, 0.8, 0),
@@ -174,4 +175,41 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
                                    f"{n.rmse:.3g} on {s.name}")
     return Acceptance(not reasons, tuple(reasons), nominal, ms, rho, tuple(variants))
 
+
+def limiting_mode(plant, ps: ParamSet, scenarios) -> str | None:
+    """For a modal plant, which mode limits the loop: the one whose frequency, folded into
+    ``[0, π/Ts]`` by the sampling, lies nearest the sensitivity peak (or, for an unstable
+    linear loop, the frequency of its largest closed-loop pole). ``None`` for a single mode.
+
+    Parameters
+    ----------
+    plant : PlantModel
+        The plant.
+    ps : ParamSet
+        The rejected candidate.
+    scenarios : sequence of Scenario
+        The run's scenarios (the first gives the period and camera delay).
+    """
+    if not getattr(plant, "is_modal", False):
+        return None
+    from ..sim.analysis import analyse_loop, closed_loop_ss
+
+    ts, D = scenarios[0].ts_s, scenarios[0].delay_frames
+    la = analyse_loop(plant, ps, delay_frames=D, ts_s=ts)
+    if la.stable and np.isfinite(la.w_ms_rad_s):
+        w, what = float(la.w_ms_rad_s), f"the sensitivity peak (Ms {la.ms:.3g})"
+    else:
+        A = closed_loop_ss(plant, ps, D, ts)[0]
+        lam = np.linalg.eigvals(A)
+        z = lam[int(np.argmax(np.abs(lam)))]
+        w, what = abs(float(np.angle(z))) / ts, "the unstable closed-loop pole"
+    ws = 2 * math.pi / ts
+
+    def folded(wn):
+        return abs(((wn + ws / 2) % ws) - ws / 2)
+
+    i = int(np.argmin([abs(folded(m[1]) - w) for m in plant.all_modes]))
+    k, wn, z = plant.all_modes[i]
+    return (f"{what} is at {w / (2 * math.pi):.4g} Hz, where the mode at {wn / (2 * math.pi):.4g} Hz "
+            f"(k {k:.3g}, zeta {z:.3g}) appears after sampling at {1 / ts:g} Hz")
 

@@ -381,6 +381,9 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
                         acc.robustness_dict(max_sensitivity), solver, int(seed))
     say(f"done in {wall:.1f} s: {'accepted' if acc.accepted else 'rejected'}")
     if not acc.accepted and on_reject == "raise":
-        raise AcceptanceError(f"tuned {controller} set not accepted: {'; '.join(acc.reasons)}",
-                              result.to_dict())
+        from .acceptance import limiting_mode
+
+        where = limiting_mode(plant, ps, scs)
+        raise AcceptanceError(f"tuned {controller} set not accepted: {'; '.join(acc.reasons)}"
+                              + (f" ({where})" if where else ""), result.to_dict())
     return result
