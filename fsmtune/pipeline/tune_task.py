@@ -86,9 +86,14 @@ def _tune_or_simulate(kind, role, loop: LoopSetup, hysteresis, options, prog, fe
                         simulate(plant, ps, scs, hysteresis, seed=options.seed))
     tr = _tune(plant, kind, scs, hysteresis, options.ts_s, D, options,
                lambda line: prog.say(f"  {kind}: {line}"), feedback)
+    rejected = None
+    if not tr.accepted:
+        from ..tune.acceptance import limiting_mode
+
+        where = limiting_mode(plant, tr.params, scs)
+        rejected = "; ".join(tr.reasons) + (f" ({where})" if where else "")
     return _Outcome(kind, role, True, _ps_fields(tr.params), tr.to_dict(), tr.predicted,
-                    rejected=None if tr.accepted else "; ".join(tr.reasons),
-                    baseline_sim=tr.baseline)
+                    rejected=rejected, baseline_sim=tr.baseline)
 
 
 def _tune_kind(kind, role, index, count, loop: LoopSetup, hysteresis, options: RunOptions,
