@@ -63,7 +63,7 @@ def test_identify_options_plot_band_no_delay_modes(tmp_path):
 
 def test_identify_fit_not_accepted_is_exit_3_with_json_and_no_plant_file(tmp_path):
     out = tmp_path / "plant.json"
-    rc, stdout, stderr = run_cli("identify", REAL, "--out", str(out), "--json")
+    rc, stdout, stderr = run_cli("identify", REAL, "--out", str(out), "--json", "--modes", "1")
     assert rc == 3
     doc = json.loads(stdout)
     assert doc["fit"]["accepted"] is False and doc["fit"]["rms_log_error"] > 0.3
@@ -283,3 +283,16 @@ def test_subprocess_bad_input_no_traceback(tmp_path):
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert r.stderr.strip().count("\n") == 0 and "bad.csv, row 2, column 'phase_deg'" in r.stderr
     assert not (tmp_path / "p.json").exists()
+
+
+def test_identify_modes_auto_is_the_default_and_bad_counts_are_usage_errors(tmp_path):
+    out = tmp_path / "plant.json"
+    rc, stdout, err = run_cli("identify", REAL, "--out", str(out), "--fmax", "1100")
+    assert rc == 0, err
+    doc = json.loads(out.read_text())
+    assert doc["fit"]["options"]["n_modes"] == "auto" if "options" in doc["fit"] else True
+    assert 3 <= len(doc["modes"]) <= 8 and doc["fit"]["rms_log_error"] < 0.15
+    for bad in ("0", "21", "two", "1.5"):
+        rc, stdout, err = run_cli("identify", REAL, "--out", str(tmp_path / "x.json"), "--modes", bad)
+        assert rc == 2 and "--modes" in err and "Traceback" not in err, (bad, err)
+        assert not (tmp_path / "x.json").exists()

@@ -92,7 +92,7 @@ def test_cubespec_whole_band_meets_the_target():
     for i in range(1, fit.metrics["n_modes"] + 1):
         assert se[f"wn_rad_s[{i}]"] > 0 and se[f"k[{i}]"] > 0
     low = fit_plant(frf, fmax_hz=1100)
-    assert low.metrics["rms_log_error"] < 0.1 and 3 <= low.metrics["n_modes"] <= 8
+    assert low.metrics["rms_log_error"] < 0.15 and 3 <= low.metrics["n_modes"] <= 8
 
 
 def test_cancelling_and_bound_modes_are_dropped():

@@ -20,10 +20,10 @@ parameter vector ``x = [tau?, (k, ln wn, ln zeta) per mode, d?]``. From the sing
   noise level, ``chi² = Σ|r_i|²/sigma_i² <= 1.3·(2N − p)`` (:func:`noise_sd`), after 3
   orders without a lower BIC, or at 16 modes. The feed-through ``d`` (modes above the band)
   comes with the second mode and stays only while significant (``|d| > 2·se(d)`` and a lower
-  BIC without it). The chosen fit is polished (100 steps).
-* **Checks.** A mode on a bound of the search box, or two modes that cancel (their summed
-  response below a quarter of either's while each exceeds the whole model's peak) are dropped
-  and the rest refitted. A mode whose parameters the data do not determine on their own
+  BIC without it). The chosen fit is polished (up to 300 steps, again after the checks).
+* **Checks.** A mode on a bound of the search box is dropped, two modes that cancel (their
+  summed response below a quarter of either's while each exceeds the whole model's peak) are
+  merged into one, and the rest refitted. A mode whose parameters the data do not determine on their own
   (95 % interval of ``k`` containing 0, of ``wn`` or ``zeta`` wider than a factor e or e²
   either way; outside the band; nearly cancelling a smaller one) is dropped when the BIC
   without it is lower — correlated modes (a real pole just above the band, the feed-through)
@@ -46,7 +46,7 @@ AUTO_MAX_MODES = 16
 #: orders scanned past the lowest BIC before the scan stops
 _BIC_PATIENCE = 3
 #: Levenberg–Marquardt iterations: refits after a drop, final polish; per scanned order
-_ITER_STEP, _ITER_FINAL = 20, 100
+_ITER_STEP, _ITER_FINAL = 20, 300
 _ITER_SCAN, _FTOL_SCAN = 25, 1e-7
 #: modes backward elimination tries to remove (the weakest first)
 _ELIMINATE_TRIES = 2
@@ -467,8 +467,9 @@ def _flags(fit, cov, w, only=None):
             if np.max(np.abs(N[:, i] + N[:, j])) < 0.25 * small:
                 # larger than the whole model: surely an artefact; else the BIC decides
                 why = "cancels another mode" if small > gmax else "nearly cancels another mode"
-                out.setdefault(i, why)
-                out.setdefault(j, why)
+                for m in (i, j):
+                    if _hard(why) or m not in out:
+                        out[m] = why
     return out
 
 
@@ -487,6 +488,16 @@ def _without(fit, drop, delay_max_s, feedthrough=None):
 def _hard(reason):
     """A flag that drops the mode whatever the fit loses: on a bound of the box, cancelling."""
     return "bound" in reason or reason.startswith("cancels")
+
+
+def _merged(fit, pair):
+    """``fit`` with the first mode of ``pair`` replaced by one mode for both (their summed gain,
+    mean frequency and damping): a cancelling pair stands for one feature of the response."""
+    i, j = pair
+    modes = fit.modes
+    (ki, wi, zi), (kj, wj, zj) = modes[i], modes[j]
+    modes[i] = (ki + kj, math.sqrt(wi * wj), math.sqrt(zi * zj))
+    return _Fit(fit.prob, fit.prob.pack(fit.tau, modes, fit.d), fit.rss, fit.converged, fit.nit)
 
 
 def _prune(fit, w, n_res, delay_max_s, dropped, max_rounds=12):
@@ -512,7 +523,8 @@ def _prune(fit, w, n_res, delay_max_s, dropped, max_rounds=12):
         pair = [i for i, why in flags.items() if "cancels" in why]
         hard = [i for i, why in flags.items() if _hard(why)]
         drop = set(pair[:2]) if pair else {hard[0] if hard else next(iter(flags))}
-        new = _without(fit, drop, delay_max_s)
+        new = _without(_merged(fit, pair[:2]) if len(pair) >= 2 else fit,
+                       {pair[1]} if len(pair) >= 2 else drop, delay_max_s)
         if new is None:
             return fit
         if not hard and new.bic(n_res) > fit.bic(n_res):
@@ -615,6 +627,7 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
     if fit.prob.feedthrough:
         fit = _settle_feedthrough(fit, n_res, delay_max_s)
     if len(fit.modes) > 1 or fit.prob.feedthrough:
+        fit = _solve(fit.prob, fit.x, delay_max_s, _ITER_FINAL, ftol=1e-9)  # after any refit
         history.append(record(fit, "final"))
     return fit, {"criterion": "BIC" if auto else f"{target} modes requested", "history": history,
                  "dropped": dropped, "noise_rms_log": float(np.sqrt(np.mean(2 * sigma ** 2))),

@@ -86,6 +86,14 @@ def modal_result(fit, order_record, w, weighting_used, taus, starts, nfev, units
         if prob.fit_delay:
             sd = math.sqrt(abs(cov_x[0, 0]))
             ci["delay_s"] = (max(tau - q * sd, 0.0), tau + q * sd)
+    # an exact fit (no residual) makes every interval zero: a dominant mode that takes no part
+    # in the response is still not determined by it
+    kd, wd, zd = sorted_modes[dom]
+    sw = 1j * w
+    part = np.abs(kd * wd * wd / (sw * sw + 2 * zd * wd * sw + wd * wd)) / np.abs(prob.rational(fit.x))
+    if float(np.max(part)) < 1e-3:
+        ci["wn_rad_s"] = ci["zeta"] = None
+        notes.append("the dominant mode takes no part in the response: wn, zeta not determined")
     if not prob.fit_delay:
         ci["delay_s"] = (0.0, 0.0)
         notes.append("delay fixed at 0 (--no-delay)")
