@@ -68,18 +68,22 @@ def test_modal_response_drops_unreachable_and_unseen_states():
     np.testing.assert_array_equal(H0(z), np.full(z.shape, 0.25 + 0j))
 
 
-@pytest.mark.parametrize("split", [0.0, 1e-16, 1e-12])
-def test_near_defective_falls_back_to_the_solve(split):
-    # a Jordan block split by sqrt(split): eigenvector matrix of condition ~1e8 (0, 1e-16:
-    # solved) or ~4e6 (1e-12: modal, still accurate)
+@pytest.mark.parametrize("split", [0.0, 1e-16, 1e-12, 1e-8])
+def test_near_defective_falls_back_to_the_schur_form(split):
+    # a Jordan block split by sqrt(split): eigenvector matrix of condition ~1e8 (0, 1e-16),
+    # ~4e6 (1e-12): Schur form; ~4e4 (1e-8): modal, still accurate
     rng = np.random.default_rng(5)
     J = np.array([[0.7, 1.0, 0.0], [split, 0.7, 1.0], [0.0, 0.0, 0.2]])
     T = rng.standard_normal((3, 3))
     A = T @ J @ np.linalg.inv(T)
     b, c = rng.standard_normal(3), rng.standard_normal(3)
     H = lti.modal_response(A, b, c, 0.1)
-    if split < 1e-14:
+    if split < 1e-10:
         assert H is None
+        Hs, _ = lti._locator(A, b, c, 0.1)
+        z = _circle()
+        ref = lti.freq_response(A, b, c, 0.1, z)
+        np.testing.assert_allclose(Hs(z), ref, rtol=0, atol=1e-10 * np.max(np.abs(ref)))
     else:
         z = _circle()
         ref = lti.freq_response(A, b, c, 0.1, z)
@@ -87,6 +91,28 @@ def test_near_defective_falls_back_to_the_solve(split):
     fast = lti.peak_gain(A, b, c, 0.1, TS)
     with lti.solve_path():
         assert lti.peak_gain(A, b, c, 0.1, TS) == fast
+
+
+@pytest.mark.parametrize("D", [2, 3])
+def test_schur_locator_on_defective_loops(D):
+    # a delay-compensated observer stores D - 1 past inputs: a nilpotent chain in the loop
+    sp = feedback_spaces("improved-adrc", PAPER_PLANT, TS, D)[0]
+    ps = ParamSet(sp.kind, TS, D, math.inf, dict(sp.fixed), dict(sp.options))
+    lc = LinearChecks(PAPER_PLANT, ps, sp.names, D, TS)
+    rng = np.random.default_rng(D)
+    n = 0
+    for x in rng.random((40, sp.dim)):
+        A, B, C, Dm = lc.closed_loop(sp.from_unit(x))
+        if not lti.excitable_radius(A, B) < 1.0:
+            continue
+        b, c, d = B[:, 0], C[0], Dm[0, 0]
+        if lti.modal_response(A, b, c, d) is not None:
+            continue
+        n += 1
+        H, tie = lti._locator(A, b, c, d)
+        ref = lti.freq_response(A, b, c, d, lc._z)
+        np.testing.assert_allclose(H(lc._z), ref, rtol=0, atol=1e-3 * tie * np.max(np.abs(ref)))
+    assert n >= 3
 
 
 def test_non_finite_matrices_are_not_modal():

@@ -5,13 +5,13 @@ One set of tools for the loop analysis (:mod:`fsmtune.sim.analysis`, which re-ex
 the tuner's linear checks (:mod:`fsmtune.tune.constraints`), so that the report, the acceptance
 test and the optimiser compute stability and ``Ms`` the same way
 (docs/model.md#stability, docs/model.md#sensitivity-and-margins). Pure numpy (and
-``scipy.linalg`` for the left eigenvectors and the balancing).
+``scipy.linalg`` for the left eigenvectors, the balancing and the Schur form).
 
 :func:`peak_gain` evaluates ``H`` on its ~800 grid points from one eigendecomposition (a sum of
-first-order terms, :func:`modal_response`) instead of one linear solve per point, to find the
-largest sample; the values it returns are solved (:func:`freq_response`) at that sample and on
-the refinement, so they are those of the solve everywhere. A defective or nearly defective
-``A`` is solved on the whole grid.
+first-order terms, :func:`modal_response`; for a defective or nearly defective ``A``, back
+substitution on its Schur form) instead of one linear solve per point, to find the largest
+sample; the values it returns are solved (:func:`freq_response`) at the samples near the
+maximum and on the refinement, so they are those of the solve over the whole grid.
 """
 from __future__ import annotations
 
@@ -27,15 +27,17 @@ __all__ = ["EXCITABLE_RTOL", "MODAL_COND_MAX", "excitable_radius", "freq_respons
 EXCITABLE_RTOL = 1e-9
 
 #: largest condition number (1-norm) of the eigenvector matrix that :func:`modal_response`
-#: accepts (the error of the modal sum is of order ``cond·eps`` relative to the residues)
-MODAL_COND_MAX = 1e8
+#: accepts (the error of the modal sum grows with it, ~cond·1e-16 of the residues on nearly
+#: defective blocks); :func:`peak_gain` uses the Schur form beyond it
+MODAL_COND_MAX = 1e6
 
-# samples whose modal |H| is within the fraction _PEAK_TIE + cond·_PEAK_TIE_COND of the modal
-# maximum are re-evaluated by the solve in peak_gain. The differences between the modal sum and
-# the solve seen on the tuner's loops stay below 1e-9 of the peak (cond ≤ 1e5), and below
-# cond·1e-16 on nearly defective blocks: ten to a hundred times less, so the solve's own argmax
-# is among them.
-_PEAK_TIE = 1e-8
+# samples whose located |H| is within the fraction _PEAK_TIE (+ cond·_PEAK_TIE_COND for the
+# modal sum) of the located maximum are re-evaluated by the solve in peak_gain. On ~1200 random
+# stable loops of the tuner's spaces (one to three frames) the modal sum and the Schur form
+# differ from the solve by at most 3e-9 of the peak, mostly < 1e-10 (loops with a lightly damped
+# pole next to z = 1 are ill-conditioned for every method): thirty times less, so the solve's
+# own argmax is among them.
+_PEAK_TIE = 1e-7
 _PEAK_TIE_COND = 1e-14
 
 # set by :func:`solve_path` (the reference the modal path is tested and benchmarked against)
@@ -194,9 +196,10 @@ def _core(A, b, c):
     return hit
 
 
-def _modal(A, b, c, max_cond=MODAL_COND_MAX):
-    """``(λ, r, cond)`` with ``c·(zI − A)⁻¹·b = Σ_i r_i/(z − λ_i)`` and ``cond`` the condition
-    number of the eigenvector matrix, or ``None`` (see :func:`modal_response`)."""
+def _balanced_core(A, b, c):
+    """``(Ab, bb, cb)``: the states of :func:`_core`, balanced by powers of two without
+    permutation (``Ab = T⁻¹·A_k·T`` exactly, ``bb = T⁻¹·b_k``, ``cb = c_k·T``), or ``None`` for
+    non-finite matrices."""
     from scipy.linalg.lapack import dgebal
 
     A = np.asarray(A, dtype=float)
@@ -206,11 +209,19 @@ def _modal(A, b, c, max_cond=MODAL_COND_MAX):
         return None
     k = _core(A, b, c)
     if k.size == 0:
-        return np.zeros(0, dtype=complex), np.zeros(0, dtype=complex), 1.0
-    # balancing by powers of two, no permutation: Ab = T⁻¹·A·T exactly, T = diag(s)
+        return np.zeros((0, 0)), np.zeros(0), np.zeros(0)
     Ab, _, _, s, info = dgebal(A[np.ix_(k, k)], scale=1, permute=0)
     if info != 0:
         return None
+    return Ab, b[k] / s, c[k] * s
+
+
+def _modal(core, max_cond=MODAL_COND_MAX):
+    """``(λ, r, cond)`` of a :func:`_balanced_core`: ``cb·(zI − Ab)⁻¹·bb = Σ_i r_i/(z − λ_i)``
+    and ``cond`` the condition number of the eigenvector matrix; ``None`` beyond ``max_cond``."""
+    Ab, bb, cb = core
+    if Ab.shape[0] == 0:
+        return np.zeros(0, dtype=complex), np.zeros(0, dtype=complex), 1.0
     try:
         lam, V = np.linalg.eig(Ab)
         Vi = np.linalg.inv(V)
@@ -219,13 +230,48 @@ def _modal(A, b, c, max_cond=MODAL_COND_MAX):
     cond = np.abs(V).sum(axis=0).max() * np.abs(Vi).sum(axis=0).max()
     if not cond <= max_cond:
         return None
-    return lam, (c[k] * s) @ V * (Vi @ (b[k] / s)), float(cond)
+    return lam, (cb @ V) * (Vi @ bb), float(cond)
 
 
 def _modal_eval(modal, d, z):
     lam, r, _ = modal
     # elementwise and summed, not a matrix product (see freq_response)
     return (r[None, :] / (z[:, None] - lam[None, :])).sum(axis=1) + d
+
+
+def _schur_eval(T, g, h, d, z):
+    """``h·(zI − T)⁻¹·g + d`` for an upper triangular ``T``: back substitution, vectorised
+    over the points ``z``."""
+    n = T.shape[0]
+    R = np.empty((n, len(z)), dtype=complex)
+    R[:] = g[:, None]
+    out = np.full(len(z), complex(d))
+    for k in range(n - 1, -1, -1):
+        xk = R[k] / (z - T[k, k])
+        out += h[k] * xk
+        if k:
+            R[:k] += T[:k, k, None] * xk[None, :]
+    return out
+
+
+def _locator(A, b, c, d):
+    """``(H, tie)``: an evaluation of ``c·(zI − A)⁻¹·b + d`` at many points for the search of
+    :func:`peak_gain`, and the fraction of the peak within which it may misorder samples
+    against the solve; ``None`` for non-finite matrices. The modal sum where the eigenvector
+    matrix is well conditioned, else back substitution on the complex Schur form (any ``A``,
+    defective ones included: the loops with a delay-compensated observer)."""
+    from scipy.linalg import schur
+
+    core = _balanced_core(A, b, c)
+    if core is None:
+        return None
+    modal = _modal(core)
+    if modal is not None:
+        return (lambda z: _modal_eval(modal, d, z)), _PEAK_TIE + modal[2] * _PEAK_TIE_COND
+    Ab, bb, cb = core
+    T, Q = schur(Ab, output="complex")
+    g, h = Q.conj().T @ bb, cb @ Q
+    return (lambda z: _schur_eval(T, g, h, d, z)), _PEAK_TIE
 
 
 def modal_response(A, b, c, d, max_cond=MODAL_COND_MAX):
@@ -258,7 +304,8 @@ def modal_response(A, b, c, d, max_cond=MODAL_COND_MAX):
         to rounding), or ``None`` when the matrices are not finite, the kept part of ``A`` is
         defective or its eigenvector matrix is worse conditioned than ``max_cond``.
     """
-    modal = _modal(A, b, c, max_cond)
+    core = _balanced_core(A, b, c)
+    modal = None if core is None else _modal(core, max_cond)
     if modal is None:
         return None
     d = complex(d)
@@ -294,7 +341,8 @@ def peak_gain(A, b, c, d, ts_s, grid=None):
     between the grid neighbours of the largest sample (sharp peaks of lightly damped loops).
     The one ``Ms`` computation of the package (docs/model.md#sensitivity-and-margins).
     The largest grid sample is located with :func:`modal_response` when that accepts the
-    system; every value returned is computed by :func:`freq_response`.
+    system, else on the Schur form of ``A``; every value returned is computed by
+    :func:`freq_response`, as if it had been applied to the whole grid.
 
     Parameters
     ----------
@@ -320,8 +368,8 @@ def peak_gain(A, b, c, d, ts_s, grid=None):
 
 def _peak_gain(A, b, c, d, ts_s, w, z):
     """:func:`peak_gain` on the grid ``w`` with its points ``z = exp(j·w·Ts)`` given."""
-    modal = None if _SOLVE_ONLY else _modal(A, b, c)
-    Hm = None if modal is None else np.abs(_modal_eval(modal, d, z))
+    loc = None if _SOLVE_ONLY else _locator(A, b, c, d)
+    Hm = None if loc is None else np.abs(loc[0](z))
     if Hm is None or not np.all(np.isfinite(Hm)):
         H = np.abs(freq_response(A, b, c, d, z))
         i = int(np.argmax(H))
@@ -329,10 +377,10 @@ def _peak_gain(A, b, c, d, ts_s, w, z):
         Hf = np.abs(freq_response(A, b, c, d, np.exp(1j * wf * ts_s)))
         j = int(np.argmax(Hf))
         return (float(H[i]), float(w[i])) if H[i] >= Hf[j] else (float(Hf[j]), float(wf[j]))
-    # The solve's argmax (first maximum, as np.argmax) is among the samples whose modal value
-    # is near the modal maximum: only those are solved, on the grid and on the refinement, so
-    # the indices and values are the full solve's.
-    tie = _PEAK_TIE + modal[2] * _PEAK_TIE_COND
+    # The solve's argmax (first maximum, as np.argmax) is among the samples whose located value
+    # is within the tie band of the located maximum: only those are solved, on the grid and on
+    # the refinement, so the indices and values are the full solve's.
+    evaluate, tie = loc
     cand = np.flatnonzero(Hm >= np.max(Hm) * (1.0 - tie))
     Hi = None
     if cand.size == 1:
@@ -343,7 +391,7 @@ def _peak_gain(A, b, c, d, ts_s, w, z):
         i, Hi = int(cand[j]), Hc[j]
     wf = np.linspace(w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)], 41)
     zf = np.exp(1j * wf * ts_s)
-    Hfm = np.abs(_modal_eval(modal, d, zf))
+    Hfm = np.abs(evaluate(zf))
     fc = (np.flatnonzero(Hfm >= np.max(Hfm) * (1.0 - tie)) if np.all(np.isfinite(Hfm))
           else np.arange(len(zf)))
     Hs = np.abs(freq_response(A, b, c, d, zf[fc] if Hi is not None else np.concatenate([z[i:i + 1], zf[fc]])))
