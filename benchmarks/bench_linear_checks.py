@@ -205,7 +205,7 @@ def _export(rev: str, into: Path) -> Path:
 
 
 def _same(a, b) -> bool:
-    return json.dumps(a["values"]) == json.dumps(b["values"]) and json.dumps(a["radii"]) == json.dumps(b["radii"])
+    return all(json.dumps(a[k]) == json.dumps(b[k]) for k in ("values", "radii"))
 
 
 def main(argv=None):

@@ -6,7 +6,9 @@ The controller's linear part (:func:`fsmtune.controllers.base.linearize_law`, in
 :mod:`fsmtune.sim.loop` into a loop with inputs ``[w, r, c]`` (beam disturbance, reference,
 ILC correction) and outputs ``[y_true, y_seen, u]``. The loop analysis
 (:mod:`fsmtune.sim.analysis`, which re-exports both functions), the tuner's linear checks and
-the ILC norm all work on this one realisation.
+the ILC norm all work on this one realisation. :class:`ClosedLoopStack` builds the same
+matrices for many controllers on fixed plants (the tuner's nominal loop and robustness
+variants), with the controller-free part prepared once.
 """
 from __future__ import annotations
 
