@@ -9,6 +9,7 @@ with piecewise-constant sub-steps.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -96,6 +97,23 @@ def discretise_plant(plant, ts_s: float, substeps: int = 1, dx1: float = 0.0, dx
     -------
     PlantDiscretisation
     """
+    # a tune asks for the same few discretisations dozens of times (scenarios x variants x
+    # starts); the matrices are read-only, so one computation can be shared
+    return _discretise_cached(plant.model if getattr(plant, "measured", None) is not None else plant,
+                              float(ts_s), int(substeps), float(dx1), float(dx2))
+
+
+@functools.lru_cache(maxsize=256)
+def _discretise_cached(plant, ts_s, substeps, dx1, dx2) -> PlantDiscretisation:
+    d = _discretise(plant, ts_s, substeps, dx1, dx2)
+    for a in (d.Ad, d.G0, d.G1, d.Phi, d.C):
+        a.setflags(write=False)
+    return d
+
+
+def _discretise(plant, ts_s: float, substeps: int = 1, dx1: float = 0.0, dx2: float = 0.0
+                ) -> PlantDiscretisation:
+    """The computation behind :func:`discretise_plant`."""
     A, Bv, Bd = _continuous(plant, dx1, dx2)
     M = int(substeps)
     h = ts_s / M
