@@ -41,6 +41,10 @@ import numpy as np
 #: the noise test: the residual is "at the noise level" when ``Σ|r_i|²/sigma_i²`` is below
 #: this multiple of its expectation ``2N − p``.
 NOISE_RATIO = 1.3
+#: a modal fit replaces the single mode only when its rms log error is below this fraction of
+#: the single mode's: a Welch estimate of one mode, whose smooth bias the noise level from
+#: second differences does not see, otherwise gets four modes for 5 % less error
+MODAL_GAIN_MIN = 0.8
 #: the order ``n_modes="auto"`` scans up to (and the stated limit, and the band's points)
 AUTO_MAX_MODES = 16
 #: orders scanned past the lowest BIC before the scan stops
@@ -611,6 +615,7 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
                 "step": why}
 
     history = [record(fit, "start")]
+    fit1 = fit
     dropped = []
     if auto and at_noise(fit):
         history[-1]["stop"] = "residual at the noise level"
@@ -629,6 +634,12 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
     if len(fit.modes) > 1 or fit.prob.feedthrough:
         fit = _solve(fit.prob, fit.x, delay_max_s, _ITER_FINAL, ftol=1e-9)  # after any refit
         history.append(record(fit, "final"))
+        if auto and history[-1]["rms_log_error"] > MODAL_GAIN_MIN * history[0]["rms_log_error"]:
+            # the modes fit what is left of the one mode only marginally: bias of the
+            # estimate (leakage, calibration), not resonances — the single mode stays
+            history.append({**history[0], "step": f"single mode kept: the modal fit's rms log "
+                            f"error is above {MODAL_GAIN_MIN:g} x the single mode's"})
+            fit = fit1
     return fit, {"criterion": "BIC" if auto else f"{target} modes requested", "history": history,
                  "dropped": dropped, "noise_rms_log": float(np.sqrt(np.mean(2 * sigma ** 2))),
                  "chi2_per_dof": chi2(fit) / max(n_res - fit.n_params, 1)}
