@@ -290,3 +290,23 @@ def test_c_files_are_what_the_reproduce_command_writes(demo_like, tmp_path):
     assert main(["export", str(out / "params.json"), "--c-dir", str(tmp_path), "--prefix", "fsm"]) == 0
     for name in ("fsm_gains.h", "fsm_ctrl.h", "fsm_ctrl.c"):
         assert (tmp_path / name).read_bytes() == (out / name).read_bytes(), name
+
+
+def test_the_exported_c_reproduces_the_prediction_in_the_units_loop(demo_like):
+    # the C compiled and run as the controller of the unit's own loop (plant, delay, camera
+    # frames, noise and seed of the prediction): the figures of params.json, to float32
+    from fsmtune.export.cbuild import find_compiler
+
+    out, s, _ = demo_like
+    fc = s["firmware_check"]
+    if find_compiler() is None:
+        assert "skipped" in fc
+        return
+    params = json.loads((out / "params.json").read_text())
+    pred = {sc["name"]: sc["rmse"] for sc in params["predicted"]["scenarios"]}
+    assert set(fc["scenarios"]) == set(pred)
+    for name, v in fc["scenarios"].items():
+        assert v["predicted_rmse"] == pytest.approx(pred[name], rel=1e-12)
+        assert v["c_rmse"] == pytest.approx(pred[name], rel=0.02)
+    assert fc["max_rel_diff"] < 0.02
+    assert "Firmware check" in (out / "report.html").read_text()

@@ -5,6 +5,8 @@ so they are byte for byte what the report's reproduce command writes.
 """
 from __future__ import annotations
 
+import math
+
 from pathlib import Path
 
 from .options import RunOptions, UnitFailed
@@ -29,8 +31,64 @@ def _ilc_trial_len(ps, scenarios, given=None) -> int | None:
         return None
 
 
+def check_firmware(c_files: dict, delivered: KindResult, loop: LoopSetup, options: RunOptions,
+                   hysteresis=None) -> dict:
+    """The exported C in the unit's own sampled loop: compiled with the machine's C compiler,
+    run against the unit's plant (the whole modal model, its delay, the camera frames, the
+    scenarios' noise and seed, the hysteresis model) on every scenario, its RMSE beside the
+    prediction of ``params.json`` (docs/cli.md#run).
+
+    Parameters
+    ----------
+    c_files : dict
+        The C files (name -> text) :func:`export_firmware` rendered.
+    delivered : KindResult
+        The delivered set; its simulation is the prediction.
+    loop : LoopSetup
+        The unit's sampled loop (plant and scenarios).
+    options : RunOptions
+        The run's options; read here: ``prefix``, ``seed``.
+    hysteresis : optional
+        The hysteresis model in front of the plant (as in the prediction).
+
+    Returns
+    -------
+    dict
+        ``{"compiler", "scenarios": {name: {"c_rmse", "predicted_rmse", "rel_diff"}},
+        "max_rel_diff"}``, or ``{"skipped": why}`` without a C compiler.
+    """
+    import tempfile
+
+    import numpy as np
+
+    from ..export.cbuild import CController, build_shared, find_compiler, run_c_closed_loop
+    from ..sim.loop import scenario_data
+
+    cc = find_compiler()
+    if cc is None:
+        return {"skipped": "no C compiler (cc/gcc/clang) on this machine"}
+    predicted = {s.name: s.rmse for s in delivered.sim.scenarios} if delivered.sim else {}
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="fsmtune-fw-") as tmp:
+        for name, text in c_files.items():
+            (Path(tmp) / name).write_text(text)
+        ctrl = CController(build_shared(tmp, options.prefix, cc=cc), options.prefix)
+        for sc in loop.scenarios:
+            sd = scenario_data(loop.plant, sc, options.seed)
+            raw = run_c_closed_loop(loop.plant, ctrl, sd, hysteresis)
+            e = raw.out[0][sc.metric_mask]
+            c_rmse = float(np.sqrt(np.mean(e ** 2))) if not raw.diverged else math.inf
+            pr = predicted.get(sc.name)
+            rel = (c_rmse / pr - 1.0) if pr and math.isfinite(pr) and math.isfinite(c_rmse) else None
+            out[sc.name] = {"c_rmse": c_rmse if math.isfinite(c_rmse) else None,
+                            "predicted_rmse": pr, "rel_diff": rel}
+    rels = [abs(v["rel_diff"]) for v in out.values() if v["rel_diff"] is not None]
+    return {"compiler": Path(cc).name, "scenarios": out,
+            "max_rel_diff": max(rels) if rels else None}
+
+
 def export_firmware(delivered: KindResult, loop: LoopSetup, options: RunOptions, *,
-                    prog=None) -> FirmwareResult:
+                    prog=None, hysteresis=None) -> FirmwareResult:
     """Stage 6: the C files of the delivered set, rendered from ``params.json`` read back as
     ``fsmtune export params.json`` reads it (so they are byte for byte what the reproduce
     command writes; docs/formats.md#firmware-c). Raises :class:`UnitFailed` (exit 3) when the
@@ -52,6 +110,8 @@ def export_firmware(delivered: KindResult, loop: LoopSetup, options: RunOptions,
         The unit's progress reporter (internal: :func:`compute_unit` makes it), which prints
         the step's start and end on stderr when enabled and records its wall time (s) in the
         summary's ``timings``; ``None``: silent, not timed.
+    hysteresis : optional
+        The hysteresis model of the loop, for the firmware check (:func:`check_firmware`).
 
     Returns
     -------
@@ -81,4 +141,6 @@ def export_firmware(delivered: KindResult, loop: LoopSetup, options: RunOptions,
                                             source_sha256=hashlib.sha256(src).hexdigest())
         except NonFiniteGain as exc:
             raise UnitFailed("rejected", 3, f"export: params.json: refusing to export: {exc}") from None
-    return FirmwareResult(files, tl)
+    with _silent(prog).step("firmware", "check the C in the loop"):
+        check = check_firmware(files, delivered, loop, options, hysteresis)
+    return FirmwareResult(files, tl, check)

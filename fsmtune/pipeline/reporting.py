@@ -67,7 +67,8 @@ def build_report(unit: str, stages: _Stages, options: RunOptions, *, status="ok"
                       scenarios=stages.loop.scenarios if stages.loop else (),
                       runs=stages.runs(), max_sensitivity=options.max_sensitivity,
                       commands=tuple(commands), timings={}, inputs=stages.inputs(),
-                      version=__version__)
+                      version=__version__,
+                      firmware_check=stages.firmware.check if stages.firmware is not None else None)
     prog = _silent(prog)
     figs = {}
     if options.figures:
@@ -108,7 +109,9 @@ def _summary(unit, frf, log, out, opts, stages: _Stages, failure) -> dict:
          "ms_on_data": (d.loop.data.ms if d is not None and d.loop is not None
                         and getattr(d.loop, "data", None) is not None else None),
          "baselines": {b.kind: b.baseline_summary() for b in stages.baselines},
-         "outperformed_by": _outperformed(stages), "files": [],
+         "outperformed_by": _outperformed(stages),
+         "firmware_check": stages.firmware.check if stages.firmware is not None else None,
+         "files": [],
          "options": opts.to_dict()}
     if stages.loop is not None:
         s["delay_frames"] = stages.loop.delay_frames

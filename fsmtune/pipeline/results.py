@@ -157,6 +157,7 @@ class FirmwareResult:
 
     c_files: dict
     ilc_trial_len: int | None = None
+    check: dict | None = None  # check_firmware: the C in the unit's loop against the prediction
 
     def files(self) -> dict:
         return {name: text.encode() for name, text in self.c_files.items()}

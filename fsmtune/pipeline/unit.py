@@ -132,7 +132,8 @@ def _run_stages(frf, log, opts, stages: _Stages, prog, executor, scenarios, show
         stages.baselines = tune_baselines(stages.loop, hyst, opts, prog=prog, pending=pending,
                                           known=known)
         if opts.tune:
-            stages.firmware = export_firmware(stages.delivered, stages.loop, opts, prog=prog)
+            stages.firmware = export_firmware(stages.delivered, stages.loop, opts, prog=prog,
+                                              hysteresis=hyst)
     except UnitFailed as failure:
         stages.add(failure.partial)
         raise

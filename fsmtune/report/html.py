@@ -22,8 +22,8 @@ from __future__ import annotations
 import math
 
 from .html_data import PAPER_TABLE1, ControllerRun, ReportData, outperformed_by, scenario_freqs_hz
-from .html_sections import (_e, _section_comparison, _section_files, _section_hysteresis,
-                            _section_ilc, _section_inputs, _section_plant, _section_responses,
+from .html_sections import (_e, _section_comparison, _section_files, _section_firmware,
+                            _section_hysteresis, _section_ilc, _section_inputs, _section_plant, _section_responses,
                             _section_robustness, _section_sensitivity, _section_solver,
                             _section_status)
 
@@ -100,7 +100,7 @@ def render_report(data: ReportData) -> str:
             _section_hysteresis(data) if data.fit is not None else "",
             _section_comparison(data), _section_responses(data), _section_ilc(data),
             _section_sensitivity(data), _section_robustness(data), _section_solver(data),
-            _section_files(data)]
+            _section_firmware(data), _section_files(data)]
     return ("<!DOCTYPE html>\n<html lang='en'><head><meta charset='utf-8'>"
             f"<title>{_e(title)}</title><style>{_CSS}</style></head><body>\n"
             + "\n".join(b for b in body if b) + "\n</body></html>\n")

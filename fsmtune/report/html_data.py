@@ -91,6 +91,9 @@ class ReportData:
     version : str
     figures : dict
         Name -> PNG bytes (from :func:`build_figures`).
+    firmware_check : dict or None
+        The exported C run in the unit's loop against the prediction
+        (:func:`fsmtune.pipeline.firmware.check_firmware`).
     """
 
     unit: str
@@ -109,6 +112,7 @@ class ReportData:
     inputs: dict = field(default_factory=dict)
     version: str = ""
     figures: dict = field(default_factory=dict)
+    firmware_check: dict | None = None
 
 
 def scenario_freqs_hz(scenarios) -> list:

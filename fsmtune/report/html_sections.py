@@ -316,6 +316,22 @@ def _section_solver(d: ReportData) -> str:
     return ("<h2>Solver statistics</h2>" + _table(["controller"] + [_e(k) for k in keys], rows))
 
 
+def _section_firmware(d: ReportData) -> str:
+    fc = d.firmware_check
+    if not fc:
+        return ""
+    if "skipped" in fc:
+        return f"<h2>Firmware check</h2><p class='muted'>not run: {_e(fc['skipped'])}</p>"
+    rows = [[_e(name), _num(v.get("predicted_rmse")), _num(v.get("c_rmse")),
+             "–" if v.get("rel_diff") is None else f"{100 * v['rel_diff']:+.2f} %"]
+            for name, v in fc.get("scenarios", {}).items()]
+    return ("<h2>Firmware check</h2><p>The exported C (compiled with "
+            f"<code>{_e(fc.get('compiler', ''))}</code>) run as the controller of the unit's own "
+            "sampled loop — the whole identified plant, its delay and camera frames, the scenarios' "
+            "noise and seed — against the prediction of <code>params.json</code>.</p>"
+            + _table(["scenario", "predicted RMSE", "C RMSE", "difference"], rows))
+
+
 def _section_files(d: ReportData) -> str:
     out = ""
     if d.files:
