@@ -261,6 +261,15 @@ def _umask() -> int:
     return umask
 
 
+def _remove_created(created) -> None:
+    """Remove the directories a failed write created (deepest first; a non-empty one stays)."""
+    for d in reversed(created):
+        try:
+            d.rmdir()
+        except OSError:
+            pass
+
+
 def write_files(files) -> list:
     """Write several files all or nothing: each to a temporary file beside it, then all renamed
     into place; when any step fails the files written so far are restored to what they were
@@ -322,11 +331,7 @@ def write_files(files) -> list:
                     os.unlink(junk)
                 except OSError:
                     pass
-        for d in reversed(created):
-            try:
-                d.rmdir()
-            except OSError:
-                pass
+        _remove_created(created)
         if isinstance(exc, OSError):
             raise InputError(_shown(str(current)), f"cannot write: {exc.strerror or exc}") from None
         raise
@@ -404,11 +409,7 @@ def replace_dir(out_dir, files) -> Path:
     except BaseException as exc:
         if tmp is not None and tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
-        for d in reversed(created):
-            try:
-                d.rmdir()
-            except OSError:
-                pass
+        _remove_created(created)
         if isinstance(exc, OSError):
             raise InputError(_shown(str(out)), f"cannot write the directory: {exc.strerror or exc}") from None
         raise
