@@ -25,9 +25,10 @@ def add_arguments(parser) -> None:
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
-def _summary(fit, path) -> str:
+def _summary(fit, path, inferred=()) -> str:
     lines = [f"fsmtune hysteresis: {path}: {fit.n_samples} samples"
-             + (f", output lag {fit.output_lag_samples}" if fit.output_lag_samples else "")]
+             + (f", output lag {fit.output_lag_samples}" if fit.output_lag_samples else "")
+             + (f" (read as: {'; '.join(inferred)})" if inferred else "")]
     iu, ou = fit.input_unit or "input units", fit.output_unit or "output units"
     for l in fit.loops:
         lines.append(f"  loop amplitude {l.amplitude:.4g} {iu}: width {l.width_pct:.2f} % of "
@@ -70,11 +71,7 @@ def run(args) -> int:
     if png is not None:
         outputs[args.plot] = png
     write_files(outputs)
-    summary = _summary(fit, args.log)
-    if getattr(ts, "inferred", ()):
-        first, _, rest = summary.partition("\n")
-        summary = f"{first} (read as: {'; '.join(ts.inferred)})\n{rest}"
-    print(summary, file=sys.stderr)
+    print(_summary(fit, args.log, ts.inferred), file=sys.stderr)
     if args.json:
         sys.stdout.write(dumps_json(fit))
     return 0

@@ -59,10 +59,9 @@ def check_firmware(c_files: dict, delivered: KindResult, loop: LoopSetup, option
     """
     import tempfile
 
-    import numpy as np
-
     from ..export.cbuild import CController, build_shared, find_compiler, run_c_closed_loop
     from ..sim.loop import scenario_data
+    from ..sim.simulate import _metrics
 
     cc = find_compiler()
     if cc is None:
@@ -76,8 +75,7 @@ def check_firmware(c_files: dict, delivered: KindResult, loop: LoopSetup, option
         for sc in loop.scenarios:
             sd = scenario_data(loop.plant, sc, options.seed)
             raw = run_c_closed_loop(loop.plant, ctrl, sd, hysteresis)
-            e = raw.out[0][sc.metric_mask]
-            c_rmse = float(np.sqrt(np.mean(e ** 2))) if not raw.diverged else math.inf
+            c_rmse = _metrics(sc, raw.out, raw.diverged, sd.scale, 0, None).rmse
             pr = predicted.get(sc.name)
             rel = (c_rmse / pr - 1.0) if pr and math.isfinite(pr) and math.isfinite(c_rmse) else None
             out[sc.name] = {"c_rmse": c_rmse if math.isfinite(c_rmse) else None,

@@ -88,10 +88,9 @@ def _tune_or_simulate(kind, role, loop: LoopSetup, hysteresis, options, prog, fe
                lambda line: prog.say(f"  {kind}: {line}"), feedback)
     rejected = None
     if not tr.accepted:
-        from ..tune.acceptance import limiting_mode
+        from ..tune.acceptance import rejection_text
 
-        where = limiting_mode(plant, tr.params, scs)
-        rejected = "; ".join(tr.reasons) + (f" ({where})" if where else "")
+        rejected = rejection_text(plant, tr.params, scs, tr.reasons)
     return _Outcome(kind, role, True, _ps_fields(tr.params), tr.to_dict(), tr.predicted,
                     rejected=rejected, baseline_sim=tr.baseline)
 

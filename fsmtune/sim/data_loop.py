@@ -26,16 +26,13 @@ from ..controllers.base import ParamSet, linearize_law
 from .discretise import plant_ss
 from .lti import freq_grid, freq_response
 
-__all__ = ["sampled_frf", "DataLoopAnalysis", "analyse_on_data", "data_open_loop"]
+__all__ = ["sampled_frf", "DataLoopAnalysis", "analyse_on_data", "data_open_loop", "open_loop_on_data"]
 
 
 def _interp_complex(x, xp, fp):
     """Linear interpolation of complex ``fp`` (at increasing ``xp``), zero outside ``xp``."""
-    re = np.interp(x, xp, fp.real, left=0.0, right=0.0)
-    im = np.interp(x, xp, fp.imag, left=0.0, right=0.0)
-    out = re + 1j * im
-    out[(x < xp[0]) | (x > xp[-1])] = 0.0
-    return out
+    return (np.interp(x, xp, fp.real, left=0.0, right=0.0)
+            + 1j * np.interp(x, xp, fp.imag, left=0.0, right=0.0))
 
 
 def sampled_frf(w_meas_rad_s, H_meas, plant, ts_s: float, w_rad_s) -> np.ndarray:
@@ -78,6 +75,22 @@ def sampled_frf(w_meas_rad_s, H_meas, plant, ts_s: float, w_rad_s) -> np.ndarray
     return P
 
 
+def open_loop_on_data(Cy, Pd, z, delay_frames: int):
+    """``L = −C_y·P_d·z^{−D}`` from the controller's response ``Cy`` (``y → u``) and the sampled
+    plant ``Pd`` at the points ``z`` (``S = 1/(1 + L)``).
+
+    Parameters
+    ----------
+    Cy, Pd : numpy.ndarray of complex
+        Controller and sampled plant at ``z``.
+    z : numpy.ndarray of complex
+        ``e^{jωT}``.
+    delay_frames : int
+        Camera delay ``D`` (periods).
+    """
+    return -Cy * Pd * z ** (-int(delay_frames))
+
+
 def data_open_loop(w_meas_rad_s, H_meas, plant, ps: ParamSet, delay_frames: int, ts_s: float,
                    w_rad_s=None):
     """``(ω, L(e^{jωT}))`` of the loop on the data: ``L = −C_y·P_d·z^{−D}`` with the
@@ -104,7 +117,7 @@ def data_open_loop(w_meas_rad_s, H_meas, plant, ps: ParamSet, delay_frames: int,
     z = np.exp(1j * w * ts_s)
     Cy = freq_response(Ac, Bc[:, 1], Cc[0], Dc[0, 1], z)
     Pd = sampled_frf(w_meas_rad_s, H_meas, plant, ts_s, w)
-    return w, -Cy * Pd * z ** (-int(delay_frames))
+    return w, open_loop_on_data(Cy, Pd, z, delay_frames)
 
 
 @dataclass(frozen=True)
@@ -187,10 +200,10 @@ def analyse_on_data(w_meas_rad_s, H_meas, plant, ps: ParamSet, delay_frames: int
     a = np.abs(S)
     i = int(np.argmax(a))
     gm, pm = _margins(L)
+    fs = [float(f) for f in freqs_hz if f > 0]
     rej = {}
-    for f in freqs_hz:
-        if f > 0:
-            _, Lf = data_open_loop(w_meas_rad_s, H_meas, plant, ps, delay_frames, ts_s,
-                                   np.array([2 * math.pi * f]))
-            rej[float(f)] = float(abs(1.0 / (1.0 + Lf[0])))
+    if fs:
+        _, Lf = data_open_loop(w_meas_rad_s, H_meas, plant, ps, delay_frames, ts_s,
+                               2 * math.pi * np.array(fs))
+        rej = {f: float(abs(1.0 / (1.0 + lf))) for f, lf in zip(fs, Lf)}
     return DataLoopAnalysis(float(a[i]), float(w[i]), gm, pm, rej, w, S)

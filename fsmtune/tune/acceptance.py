@@ -16,8 +16,8 @@ import numpy as np
 
 from ..controllers.base import ParamSet
 
-__all__ = ["Acceptance", "acceptance", "robustness_variants", "limiting_mode", "VARIANT_NAMES",
-           "RMSE_RATIO_MAX"]
+__all__ = ["Acceptance", "acceptance", "robustness_variants", "limiting_mode", "rejection_text",
+           "VARIANT_NAMES", "RMSE_RATIO_MAX"]
 
 #: robustness variants (docs/model.md#robustness-variants): (name, k factor, wn factor, extra frames)
 _VARIANTS = (("k x0.7", 0.7, 1.0, 0), ("k x1.3", 1.3, 1.0, 0), ("wn x0.8", 1.0, 0.8, 0),
@@ -212,4 +212,23 @@ def limiting_mode(plant, ps: ParamSet, scenarios) -> str | None:
     k, wn, z = plant.all_modes[i]
     return (f"{what} is at {w / (2 * math.pi):.4g} Hz, where the mode at {wn / (2 * math.pi):.4g} Hz "
             f"(k {k:.3g}, zeta {z:.3g}) appears after sampling at {1 / ts:g} Hz")
+
+
+def rejection_text(plant, ps: ParamSet, scenarios, reasons) -> str:
+    """Why a tuned set was not accepted, one line: its ``reasons`` and, on a modal plant, the
+    mode that limits it (:func:`limiting_mode`).
+
+    Parameters
+    ----------
+    plant : PlantModel
+        The plant.
+    ps : ParamSet
+        The rejected set.
+    scenarios : sequence of Scenario
+        The run's scenarios.
+    reasons : sequence of str
+        The acceptance test's reasons.
+    """
+    where = limiting_mode(plant, ps, scenarios)
+    return "; ".join(reasons) + (f" ({where})" if where else "")
 

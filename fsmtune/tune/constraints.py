@@ -138,7 +138,6 @@ class LinearChecks:
 
             # the sampled plant on the data, on the check grid, once (docs/model.md#robustness-on-the-data)
             self._Pd = sampled_frf(*plant.measured, plant.model, self.ts, self._w)
-            self._zD = np.exp(1j * self._w * self.ts) ** (-self.D)
         self._variant_keys = [(pv, int(dv)) for pv, dv in variants]
         self._last_ctrl = None
 
@@ -209,8 +208,10 @@ class LinearChecks:
         if self._Pd is None:
             return math.nan
         Ac, Bc, Cc, Dc = self.controller_ss(pvec)
-        Cy = freq_response(Ac, Bc[:, 1], Cc[0], Dc[0, 1], np.exp(1j * self._w * self.ts))
-        return float(np.max(np.abs(1.0 / (1.0 - Cy * self._Pd * self._zD))))
+        from ..sim.data_loop import open_loop_on_data
+
+        Cy = freq_response(Ac, Bc[:, 1], Cc[0], Dc[0, 1], self._z)
+        return float(np.max(np.abs(1.0 / (1.0 + open_loop_on_data(Cy, self._Pd, self._z, self.D)))))
 
     def eso_radius(self, pvec) -> float:
         """Spectral radius of the observer's own error matrix (NaN without an ESO)."""

@@ -381,9 +381,8 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
                         acc.robustness_dict(max_sensitivity), solver, int(seed))
     say(f"done in {wall:.1f} s: {'accepted' if acc.accepted else 'rejected'}")
     if not acc.accepted and on_reject == "raise":
-        from .acceptance import limiting_mode
+        from .acceptance import rejection_text
 
-        where = limiting_mode(plant, ps, scs)
-        raise AcceptanceError(f"tuned {controller} set not accepted: {'; '.join(acc.reasons)}"
-                              + (f" ({where})" if where else ""), result.to_dict())
+        raise AcceptanceError(f"tuned {controller} set not accepted: "
+                              + rejection_text(plant, ps, scs, acc.reasons), result.to_dict())
     return result
