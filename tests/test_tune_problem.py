@@ -84,3 +84,76 @@ def test_compiled_horizon_is_cached_by_structure():
     assert loop._mapaccum(F, "h", 6, opts) is not a
     zs, _ = a(1.0, ca.DM.zeros(1, 5))
     np.testing.assert_allclose(np.asarray(zs).ravel(), 0.5 ** np.arange(1, 6))
+
+
+def test_recipe_cache_loads_the_same_cost_without_building(tmp_path, monkeypatch):
+    # a compiled cost is recorded under its recipe; the same recipe in a fresh problem loads
+    # the library without building a graph, and another recipe (another scenario) does not
+    import shutil
+
+    from fsmtune.sim import compile as cc
+
+    if cc._compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("FSMTUNE_CACHE_DIR", str(tmp_path))
+    sp = _space()
+    x = sp.to_unit(EDGE)
+    first = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
+    assert first.closed_loop is not None  # built
+    again = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
+    assert again.closed_loop is None  # loaded by recipe
+    assert again.cost(x) == first.cost(x)
+    np.testing.assert_array_equal(again.objective_grad(x)[1], first.objective_grad(x)[1])
+    other = tuple(replace(s, duration_s=0.25) for s in _short())
+    assert Problem(PAPER_PLANT, sp, other, ts_s=1e-3, delay_frames=1, eps=1.0,
+                   jit=True).closed_loop is not None
+    # a recipe whose library is gone is built again, not an error
+    for f in (tmp_path / "compiled").glob("*.so"):
+        f.unlink()
+    rebuilt = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
+    assert rebuilt.closed_loop is not None and rebuilt.cost(x) == first.cost(x)
+    shutil.rmtree(tmp_path / "compiled", ignore_errors=True)
+
+
+def test_recipe_key_is_exact_and_canonical():
+    from fsmtune.sim.compile import recipe_key
+
+    sc = _short()
+    assert recipe_key(PAPER_PLANT, sc) == recipe_key(PAPER_PLANT, tuple(sc))
+    assert recipe_key(PAPER_PLANT, sc) != recipe_key(PAPER_PLANT.scaled(k=1 + 1e-15), sc)
+    assert recipe_key({"a": 1.0, "b": 2}) == recipe_key({"b": 2, "a": 1.0})
+    assert recipe_key(np.zeros(3)) != recipe_key(np.zeros(4))
+    with pytest.raises(TypeError):
+        recipe_key(lambda t: t)
+
+
+class _Stub:
+    """A problem whose polish returns a worse point than its start (a NaN gradient there)."""
+
+    eps = 1.0
+    n_grad = 0
+
+    def __init__(self, f_here):
+        self.f_here = f_here
+
+    def objective(self, x):
+        return self.f_here
+
+    def polish(self, x0, maxiter=0):
+        from types import SimpleNamespace
+
+        return np.asarray(x0) + 0.1, 40.0, SimpleNamespace(nit=0, success=False, message="ABNORMAL")
+
+
+def test_polish_never_loses_its_start():
+    from fsmtune.tune.solver import _polish_run
+
+    r = {"name": "global", "x": np.array([0.2, 0.3]), "f_start": 2.7, "f": 2.7, "iters": 0,
+         "evals": 0, "status": "", "wall": 0.0}
+    _polish_run(_Stub(2.7), r, 0, 30, 2, "s", lambda s: None)
+    np.testing.assert_array_equal(r["x"], [0.2, 0.3])
+    assert r["f"] == 2.7 and "start kept" in r["status"]
+    # a later stage on which the previous end is unusable keeps that end
+    _polish_run(_Stub(40.0), r, 1, 30, 2, "s", lambda s: None)
+    np.testing.assert_array_equal(r["x"], [0.2, 0.3])
+    assert r["f"] == 2.7 and r.get("stage", 0) == 0 and "kept from stage 1" in r["status"]

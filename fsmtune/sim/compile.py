@@ -12,6 +12,11 @@ structurally identical problem — the next run, another process, another worker
 same machine — loads it instead of compiling. Writes are atomic (temporary file, then rename), so
 concurrent processes at worst compile the same library twice and never load a partial one.
 
+Building and serialising a problem's graph costs about a second, so a second index, keyed by the
+problem's *recipe* (:func:`recipe_key`: the SHA-256 of everything the graph is made from — the
+plant, controller set, scenarios, hysteresis model, free gains and options — and of fsmtune's own
+source), names the library of that recipe; :func:`cached` loads it without building anything.
+
 Folder: ``$FSMTUNE_CACHE_DIR``, else ``$XDG_CACHE_HOME/fsmtune``, else ``~/.cache/fsmtune``;
 when that cannot be written, a private temporary folder removed at exit. Without a C compiler the
 functions are returned uncompiled (CasADi's virtual machine: correct, several times slower).
@@ -25,7 +30,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-__all__ = ["compiled", "cache_dir", "CC_FLAGS"]
+__all__ = ["compiled", "cached", "recipe_key", "cache_dir", "CC_FLAGS"]
 
 #: compiler flags of the cached libraries (part of the cache key)
 CC_FLAGS = ("-O2", "-shared", "-fPIC")
@@ -69,7 +74,94 @@ def _compiler():
     return None
 
 
-def compiled(functions, name: str = "fsmtune_fn"):
+_SOURCE = None
+
+
+def _source_digest() -> str:
+    """SHA-256 of fsmtune's own source files (a recipe means another graph after any change)."""
+    global _SOURCE
+    if _SOURCE is None:
+        root = Path(__file__).resolve().parent.parent
+        h = hashlib.sha256()
+        for f in sorted(root.rglob("*.py")):
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+        _SOURCE = h.hexdigest()
+    return _SOURCE
+
+
+def _canon(obj, h) -> None:
+    """Feed a canonical, exact text of ``obj`` into the hash ``h``: dataclasses by their fields,
+    arrays by dtype, shape and bytes, floats by their shortest exact repr."""
+    import dataclasses
+
+    import numpy as np
+
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        h.update(f"<{type(obj).__module__}.{type(obj).__qualname__}".encode())
+        for f in dataclasses.fields(obj):
+            h.update(f" {f.name}=".encode())
+            _canon(getattr(obj, f.name), h)
+        h.update(b">")
+    elif isinstance(obj, np.ndarray):
+        a = np.ascontiguousarray(obj)
+        h.update(f"<array {a.dtype.str} {a.shape}>".encode())
+        h.update(a.tobytes())
+    elif isinstance(obj, dict) or hasattr(obj, "keys") and hasattr(obj, "items"):
+        h.update(b"{")
+        for k in sorted(obj, key=repr):
+            _canon(k, h)
+            h.update(b":")
+            _canon(obj[k], h)
+            h.update(b",")
+        h.update(b"}")
+    elif isinstance(obj, (list, tuple)):
+        h.update(b"(" if isinstance(obj, tuple) else b"[")
+        for v in obj:
+            _canon(v, h)
+            h.update(b",")
+        h.update(b")")
+    elif isinstance(obj, (str, bytes, int, float, bool, complex, np.generic)) or obj is None:
+        h.update(f"{type(obj).__name__}:{obj!r}".encode())
+    else:
+        raise TypeError(f"no canonical form for {type(obj).__name__}")
+
+
+def recipe_key(*parts) -> str:
+    """The cache key of a graph made from ``parts`` (dataclasses, arrays, numbers, strings and
+    containers of them), of fsmtune's source and of the CasADi version and compiler flags."""
+    import casadi as ca
+
+    h = hashlib.sha256()
+    h.update(f"casadi {ca.__version__} {' '.join(CC_FLAGS)} {_source_digest()}".encode())
+    for p in parts:
+        _canon(p, h)
+        h.update(b";")
+    return h.hexdigest()[:32]
+
+
+def cached(recipe: str, names):
+    """The functions ``names`` of the library compiled for ``recipe`` (:func:`compiled` with
+    ``recipe=``), loaded without building their graphs; ``None`` when there is none."""
+    import casadi as ca
+
+    if _compiler() is None:
+        return None
+    d = cache_dir()
+    idx = d / f"recipe-{recipe}.txt"
+    try:
+        lib = d / idx.read_text().strip()
+    except OSError:
+        return None
+    if lib.parent != d or not lib.is_file():
+        return None
+    try:
+        return [ca.external(n, str(lib)) for n in names]
+    except RuntimeError:  # a library without these functions: build again
+        return None
+
+
+def compiled(functions, name: str = "fsmtune_fn", recipe: str | None = None):
     """``functions`` (a list of ``casadi.Function``) compiled to one shared library, cached.
 
     Parameters
@@ -79,6 +171,9 @@ def compiled(functions, name: str = "fsmtune_fn"):
         ``casadi.external`` of the library (same inputs and outputs).
     name : str
         Stem of the generated C file (informative).
+    recipe : str, optional
+        :func:`recipe_key` of what the functions were built from: the library is recorded
+        under it for :func:`cached`.
 
     Returns
     -------
@@ -115,4 +210,16 @@ def compiled(functions, name: str = "fsmtune_fn"):
             os.replace(tmp, lib)
         finally:
             shutil.rmtree(work, ignore_errors=True)
+    if recipe is not None:
+        _write_atomic(d / f"recipe-{recipe}.txt", lib.name)
     return [ca.external(f.name(), str(lib)) for f in functions]
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=".recipe-", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except OSError:
+        Path(tmp).unlink(missing_ok=True)

@@ -126,7 +126,7 @@ class Problem:
         self._eps_in = () if eps is None else (float(eps),)
         # a first call (loads the compiled library)
         with np.errstate(all="ignore"):
-            self._JG(self.closed_loop.p0, *self._eps_in)
+            self._JG(self._p0(), *self._eps_in)
         self.build_s = time.perf_counter() - t0
         trial_lens = sorted({trial_length(self.ps, sc) for sc in self.scenarios}) if self.ilc else ()
         D = self.scenarios[0].delay_frames if self.scenarios else delay_frames
@@ -141,10 +141,24 @@ class Problem:
         compiled to C once (:func:`fsmtune.sim.compile.compiled`, cached on disk)."""
         import casadi as ca
 
-        from ..sim.compile import compiled
+        from ..sim.compile import cached, compiled, recipe_key
         from ..sim.graph import build_closed_loop
 
         space = self.space
+        recipe = None
+        if jit and not self.ilc:
+            try:
+                recipe = recipe_key("tuning-cost", plant, hysteresis, self.ps, space.names,
+                                    self.scenarios, tuple(cost_variants), eps_arg, seed,
+                                    float(rate_weight), float(ratio_max))
+            except TypeError:  # a part without a canonical form: build as usual
+                recipe = None
+            fns = cached(recipe, ("J", "JG", "ms")) if recipe else None
+            if fns is not None:
+                # the graph of this very recipe was compiled before: nothing to build
+                self.closed_loop, self._variant_loops = None, []
+                self._J, self._JG, self._ms = fns
+                return
         # a learning loop unrolls its trials (tens of trial functions per scenario): generated as
         # one C file that is megabytes that gcc takes minutes over, so there only the trial
         # functions are JIT-compiled and the unrolled graph runs in CasADi's virtual machine
@@ -179,7 +193,13 @@ class Problem:
         fns = [ca.Function("J", [p, *ein], [J, f]),
                ca.Function("JG", [p, *ein], [J, f, ca.gradient(f, p)]),
                ca.Function("ms", [p, *ein], [ca.vertcat(*ms_nom)])]
-        self._J, self._JG, self._ms = compiled(fns, "fsmtune_cost") if jit and not self.ilc else fns
+        self._J, self._JG, self._ms = (compiled(fns, "fsmtune_cost", recipe=recipe)
+                                       if jit and not self.ilc else fns)
+
+    def _p0(self) -> np.ndarray:
+        """The set's values of the free gains (the law's default, else 0, for one it lacks)."""
+        g = {**dict(getattr(self.ps.law, "defaults", {})), **self.ps.gains}
+        return np.array([g.get(n, 0.0) for n in self.space.names], dtype=float)
 
     # -- pieces ------------------------------------------------------------------------------
     def violation(self, x) -> float:

@@ -189,14 +189,31 @@ def _polish_run(P, r, k, maxiter, n_stages, label, say):
     """Polish the start record ``r`` on the problem ``P`` of stage ``k`` (``maxiter`` L-BFGS-B
     iterations) in place: its point, objective, iteration and evaluation counts, status, wall
     time and last stage; one progress line."""
+    from .optimize import BAD
+
     t0 = time.perf_counter()
     n0 = P.n_grad
-    r["x"], r["f"], res = P.polish(r["x"], maxiter=maxiter)
+    x0 = np.asarray(r["x"], dtype=float)
+    f0 = r["f_start"] if k == 0 else P.objective(x0)
+    eps_s = "exact" if P.eps is None else f"eps={P.eps:g}"
+    if k > 0 and not f0 < BAD:
+        # a narrower smoothing width can make the previous stage's end unusable (a robustness
+        # variant diverges there): the start keeps that stage's result for the exact pick
+        r["status"] += f"; not usable at stage {k + 1} ({eps_s}), kept from stage {k}"
+        say(f"[{label}] start {r['name']}, stage {k + 1}/{n_stages} ({eps_s}): not usable there, "
+            f"kept from stage {k} (objective {r['f']:.4g})")
+        return
+    x, f, res = P.polish(x0, maxiter=maxiter)
     r["iters"] += int(res.nit)
     r["evals"] += P.n_grad - n0
     r["status"] = "converged" if res.success else str(res.message)
+    if not f <= f0:
+        # the polish never loses its start: a point it cannot improve (a gradient that is not
+        # finite there, a line search that only found worse points) stays as it was
+        x, f = x0, f0
+        r["status"] = f"start kept: the polish found no better point ({r['status']})"
+    r["x"], r["f"] = x, f
     r["wall"] += time.perf_counter() - t0
     r["stage"] = k
-    eps_s = "exact" if P.eps is None else f"eps={P.eps:g}"
     say(f"[{label}] start {r['name']}, stage {k + 1}/{n_stages} ({eps_s}): "
         f"objective {r['f']:.4g} after {res.nit} it")
