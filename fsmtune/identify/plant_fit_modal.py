@@ -52,6 +52,8 @@ _BIC_PATIENCE = 3
 #: Levenberg–Marquardt iterations: refits after a drop, final polish; per scanned order
 _ITER_STEP, _ITER_FINAL = 20, 300
 _ITER_SCAN, _FTOL_SCAN = 25, 1e-7
+#: steps between the polish's looks for a cancelling pair (see :func:`_cancelling`)
+_STOP_EVERY = 20
 #: modes backward elimination tries to remove (the weakest first)
 _ELIMINATE_TRIES = 2
 #: order of the vector fits that choose the delay of the vector-fitting starts
@@ -59,6 +61,17 @@ _VF_DELAY_ORDER = 8
 
 
 # ---------------------------------------------------------------------- the model
+
+class _Point:
+    """The model at one parameter vector: weighted complex residual ``r``, its cost
+    ``Σ|r|²``, and the mode terms (over mode, frequency) that the Jacobian reuses."""
+
+    __slots__ = ("x", "k", "wn", "z", "Q", "G", "r", "cost")
+
+    def __init__(self, x, k, wn, z, Q, G, r, cost):
+        self.x, self.k, self.wn, self.z, self.Q, self.G, self.r, self.cost = (
+            x, k, wn, z, Q, G, r, cost)
+
 
 class ModalProblem:
     """Weighted complex log residual of the modal model and its analytic Jacobian.
@@ -71,10 +84,15 @@ class ModalProblem:
         self.w = w
         self.s = 1j * w
         self.s2 = self.s * self.s
+        self.w2 = w * w
         self.logH = np.log(H)
+        self.logH_re = self.logH.real.copy()
+        self.phase_ref = self.logH.imag.copy()
         self.wt = wt
         self.fit_delay = bool(fit_delay)
         self.feedthrough = bool(feedthrough)
+        self._buf = None
+        self._row_cache = {}
 
     def n_modes(self, x) -> int:
         return (len(x) - self.fit_delay - self.feedthrough) // 3
@@ -116,28 +134,112 @@ class ModalProblem:
         r = self.logH - np.log(G) + self.s * tau
         return r.real + 1j * (np.mod(r.imag + math.pi, 2.0 * math.pi) - math.pi)
 
+    def point(self, x) -> "_Point":
+        """The weighted complex residual at ``x`` and the terms its Jacobian reuses.
+
+        Arrays run over (mode, frequency), so a mode's terms are contiguous rows. ``D`` is
+        built from its parts (``s = jw``) and the modes enter as ``Q = wn²/D``; sums over the
+        modes are ``einsum`` loops (a product with ``k`` would be a BLAS call, threaded and
+        slow on a busy machine), and ``log G`` comes from ``|G|²`` and ``arctan2`` (the
+        complex log is ~5x slower near ``|G| = 1``)."""
+        tau, k, wn, z, d = self.unpack(x)
+        wn2 = wn * wn
+        D = np.empty((k.size, self.w.size), dtype=complex)
+        Dv = D.view(float)
+        np.subtract(wn2[:, None], self.w2, out=Dv[:, 0::2])
+        np.multiply((2.0 * z * wn)[:, None], self.w, out=Dv[:, 1::2])
+        Q = np.divide(wn2[:, None], D, out=D)
+        G = np.einsum("i,ij->j", k, Q.view(float)).view(complex)
+        G += d
+        Gr, Gi = G.real, G.imag
+        r = np.empty(self.w.size, dtype=complex)
+        rv = r.view(float)
+        re, im = rv[0::2], rv[1::2]
+        np.multiply(Gr, Gr, out=re)
+        re += Gi * Gi
+        np.log(re, out=re)
+        np.subtract(self.logH_re, 0.5 * re, out=re)
+        np.arctan2(Gi, Gr, out=im)
+        np.subtract(self.phase_ref + tau * self.w, im, out=im)
+        im += math.pi  # phase error wrapped to [−pi, pi)
+        np.mod(im, 2.0 * math.pi, out=im)
+        im -= math.pi
+        r *= self.wt
+        return _Point(x, k, wn, z, Q, G, r, float(rv @ rv))
+
+    def _rows(self, m):
+        """Index in ``x`` of each row of :meth:`_jac_rows` (``m`` modes)."""
+        o = 1 if self.fit_delay else 0
+        rows = [0] if self.fit_delay else []
+        for j in range(3):  # all k, then all ln wn, then all ln zeta
+            rows += [o + 3 * i + j for i in range(m)]
+        if self.feedthrough:
+            rows.append(o + 3 * m)
+        return np.asarray(rows)
+
+    def _jac_rows(self, pt, with_r=False):
+        """Transposed complex Jacobian of the weighted residual at the point ``pt``, its rows
+        grouped by kind (delay, the modes' ``k``, ``ln wn``, ``ln zeta``, feed-through; then
+        ``pt.r`` if ``with_r``) so that each kind is one contiguous block; and the index in
+        ``x`` of each row. Its float view's rows are real-stacked Jacobian columns. The array
+        is a buffer of the problem, overwritten by the next call."""
+        k, Q = pt.k, pt.Q
+        m, n = k.size, self.w.size
+        p = len(pt.x)
+        if self._buf is None or self._buf.shape[0] < p + 1:
+            self._buf = np.empty((p + 1, n), dtype=complex)
+        Jt = self._buf[:p + bool(with_r)]
+        o = 1 if self.fit_delay else 0
+        iG = self.wt / pt.G
+        if with_r:
+            Jt[-1] = pt.r
+        if self.fit_delay:
+            np.multiply(self.s, self.wt, out=Jt[0])
+        # d/dk = −Q/G. With U = k·Q/G and P = U·Q: d/d ln zeta = U·(2·zeta·wn·s)/D
+        # = j·(2·zeta·w/wn)·P and, as (2·zeta·wn·s + 2·wn²)/D = 1 + (wn² − s²)/D,
+        # d/d ln wn = d/d ln zeta + 2·(P − U)
+        dk, dw, dz = Jt[o:o + 3 * m].reshape(3, m, n)
+        np.multiply(Q, -iG, out=dk)
+        U = dk * (-k)[:, None]
+        np.multiply(U, Q, out=dz)  # P
+        np.subtract(dz, U, out=dw)
+        dw *= 2.0
+        dz *= 1j * ((2.0 * pt.z / pt.wn)[:, None] * self.w)
+        dw += dz
+        if self.feedthrough:
+            np.negative(iG, out=Jt[p - 1])
+        if m not in self._row_cache:
+            self._row_cache[m] = self._rows(m)
+        return Jt, self._row_cache[m]
+
+    def normal(self, pt, free=None):
+        """``(JᵀJ, Jᵀr)`` of the real-stacked weighted residual at the point ``pt``, over
+        the parameters ``free`` (bool mask; default all), in the order of ``x``."""
+        Jt, rows = self._jac_rows(pt, with_r=True)
+        if free is not None and not np.all(free):
+            keep = free[rows]
+            Jt = Jt[np.append(keep, True)]
+            pos = np.cumsum(free) - 1
+            rows = pos[rows[keep]]
+        B = _normal_t(Jt)
+        inv = np.argsort(rows)
+        return B[:-1, :-1][np.ix_(inv, inv)], B[:-1, -1][inv]
+
+    def jac_t(self, pt) -> np.ndarray:
+        """Transposed complex Jacobian of the weighted residual at the point ``pt``
+        (``len(x) × N``, rows in the order of ``x``; a new array)."""
+        Jt, rows = self._jac_rows(pt)
+        return Jt[np.argsort(rows)]
+
     def residual(self, x) -> np.ndarray:
         """Weighted residual as a real vector: real parts, then imaginary parts."""
-        r = self.complex_residual(x) * self.wt
+        r = self.point(x).r
         return np.concatenate([r.real, r.imag])
 
     def jac(self, x) -> np.ndarray:
         """Jacobian of :meth:`residual` (``2N × len(x)``)."""
-        tau, k, wn, z, D, N, G = self._parts(x)
-        s = self.s[:, None]
-        iG = (1.0 / G)[:, None]
-        m = k.size
-        o = 1 if self.fit_delay else 0
-        J = np.empty((self.w.size, len(x)), dtype=complex)
-        if self.fit_delay:
-            J[:, 0] = self.s
-        J[:, o:o + 3 * m:3] = -(wn * wn / D) * iG
-        J[:, o + 1:o + 3 * m:3] = -(N * (2.0 - (2.0 * z * wn * s + 2.0 * wn * wn) / D)) * iG
-        J[:, o + 2:o + 3 * m:3] = (N * (2.0 * z * wn * s) / D) * iG
-        if self.feedthrough:
-            J[:, -1] = -iG[:, 0]
-        J *= self.wt[:, None]
-        return np.concatenate([J.real, J.imag], axis=0)
+        Jt = self.jac_t(self.point(x))
+        return np.concatenate([Jt.real.T, Jt.imag.T], axis=0)
 
     def bounds(self, x, delay_max_s):
         """``(lo, hi)`` of the box for ``x``: ``0 <= tau <= delay_max_s``, ``zeta`` in
@@ -185,6 +287,23 @@ def normal_equations(M, v=None):
     return A if v is None else (A, g)
 
 
+def _normal_t(Jt):
+    """``Re(Jtᴴ·Jt)``-like product ``V·Vᵀ`` of the float view ``V`` of a C-contiguous complex
+    ``Jt`` (``p × N``): ``V`` is ``p × 2N`` with the real and imaginary parts interleaved, so
+    its rows are those of the real-stacked matrix and no stacked copy is made. With the
+    residual as the last row of ``Jt`` the last column is ``Jᵀr`` (no matrix-vector product:
+    OpenBLAS threads those from ~10⁴ elements). Blocks of columns as in
+    :func:`normal_equations`."""
+    V = Jt.view(float)
+    p, n = V.shape
+    step = max(8, 200_000 // max(p * p, 1))
+    A = np.zeros((p, p))
+    for i in range(0, n, step):
+        c = V[:, i:i + step]
+        A += c @ c.T
+    return A
+
+
 class _Fit:
     """One modal fit: the problem, its parameters and weighted cost ``RSS = Σ r²``."""
 
@@ -212,7 +331,7 @@ class _Fit:
         return n_res * math.log(max(self.rss, 1e-300) / n_res) + self.n_params * math.log(n_res)
 
 
-def levenberg_marquardt(prob, x0, lo, hi, free=None, max_iter=100, ftol=1e-10):
+def levenberg_marquardt(prob, x0, lo, hi, free=None, max_iter=100, ftol=1e-10, stop=None):
     """Bounded Levenberg–Marquardt (Marquardt's diagonal scaling, steps projected on the box).
 
     Parameters
@@ -229,6 +348,9 @@ def levenberg_marquardt(prob, x0, lo, hi, free=None, max_iter=100, ftol=1e-10):
         Accepted steps at most.
     ftol : float
         Stop when a step lowers the cost by less than this fraction.
+    stop : callable, optional
+        ``stop(x)``, asked every :data:`_STOP_EVERY` steps: ``True`` ends the iteration there
+        (not converged).
 
     Returns
     -------
@@ -237,16 +359,17 @@ def levenberg_marquardt(prob, x0, lo, hi, free=None, max_iter=100, ftol=1e-10):
         stopped the iteration (``False``: iteration limit), the number of steps.
     """
     x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+    every = free is None or bool(np.all(free))
     free = np.ones(x.size, dtype=bool) if free is None else free
-    r = prob.residual(x)
-    cost = float(r @ r)
+    pt = prob.point(x)
+    cost = pt.cost
     if not math.isfinite(cost):
         return x, math.inf, False, 0
     lam = 1e-3
     converged = False
     it = 0
     while it < max_iter:
-        A, g = normal_equations(prob.jac(x)[:, free], r)
+        A, g = prob.normal(pt, None if every else free)
         dg = np.maximum(np.diag(A).copy(), 1e-12 * max(float(np.max(np.diag(A))), 1e-300))
         stepped = False
         while lam < 1e12:
@@ -258,8 +381,8 @@ def levenberg_marquardt(prob, x0, lo, hi, free=None, max_iter=100, ftol=1e-10):
             xn = x.copy()
             xn[free] += step
             xn = np.clip(xn, lo, hi)
-            rn = prob.residual(xn)
-            cn = float(rn @ rn)
+            ptn = prob.point(xn)
+            cn = ptn.cost
             if math.isfinite(cn) and cn < cost:
                 stepped = True
                 break
@@ -269,18 +392,20 @@ def levenberg_marquardt(prob, x0, lo, hi, free=None, max_iter=100, ftol=1e-10):
             break
         it += 1
         rel = (cost - cn) / cost
-        x, r, cost = xn, rn, cn
+        x, pt, cost = xn, ptn, cn
         lam = max(lam / 3.0, 1e-12)
         if rel < ftol:
             converged = True
             break
+        if stop is not None and it % _STOP_EVERY == 0 and stop(x):
+            break
     return x, cost, converged, it
 
 
-def _solve(prob, x0, delay_max_s, max_iter, free=None, ftol=1e-10):
+def _solve(prob, x0, delay_max_s, max_iter, free=None, ftol=1e-10, stop=None):
     lo, hi = prob.bounds(x0, delay_max_s)
     x, rss, conv, it = levenberg_marquardt(prob, x0, lo, hi, free=free, max_iter=max_iter,
-                                           ftol=ftol)
+                                           ftol=ftol, stop=stop)
     return _Fit(prob, x, rss, conv, it)
 
 
@@ -412,10 +537,9 @@ def covariance(fit, n_res):
     dof = n_res - fit.n_params
     if dof <= 0:
         return None
-    J = fit.prob.jac(fit.x)
-    if not np.all(np.isfinite(J)):
+    A = fit.prob.normal(fit.prob.point(fit.x))[0]
+    if not np.all(np.isfinite(A)):
         return None
-    A = normal_equations(J)
     sc = np.sqrt(np.diag(A))
     if np.any(sc == 0):
         return None
@@ -475,6 +599,15 @@ def _flags(fit, cov, w, only=None):
                     if _hard(why) or m not in out:
                         out[m] = why
     return out
+
+
+def _cancelling(prob, x, w):
+    """Whether two modes of ``x`` cancel (the hard flag of :func:`_flags`). Such a pair walks
+    off with ever larger opposite gains (together they mimic a residue with an ``s`` term,
+    which one mode lacks) at a slowly falling cost; the checks merge it, so polishing it
+    further is wasted."""
+    return any(why.startswith("cancels") for why in _flags(_Fit(prob, x, math.inf, False, 0),
+                                                            None, w).values())
 
 
 def _without(fit, drop, delay_max_s, feedthrough=None):
@@ -623,7 +756,8 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
         fit = _scan(fit, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at_noise,
                     history, record, vf_start)
     if len(fit.modes) > 1 or fit.prob.feedthrough:
-        fit = _solve(fit.prob, fit.x, delay_max_s, _ITER_FINAL)
+        fit = _solve(fit.prob, fit.x, delay_max_s, _ITER_FINAL,
+                     stop=lambda x: _cancelling(fit.prob, x, w))
         fit = _prune(fit, w, n_res, delay_max_s, dropped)
         if auto:
             fit = _eliminate(fit, n_res, delay_max_s, dropped)

@@ -24,22 +24,23 @@ import math
 
 import numpy as np
 
-from .plant_fit_modal import normal_equations
+from .plant_fit_modal import _normal_t
 
 #: pole relocation iterations (vector fitting converges in a few on a smooth response)
 N_ITER = 8
 
 
-def _lsq(A, y, q):
-    """Weighted linear least squares ``min Σ q²·|A·x − y|²`` for real ``x`` (complex rows split
-    into real and imaginary parts), normal equations with column scaling; ``None`` if singular."""
-    M = A * q[:, None]
-    v = y * q
-    M = np.concatenate([M.real, M.imag])
-    v = np.concatenate([v.real, v.imag])
-    if not (np.all(np.isfinite(M)) and np.all(np.isfinite(v))):
+def _lsq_t(At, q):
+    """Weighted linear least squares ``min Σ q²·|A·x − y|²`` for real ``x`` from the transposed
+    complex design ``At = [Aᵀ; yᵀ]`` (unknowns, then the data, over the points; C-contiguous,
+    overwritten by its weighted form): normal equations (:func:`.plant_fit_modal._normal_t`,
+    the data row gives ``Aᵀy`` in the same product) with column scaling; ``None`` if
+    singular."""
+    At *= q
+    if not np.all(np.isfinite(At)):
         return None
-    AtA, g = normal_equations(M, v)
+    B = _normal_t(At)
+    AtA, g = B[:-1, :-1], B[:-1, -1]
     sc = np.sqrt(np.diag(AtA))
     sc[sc == 0] = 1.0
     AtA = AtA / np.outer(sc, sc)
@@ -50,14 +51,26 @@ def _lsq(A, y, q):
     return x if np.all(np.isfinite(x)) else None
 
 
-def _basis(s, poles):
-    """Real-coefficient partial fractions of the pole pairs ``poles`` (upper half-plane)."""
-    cols = np.empty((s.size, 2 * poles.size), dtype=complex)
-    a = 1.0 / (s[:, None] - poles)
-    b = 1.0 / (s[:, None] - np.conj(poles))
-    cols[:, 0::2] = a + b
-    cols[:, 1::2] = 1j * (a - b)
-    return cols
+def _basis_t(s, poles, out):
+    """Real-coefficient partial fractions of the pole pairs ``poles`` (upper half-plane) into
+    the rows ``out`` (``2·len(poles) × len(s)``): ``1/(s − a) + 1/(s − a*)`` and
+    ``j·(1/(s − a) − 1/(s − a*))`` for each pair."""
+    a = 1.0 / (s - poles[:, None])
+    b = 1.0 / (s - np.conj(poles)[:, None])
+    np.add(a, b, out=out[0::2])
+    np.subtract(a, b, out=out[1::2])
+    out[1::2] *= 1j
+    return out
+
+
+def _rational_t(s, poles):
+    """Design rows (partial fractions, then the constant) of the rational model with the
+    pole pairs ``poles``, with one spare row for the data."""
+    n = poles.size
+    At = np.empty((2 * n + 2, s.size), dtype=complex)
+    _basis_t(s, poles, At[:2 * n])
+    At[2 * n] = 1.0
+    return At
 
 
 def vector_fit_poles(w, F, q, n_pairs, n_iter=N_ITER):
@@ -86,15 +99,20 @@ def vector_fit_poles(w, F, q, n_pairs, n_iter=N_ITER):
     idx = np.linspace(0, w.size - 1, n_pairs + 2)[1:-1].round().astype(int)
     beta = w[idx] / ws
     poles = -beta / 100.0 + 1j * beta
-    ones = np.ones((w.size, 1))
+    n2 = 2 * n_pairs
+    At = np.empty((2 * n2 + 2, w.size), dtype=complex)
     for _ in range(n_iter):
-        Phi = _basis(s, poles)
-        x = _lsq(np.concatenate([Phi, ones, -F[:, None] * Phi], axis=1), F, q)
+        # rows: the partial fractions, the constant, −F times the partial fractions, F
+        _basis_t(s, poles, At[:n2])
+        At[n2] = 1.0
+        np.multiply(At[:n2], -F, out=At[n2 + 1:2 * n2 + 1])
+        At[-1] = F
+        x = _lsq_t(At, q)
         if x is None:
             return None
-        ct = x[2 * n_pairs + 1:]
-        Am = np.zeros((2 * n_pairs, 2 * n_pairs))
-        b = np.zeros(2 * n_pairs)
+        ct = x[n2 + 1:]
+        Am = np.zeros((n2, n2))
+        b = np.zeros(n2)
         for i, a in enumerate(poles):
             Am[2 * i:2 * i + 2, 2 * i:2 * i + 2] = [[a.real, a.imag], [-a.imag, a.real]]
             b[2 * i] = 2.0
@@ -110,7 +128,13 @@ def vector_fit_poles(w, F, q, n_pairs, n_iter=N_ITER):
             pairs.append(m + 1j * max(abs(m), 1e-6))
         while len(pairs) < n_pairs:
             pairs.append(poles[len(pairs)])
-        poles = np.asarray(pairs[:n_pairs], dtype=complex)
+        new = np.asarray(pairs[:n_pairs], dtype=complex)
+        # settled: the next relocations would move them by rounding only
+        done = new.size == poles.size and np.all(
+            np.abs(np.sort_complex(new) - np.sort_complex(poles)) <= 1e-9 * np.abs(new))
+        poles = new
+        if done:
+            break
     return poles * ws
 
 
@@ -137,10 +161,13 @@ def modal_start(w, F, q, poles, wn_lo, wn_hi, zeta_lo=1.1e-4, zeta_hi=19.0):
     """
     wn = np.clip(np.abs(poles), wn_lo * 1.001, wn_hi / 1.001)
     z = np.clip(-poles.real / np.maximum(np.abs(poles), 1e-300), zeta_lo, zeta_hi)
-    s = 1j * w[:, None]
-    A = np.concatenate([wn * wn / (s * s + 2.0 * z * wn * s + wn * wn), np.ones((w.size, 1))],
-                       axis=1)
-    x = _lsq(A, F, q)
+    s = 1j * w
+    At = np.empty((wn.size + 2, w.size), dtype=complex)
+    np.divide((wn * wn)[:, None], (s * s) + (2.0 * z * wn)[:, None] * s + (wn * wn)[:, None],
+              out=At[:wn.size])
+    At[wn.size] = 1.0
+    At[-1] = F
+    x = _lsq_t(At, q)
     if x is None:
         return None
     return [(float(x[i]), float(wn[i]), float(z[i])) for i in range(wn.size)], float(x[-1])
@@ -186,12 +213,15 @@ def _rational(w, F, q, n_pairs, n_iter):
     if poles is None:
         return math.inf
     s = 1j * w / w[-1]
-    A = np.concatenate([_basis(s, poles / w[-1]), np.ones((w.size, 1))], axis=1)
-    x = _lsq(A, F, q)
+    At = _rational_t(s, poles / w[-1])
+    At[-1] = F
+    rows = At[:-1].copy()
+    x = _lsq_t(At, q)
     if x is None:
         return math.inf
+    model = np.add.reduce(rows * x[:, None], axis=0)
     with np.errstate(all="ignore"):
-        e = _log_rms(F, A @ x)
+        e = _log_rms(F, model)
     return e if math.isfinite(e) else math.inf
 
 
