@@ -7,9 +7,12 @@ steady state (:func:`fsmtune.sim.analysis.steady_state_terms`): ``a²·|S|²/2``
 noise's H2 term, microseconds per candidate. :class:`LinearProblem` is the same objective as
 ``Problem`` — ``log J`` with the rate penalty, the robust-ratio penalty on the cost variants,
 the constraint penalty of the linear checks — on that cost, so the global stage and the polish
-see one function and no graph is built or compiled. For the ADRC kinds the same cost of the
-*linear part* ranks the observer choices and gives the polish its start
-(docs/tuning.md#analytic-cost).
+see one function and no graph is built or compiled. The polish's gradient of ``log J`` and of
+the robust penalty is exact: reverse mode through the steady-state terms
+(:func:`fsmtune.sim.steady.steady_state_vjp`) and forward through the controller's Jacobian,
+about the price of one cost evaluation instead of ``1 + dim``; the constraint penalty keeps
+forward differences where it is active. For the ADRC kinds the same cost of the *linear part*
+ranks the observer choices and gives the polish its start (docs/tuning.md#analytic-cost).
 """
 from __future__ import annotations
 
@@ -17,12 +20,19 @@ import math
 
 import numpy as np
 
-from ..controllers.base import ParamSet
+from ..controllers.base import ParamSet, linear_part_function
 from ..sim.analysis import excitable_radius, steady_state_terms
+from ..sim.steady import steady_state_vjp
 from .constraints import LinearChecks
-from .optimize import BAD, RATE_WEIGHT, Problem, _ROBUST
+from .optimize import _PENALTY, _ROBUST, BAD, RATE_WEIGHT, Problem
 
 __all__ = ["LinearProblem", "is_linear_loop"]
+
+# forward-difference step of the constraint penalty in the unit cube: its truncation error
+# (h/2)·ρ·v'' dominates down to ~1e-10 (the checks' values are smooth to rounding between
+# switches of the peak's grid point), and at the optimum, where the penalty's gradient balances
+# the cost's, 1e-6 left errors of ~0.3 in components of ~50
+_PENALTY_STEP = 1e-9
 
 
 def is_linear_loop(kind: str, u_max: float, scenarios, hysteresis=None) -> bool:
@@ -82,6 +92,8 @@ class LinearProblem(Problem):
         self.closed_loop = None
         self.n_eval = 0
         self.n_grad = 0
+        self._dctrl = None
+        self._zero_loops = {}
 
     def _terms(self, lc, scs, pv, variant=None):
         A, B, C, D = lc.closed_loop(pv, variant)
@@ -114,22 +126,108 @@ class LinearProblem(Problem):
             nom = self._terms(self.checks, self.scenarios, self.space.from_unit(x))
         return np.full(len(self.scenarios), np.inf) if nom is None else np.array([e for e, _ in nom])
 
-    def objective_grad(self, x):
-        """``(f, ∂f/∂x)`` by forward differences of :meth:`objective` (a few dimensions, each
-        evaluation about a millisecond; the analytic cost is smooth where it is finite)."""
-        x = np.asarray(x, dtype=float)
-        f = self.objective(x)
-        self.n_grad += 1
-        if f >= BAD:
-            return f, np.zeros_like(x)
-        h = 1e-7
-        grad = np.zeros_like(x)
-        for i in range(len(x)):
-            xh = x.copy()
-            xh[i] = x[i] + h if x[i] + h <= 1.0 else x[i] - h
-            fh = self.objective(xh)
-            if fh >= BAD:
-                return f, np.zeros_like(x)
-            grad[i] = (fh - f) / (xh[i] - x[i])
+    def _ctrl_jacobian(self, pv):
+        """``∂(Ac, Bc, Cc, Dc)/∂p_k`` at the gains ``pv``, one tuple of matrices per free gain
+        (CasADi's exact Jacobian of the linear part the checks evaluate)."""
+        if self._dctrl is None:
+            import casadi as ca
+
+            lin = linear_part_function(self.ps, self.space.names)
+            p = ca.SX.sym("p", self.space.dim)
+            outs = lin(p)
+            shapes = [(int(o.size1()), int(o.size2())) for o in outs]
+            jac = ca.jacobian(ca.vertcat(*[ca.vec(o) for o in outs]), p)
+            self._dctrl = (ca.Function("dlin", [p], [jac]), shapes)
+        fn, shapes = self._dctrl
+        Jm = np.array(fn(np.asarray(pv, dtype=float)), dtype=float)
+        out = []
+        for k in range(Jm.shape[1]):
+            mats, r = [], 0
+            for nr, nc in shapes:
+                mats.append(Jm[r:r + nr * nc, k].reshape((nr, nc), order="F"))
+                r += nr * nc
+            out.append(tuple(mats))
+        return out
+
+    def _loop_tangents(self, lc, variant, pv, dctrl):
+        """The closed loop's derivatives ``(dA, dB, dC, dD)`` along each controller tangent in
+        ``dctrl``: the loop is affine in the controller's matrices, so each is the loop of the
+        tangent minus the loop of the zero controller (exact)."""
+        key = (id(lc), variant)
+        if key not in self._zero_loops:
+            zero = tuple(np.zeros_like(m) for m in dctrl[0])
+            self._zero_loops[key] = lc.closed_loop(pv, variant, zero)
+        base = self._zero_loops[key]
+        return [tuple(m - m0 for m, m0 in zip(lc.closed_loop(pv, variant, d), base)) for d in dctrl]
+
+    def _cost_grad(self, x):
+        """``(log J + robust penalty, its gradient in x)``: the value of :meth:`_cost2` and the
+        exact gradient, reverse mode through :func:`~fsmtune.sim.steady.steady_state_vjp` on
+        every loop and forward through the controller's Jacobian; ``(inf, None)`` where the
+        cost is not finite."""
+        pv = self.space.from_unit(x)
+        self.n_eval += 1
+        loops = [(self.checks, None, self.scenarios)] + list(self._cost_checks)
+        with np.errstate(all="ignore"):
+            tapes = []
+            for lc, i, scs in loops:
+                A, B, C, D = lc.closed_loop(pv, i)
+                if not excitable_radius(A, B) < 1.0:
+                    return math.inf, None
+                tapes.append(steady_state_vjp(A, B, C, D, scs))
+            nom = tapes[0][0]
+            N = len(nom)
+            J = float(np.mean([e + self.rate_weight * du for e, du in nom]))
+            if not (math.isfinite(J) and J > 0):
+                return math.inf, None
+            # ∂f/∂(mean e², mean Δu²) of every loop's scenarios
+            g_e = [np.full(N, 1.0 / (J * N))] + [np.zeros(len(t[0])) for t in tapes[1:]]
+            g_du = [np.full(N, self.rate_weight / (J * N))] + [np.zeros(len(t[0])) for t in tapes[1:]]
+            R = 0.0
+            for v, (var, _) in enumerate(tapes[1:], start=1):
+                for s, ((ev, _), (en, _)) in enumerate(zip(var, nom)):
+                    r = math.log(ev + 1e-12) - math.log(en + 1e-12) - self._thr
+                    R += max(r, 0.0) ** 2
+                    if r > 0.0:
+                        g_e[v][s] += 2.0 * _ROBUST * r / (ev + 1e-12)
+                        g_e[0][s] -= 2.0 * _ROBUST * r / (en + 1e-12)
+            f = math.log(J) + _ROBUST * R
+            if not math.isfinite(f):
+                return math.inf, None
+            # chain rule through p = 10^(lo + x·(hi − lo)) (the controller's tangents per x_k)
+            span = np.array([math.log10(v.hi) - math.log10(v.lo) for v in self.space.variables])
+            dpdx = pv * math.log(10.0) * span
+            dctrl = [tuple(m * s for m in mats) for mats, s in zip(self._ctrl_jacobian(pv), dpdx)]
+            grad = np.zeros(len(pv))
+            for (lc, i, _), (_, vjp), ge, gd in zip(loops, tapes, g_e, g_du):
+                if not (np.any(ge) or np.any(gd)):
+                    continue
+                bars = vjp(ge, gd)
+                for k, tang in enumerate(self._loop_tangents(lc, i, pv, dctrl)):
+                    grad[k] += sum(float(np.sum(b * t)) for b, t in zip(bars, tang))
         return f, grad
 
+    def objective_grad(self, x):
+        """``(f, ∂f/∂x)``: the exact gradient of ``log J`` and of the robust penalty (adjoint
+        of the steady-state terms, :meth:`_cost_grad`) and forward differences of the
+        constraint penalty where it is active, as :meth:`Problem.objective_grad
+        <fsmtune.tune.optimize.Problem.objective_grad>`; ``f`` is :meth:`objective`'s value."""
+        x = np.asarray(x, dtype=float)
+        viol = self.violation(x)
+        if not math.isfinite(viol):
+            return BAD + 1.0, np.zeros_like(x)
+        f0, grad = self._cost_grad(x)
+        self.n_grad += 1
+        if not math.isfinite(f0) or not np.all(np.isfinite(grad)):
+            return BAD, np.zeros_like(x)
+        if viol > 0:
+            h = _PENALTY_STEP
+            for i in range(len(x)):
+                xh = x.copy()
+                xh[i] = x[i] + h if x[i] + h <= 1.0 else x[i] - h
+                vh = self.violation(xh)
+                if math.isfinite(vh):
+                    grad[i] += _PENALTY * (vh - viol) / (xh[i] - x[i])
+        if not np.all(np.isfinite(grad)):
+            return BAD, np.zeros_like(x)
+        return f0 + _PENALTY * viol, grad
