@@ -89,11 +89,10 @@ def test_rejected_tune_is_exit_3_with_reasons_and_no_file(tmp_path, capsys, monk
     import importlib
 
     acceptance_mod = importlib.import_module("fsmtune.tune.acceptance")
-    stages = importlib.import_module("fsmtune.tune.stages")
 
-    # no variant may exceed half the nominal RMSE: every set fails the robustness test
+    # no variant may exceed half the nominal RMSE: every set fails the robustness test (the
+    # problems read the ratio from the acceptance module when they are built)
     monkeypatch.setattr(acceptance_mod, "RMSE_RATIO_MAX", 0.5)
-    monkeypatch.setattr(stages, "RMSE_RATIO_MAX", 0.5)
     out = tmp_path / "p.json"
     scen = tmp_path / "s.json"
     scen.write_text(json.dumps({"scenario": [

@@ -45,8 +45,27 @@ def add_arguments(parser) -> None:
     parser.add_argument("--ilc-trial-len", type=integer(lo=1, hi=LIMITS["ilc_trial_len"][1]), default=None, metavar="N",
                         help="ILC kinds: trial length in samples (default: the least common multiple of "
                              "the scenarios' periods in samples, when at most 2000)")
+    parser.add_argument("--workers", type=integer(limit="workers"), default=None, metavar="N",
+                        help="processes for the tune's independent work (spaces, starts); default: "
+                             "2 on a multi-core machine for the kinds that simulate, else 1")
     parser.add_argument("--out", default=None, metavar="params.json", help="write the tuned parameter set")
     parser.add_argument("--json", action="store_true", help="print the params document to stdout")
+
+
+def _workers(args, scs, hyst) -> int:
+    """The processes of a tune: ``--workers``, else 2 where there are two cores and the loop is
+    simulated (a linear loop's analytic cost is faster than starting a process)."""
+    import math
+    import os
+
+    from ..tune.analytic import is_linear_loop
+    from ..tune.space import FEEDBACK_KIND
+
+    if args.workers is not None:
+        return args.workers
+    kind = FEEDBACK_KIND.get(args.controller, args.controller)
+    u_max = math.inf if args.u_max is None else args.u_max
+    return 1 if is_linear_loop(kind, u_max, scs, hyst) else min(2, os.cpu_count() or 1)
 
 
 def run(args) -> int:
@@ -80,9 +99,17 @@ def run(args) -> int:
             n_trial = ilc_trial_for(scs, args.ilc_trial_len)
         except ValueError as exc:
             raise InputError(args.scenarios, str(exc)) from None
-    result = tune(plant, args.controller, scs, hyst, u_max=args.u_max, seed=args.seed,
-                  max_sensitivity=args.max_sensitivity, robust=not args.no_robust,
-                  budget=args.budget, progress=progress, on_reject="return", ilc_trial_len=n_trial)
+    kw = dict(u_max=args.u_max, seed=args.seed, max_sensitivity=args.max_sensitivity,
+              robust=not args.no_robust, budget=args.budget, progress=progress, on_reject="return",
+              ilc_trial_len=n_trial)
+    n = _workers(args, scs, hyst)
+    if n > 1:
+        from ..batch import local_pool
+
+        with local_pool(n)() as pool:
+            result = tune(plant, args.controller, scs, hyst, executor=pool, **kw)
+    else:
+        result = tune(plant, args.controller, scs, hyst, **kw)
     doc = result.to_dict()
     print(result.summary(), file=sys.stderr)
     if not result.accepted:

@@ -167,21 +167,39 @@ _MAPACCUM_CACHE: dict = {}
 
 
 def _mapaccum(F, name, n, opts):
-    """``F.mapaccum(name, n, [0], [0], opts)``, cached when compiled (``opts`` non-empty).
+    """``F.mapaccum(name, n, [0], [0])``, compiled when ``opts`` is non-empty, and cached.
 
-    The key is the serialised step function (its whole expression graph, constants included),
-    so a hit is the very same computation; the cache holds at most 32 functions."""
+    Compiled means generated as C with its first forward and reverse derivatives and built
+    into a shared library of the on-disk cache (:func:`fsmtune.sim.compile.compiled`, keyed
+    by the serialised step function, its whole expression graph with its constants, and the
+    length): the next process loads it instead of running gcc again, and CasADi finds the
+    derivatives in the same library. Without a C compiler CasADi's own JIT (``opts``) is
+    tried. In this process at most 32 functions are kept."""
     if not opts:
         return F.mapaccum(name, n, [0], [0], opts)
     import hashlib
 
-    key = (hashlib.sha256(F.serialize().encode()).hexdigest(), name, int(n), repr(sorted(opts["jit_options"].items())))
+    key = (hashlib.sha256(F.serialize().encode()).hexdigest(), name, int(n))
     fn = _MAPACCUM_CACHE.get(key)
     if fn is None:
         if len(_MAPACCUM_CACHE) >= 32:
             _MAPACCUM_CACHE.pop(next(iter(_MAPACCUM_CACHE)))
-        fn = _MAPACCUM_CACHE[key] = F.mapaccum(name, n, [0], [0], opts)
+        fn = _MAPACCUM_CACHE[key] = _compiled_mapaccum(F, name, n, key[0]) or F.mapaccum(
+            name, n, [0], [0], opts)
     return fn
+
+
+def _compiled_mapaccum(F, name, n, digest):
+    """The rolled ``F`` as an external function of a cached library, or ``None``."""
+    from .compile import cached, compiled, recipe_key
+
+    recipe = recipe_key("mapaccum-ad1", digest, name, int(n))
+    got = cached(recipe, (name,))
+    if got is not None:
+        return got[0]
+    T = F.mapaccum(name, n, [0], [0])
+    out = compiled([T, T.reverse(1), T.forward(1)], f"fsmtune_{name}", recipe=recipe)
+    return out[0] if out[0] is not T else None
 
 
 def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, eps=None,

@@ -105,7 +105,7 @@ class Acceptance:
 
 
 def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_sensitivity=2.0,
-               robust=True) -> Acceptance:
+               robust=True, nominal=None, executor=None) -> Acceptance:
     """Simulate ``ps`` exactly on the nominal plant and (``robust``) every robustness variant,
     and say whether it may be written as a success (see the module docstring and
     docs/tuning.md#acceptance).
@@ -128,6 +128,11 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
     robust : bool
         Simulate the robustness variants (only when the nominal run does not diverge): no
         divergence and RMSE at most :data:`RMSE_RATIO_MAX` × nominal on every scenario.
+    nominal : SimResult, optional
+        ``simulate(plant, ps, scenarios, hysteresis, seed=seed, analysis=False)`` when the
+        caller has it already (it is not simulated again).
+    executor : concurrent.futures.Executor, optional
+        Runs the variants' simulations as tasks (all at once); ``None``: one after the other here.
 
     Returns
     -------
@@ -137,8 +142,11 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
     from ..sim.analysis import sensitivity_peak
     from ..sim.simulate import simulate
 
+    from .tasks import Runner, simulate_task
+
     reasons = []
-    nominal = simulate(plant, ps, scenarios, hysteresis, seed=seed, analysis=False)
+    if nominal is None:
+        nominal = simulate(plant, ps, scenarios, hysteresis, seed=seed, analysis=False)
     for s in nominal.scenarios:
         if s.diverged:
             reasons.append(f"diverges on {s.name}")
@@ -164,8 +172,11 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
                     reasons.append(f"saturated in {100 * frac:.1f} % of the metric window on {s.name}")
     variants = []
     if robust and not nominal.diverged:
-        for name, pv, scs in robustness_variants(plant, scenarios):
-            sim = simulate(pv, ps, scs, hysteresis, seed=seed, analysis=False)
+        runner = Runner(executor)
+        vs = robustness_variants(plant, scenarios)
+        futs = [runner.submit(simulate_task, pv, ps, scs, hysteresis, seed) for _, pv, scs in vs]
+        for (name, _, _), fut in zip(vs, futs):
+            sim = fut.result()
             variants.append((name, sim))
             for s, n in zip(sim.scenarios, nominal.scenarios):
                 if s.diverged:

@@ -150,6 +150,10 @@ class Space:
         object.__setattr__(self, "fixed", MappingProxyType(dict(self.fixed)))
         object.__setattr__(self, "options", MappingProxyType(dict(self.options)))
 
+    def __reduce__(self):
+        # picklable (the tuner's tasks on a process pool or Dask): the mappings as plain dicts
+        return (Space, (self.kind, self.variables, dict(self.fixed), dict(self.options), self.label))
+
     @property
     def names(self) -> tuple:
         return tuple(v.name for v in self.variables)

@@ -6,17 +6,15 @@ See docs/tuning.md for the procedure; :mod:`fsmtune.tune.tuner` composes these.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from ..controllers.base import ParamSet
 from ..errors import AcceptanceError
-from .acceptance import _COST_VARIANTS, _VARIANTS, RMSE_RATIO_MAX, acceptance, robustness_variants
-from .analytic import LinearProblem, is_linear_loop
-from .optimize import BAD, Problem
-from .solver import global_stage, solve
+from .acceptance import _COST_VARIANTS, _VARIANTS, acceptance, robustness_variants
+from .analytic import is_linear_loop
+from .optimize import BAD
 from .space import FEEDBACK_KIND, Space, bandwidth_start, feedback_spaces, ilc_spaces, paper_start
 
 __all__ = []
@@ -77,113 +75,113 @@ def _lin_variants(plant, D):
 
 
 def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sensitivity, robust,
-                  rate_weight, budget, say, eps_stages, starts_fn):
+                  rate_weight, budget, say, eps_stages, starts_fn, runner=None):
     """Screen every space, run the global stage on each, then polish the starts of the best
     ``budget['polish_spaces']`` spaces (by their global objective) through the smoothing stages.
+    The spaces' work and the starts of a stage are tasks of ``runner``
+    (:class:`~fsmtune.tune.tasks.Runner`: an executor, or this process).
 
     Returns (candidates, starts records, global records, skipped records, iterations)."""
-    lin_var = _lin_variants(plant, D) if robust else []
+    import uuid
+
+    from .tasks import Context, Runner
+
     ilc = any(bool(sp.options.get("ilc")) for sp in spaces)
     n_set = int(spaces[0].fixed.get("ilc_trial_len", 0)) if ilc else 0
-    trial_lens = sorted({n_set or sc.trial_len for sc in scs}) if ilc else ()
-    cvars = [v for v in robustness_variants(plant, scs) if v[0] in _COST_VARIANTS] if robust else []
-    radius_max = float(budget.get("variant_radius", 0.999))
-    linear = bool(spaces) and is_linear_loop(spaces[0].kind, u_max, scs, hysteresis)
-
-    def build(sp, e, shared=None, radius=radius_max):
-        # one objective for the global stage and the polish: the same constraints and margins
-        if linear:
-            return LinearProblem(plant, sp, scs, ts_s=ts, delay_frames=D,
-                                 max_sensitivity=max_sensitivity, rate_weight=rate_weight,
-                                 variants=lin_var, cost_variants=cvars, ratio_max=RMSE_RATIO_MAX,
-                                 variant_radius_max=radius)
-        return Problem(plant, sp, scs, ts_s=ts, delay_frames=D, u_max=u_max, hysteresis=hysteresis,
-                       eps=e, max_sensitivity=max_sensitivity, rate_weight=rate_weight, seed=seed,
-                       variants=lin_var, jit=budget.get("jit", True), cost_variants=cvars,
-                       ratio_max=RMSE_RATIO_MAX, variant_radius_max=radius, shared=shared)
-
-    stage_a, glob_rec, skipped, iters = _global_phase(plant, spaces, build, ts=ts, D=D,
-                                                      max_sensitivity=max_sensitivity,
-                                                      lin_var=lin_var, trial_lens=trial_lens,
-                                                      seed=seed, budget=budget, say=say,
-                                                      eps_stages=eps_stages, starts_fn=starts_fn)
-    cands, starts_rec, skipped_b, iters_b = _polish_phase(stage_a, build, seed=seed, budget=budget,
-                                                          say=say, eps_stages=eps_stages)
+    ctx = Context(
+        token=uuid.uuid4().hex, plant=plant, scenarios=tuple(scs), ts=ts, D=D, u_max=u_max,
+        hysteresis=hysteresis, seed=seed, max_sensitivity=max_sensitivity,
+        rate_weight=rate_weight, jit=bool(budget.get("jit", True)),
+        lin_var=tuple(_lin_variants(plant, D)) if robust else (),
+        cost_variants=tuple(v for v in robustness_variants(plant, scs) if v[0] in _COST_VARIANTS)
+        if robust else (),
+        radius_max=float(budget.get("variant_radius", 0.999)),
+        linear=bool(spaces) and is_linear_loop(spaces[0].kind, u_max, scs, hysteresis),
+        trial_lens=tuple(sorted({n_set or sc.trial_len for sc in scs})) if ilc else (),
+        eps_stages=tuple(eps_stages))
+    runner = runner or Runner()
+    stage_a, glob_rec, skipped, iters = _global_phase(ctx, spaces, runner, budget=budget, say=say,
+                                                      starts_fn=starts_fn)
+    cands, starts_rec, skipped_b, iters_b = _polish_phase(ctx, stage_a, runner, budget=budget,
+                                                          say=say)
     return cands, starts_rec, glob_rec, skipped + skipped_b, iters + iters_b
 
 
-def _global_phase(plant, spaces, build, *, ts, D, max_sensitivity, lin_var, trial_lens, seed,
-                  budget, say, eps_stages, starts_fn):
+def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
     """Phase A of :func:`_solve_spaces`, for every space: the screen (a hopeless space is
-    skipped), the first stage's problem, the starts and the global stage. Returns
-    ``([(global objective, space, first-stage problem, starts)], global records, skipped
-    records, iterations)``.
+    skipped), the first stage's problem, the starts and the global stage
+    (:func:`fsmtune.tune.tasks.space_global`, one task per space). Returns
+    ``([(global objective, space, starts)], global records, skipped records, iterations)``.
 
     With several spaces the global stages race (docs/tuning.md#global-stage): each space's DE
     runs ``race_generations`` generations first, and only the spaces within ``race_gap`` of the
     best short run get their full DE — rerun from the start with the same seed, so a space that
     stays in the race ends exactly where an unraced run would. A space stopped in the race is
     farther behind than ``polish_gap`` and would not be polished anyway."""
+    from .tasks import space_de, space_global
+
     glob_rec, skipped = [], []
     iters = 0
-    built = []
-    for sp in spaces:
-        frac, xbest, vbest = _screen(plant, sp, ts, D, max_sensitivity, lin_var, trial_lens, seed=seed)
-        if frac == 0.0 and vbest > 0.5:
-            skipped.append({"space": sp.label, "reason": f"no Sobol point meets the linear constraints "
-                                                         f"(best violation {vbest:.3g})"})
-            say(f"[{sp.label}] skipped: no point of the screen meets the linear constraints")
-            continue
-        t0 = time.perf_counter()
-        P1 = build(sp, eps_stages[0])
-        say(f"[{sp.label}] built stage 1 in {time.perf_counter() - t0:.1f} s "
-            f"(screen: {100 * frac:.0f} % feasible)")
-        starts = starts_fn(sp)
-        if xbest is not None and frac < 0.05 and budget.get("screen_start", True):
-            starts.append(("screen", xbest))
-        built.append((sp, P1, starts))
-    if not budget.get("global", True):
-        stage_a = [(min((P1.objective(x) for _, x in starts), default=BAD), sp, P1, starts)
-                   for sp, P1, starts in built]
-        return stage_a, glob_rec, skipped, iters
     maxiter = int(budget["maxiter_global"])
     n_race = int(budget.get("race_generations", 0))
-    racing = len(built) > 1 and 0 < n_race < maxiter
-    short = {}
+    racing = budget.get("global", True) and len(spaces) > 1 and 0 < n_race < maxiter
+    futs = [runner.submit(space_global, ctx, sp, starts_fn(sp), budget, n_race if racing else 0)
+            for sp in spaces]
+    first = []
+    for sp, fut in zip(spaces, futs):
+        res = fut.result()
+        for line in res["lines"]:
+            say(line)
+        if res["skipped"] is not None:
+            skipped.append(res["skipped"])
+            continue
+        first.append((sp, res))
+    if not budget.get("global", True):
+        return [(res["f"], sp, res["starts"]) for sp, res in first], glob_rec, skipped, iters
+    iters += sum(res["iterations"] for _, res in first)
+    f_race = min((res["f"] for _, res in first), default=BAD)
+    gap = float(budget.get("race_gap", math.inf))
+    full = {}
     if racing:
-        for sp, P1, starts in built:
-            rec, xg, fg = global_stage(P1, starts, seed, popsize=budget["popsize"], maxiter=n_race)
-            short[sp.label] = (rec, xg, fg)
-            iters += rec["iterations"]
-        f_race = min(v[2] for v in short.values())
-        gap = float(budget.get("race_gap", math.inf))
+        # the spaces still in the race get their whole DE, all at once
+        keep = [(sp, res) for sp, res in first if not res["f"] > f_race + gap]
+        full = dict(zip([sp.label for sp, _ in keep],
+                        [runner.submit(space_de, ctx, sp, res["starts"], budget) for sp, res in keep]))
     stage_a = []
-    for sp, P1, starts in built:
-        if racing and short[sp.label][2] > f_race + gap:
-            rec, xg, fg = short[sp.label]
-            rec = {**rec, "raced_out": True}
+    for sp, res in first:
+        if racing and sp.label not in full:
+            rec = {**res["record"], "raced_out": True}
             say(f"[{sp.label}] global stopped after {rec['iterations']} generations: objective "
-                f"{fg:.4g}, more than {gap:g} behind the best ({f_race:.4g})")
+                f"{res['f']:.4g}, more than {gap:g} behind the best ({f_race:.4g})")
+            xg, fg = res["x"], res["f"]
+        elif racing:
+            de = full[sp.label].result()
+            for line in de["lines"]:
+                say(line)
+            rec, xg, fg = de["record"], de["x"], de["f"]
+            iters += de["iterations"]
         else:
-            rec, xg, fg = global_stage(P1, starts, seed, popsize=budget["popsize"], maxiter=maxiter,
-                                       progress=say)
-            iters += rec["iterations"]
+            rec, xg, fg = res["record"], res["x"], res["f"]
         glob_rec.append(rec)
-        starts.append(("global", xg))
-        stage_a.append((fg, sp, P1, starts))
+        stage_a.append((fg, sp, res["starts"] + [("global", xg)]))
     return stage_a, glob_rec, skipped, iters
 
 
-def _polish_phase(stage_a, build, *, seed, budget, say, eps_stages):
+def _polish_phase(ctx, stage_a, runner, *, budget, say):
     """Phase B of :func:`_solve_spaces`: the spaces ranked by their global objective, the
-    most promising polished through the smoothing stages (:func:`~fsmtune.tune.solver.solve`),
-    up to ``budget['per_space']`` distinct end points of each kept as candidates. Returns
+    most promising polished through the smoothing stages — every simulable start at the first
+    stage, the best ``budget['keep']`` of a space at each later one
+    (:func:`fsmtune.tune.tasks.polish_start`, one task per start and stage) — and up to
+    ``budget['per_space']`` distinct end points of each kept as candidates. Returns
     ``(candidates as (space, StartResult), starts records, skipped records, iterations)``."""
+    from .solver import StartResult
+    from .tasks import polish_start
+
     cands, starts_rec, skipped = [], [], []
-    iters = 0
     stage_a.sort(key=lambda t: t[0])
     f_best = stage_a[0][0] if stage_a else BAD
-    for rank, (fg, sp, P1, starts) in enumerate(stage_a):
+    chosen = []
+    for rank, (fg, sp, starts) in enumerate(stage_a):
         # a space whose global objective is far behind the best one's (log J units: a gap of 5
         # is a factor 150 in mean square) is not polished; the polish gains 0.1 to 3 units
         far = fg > f_best + budget.get("polish_gap", math.inf)
@@ -192,12 +190,36 @@ def _polish_phase(stage_a, build, *, seed, budget, say, eps_stages):
                                                          f"ranks {rank + 1} of {len(stage_a)}"})
             say(f"[{sp.label}] not polished (global objective {fg:.4g}, rank {rank + 1})")
             continue
-        t0 = time.perf_counter()
-        probs = [P1] + [build(sp, e, shared=P1) for e in eps_stages[1:]]
-        if len(probs) > 1:
-            say(f"[{sp.label}] built stages 2..{len(probs)} in {time.perf_counter() - t0:.1f} s")
-        res, _ = solve(probs, starts, seed, run_global=False, maxiter_polish=budget["maxiter_polish"],
-                       keep=budget.get("keep", 2), progress=say)
+        chosen.append((sp, starts))
+    n_st = len(ctx.eps_stages)
+    iters_k = list(budget["maxiter_polish"]) if isinstance(budget["maxiter_polish"], (list, tuple)) \
+        else [budget["maxiter_polish"]] * n_st
+    iters_k += [iters_k[-1]] * (n_st - len(iters_k))
+    keep = int(budget.get("keep", 2))
+    records = {sp.label: [None] * len(starts) for sp, starts in chosen}
+    for k in range(n_st):
+        jobs = []
+        for sp, starts in chosen:
+            recs = records[sp.label]
+            if k == 0:
+                idx = range(len(starts))
+            else:
+                live = [i for i, r in enumerate(recs) if r["ok"]]
+                idx = sorted(live, key=lambda i: recs[i]["f"])[:keep]
+            for i in idx:
+                name, x = starts[i]
+                jobs.append((sp, i, runner.submit(polish_start, ctx, sp, recs[i], name, x, k,
+                                                  iters_k[k])))
+        for sp, i, fut in jobs:
+            res = fut.result()
+            for line in res["lines"]:
+                say(line)
+            records[sp.label][i] = res["record"]
+    iters = 0
+    for sp, _ in chosen:
+        res = [StartResult(r["name"], sp.label, r["x"], sp.gains(r["x"]), r["f_start"], r["f"],
+                           r["c_start"], r["cost_end"], r["feasible"], r["iters"], r["evals"],
+                           r["wall"], r["status"]) for r in records[sp.label]]
         iters += sum(r.iterations for r in res)
         starts_rec += [r.to_dict() for r in res]
         cands += [(sp, r) for r in _distinct_ends(res, budget["per_space"])]
@@ -220,28 +242,33 @@ def _distinct_ends(res, per_space):
     return seen
 
 
-def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity, robust, say):
-    """Exact nominal simulation of each candidate, then acceptance in order of exact cost until
-    one is accepted. Returns (best_ps, Acceptance, space, StartResult, records)."""
-    from ..sim.simulate import simulate
+def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity, robust, say,
+          runner=None):
+    """Exact nominal simulation of each candidate (all at once on ``runner``), then acceptance
+    in order of exact cost until one is accepted. Returns (best_ps, Acceptance, space,
+    StartResult, records)."""
+    from .tasks import Runner, simulate_task
 
+    runner = runner or Runner()
+    pss = [ParamSet(sp.kind, ts, D, u_max, r.gains, dict(sp.options)) for sp, r in cands]
+    futs = [runner.submit(simulate_task, plant, ps, scs, hysteresis, seed) for ps in pss]
     scored = []
-    for sp, r in cands:
-        ps = ParamSet(sp.kind, ts, D, u_max, r.gains, dict(sp.options))
-        sim = simulate(plant, ps, scs, hysteresis, seed=seed, analysis=False)
+    for (sp, r), ps, fut in zip(cands, pss, futs):
+        sim = fut.result()
         ms = [s.rmse ** 2 for s in sim.scenarios]
         score = float(np.mean(ms)) if all(math.isfinite(m) for m in ms) else math.inf
-        scored.append((score, ps, sp, r))
+        scored.append((score, ps, sp, r, sim))
         say(f"[{sp.label}] candidate {r.name}: exact mean square {score:.4g}"
             f" (rmse {', '.join(f'{s.rmse:.3g}' for s in sim.scenarios)})")
     scored.sort(key=lambda t: t[0])
     records = []
     first = None
-    for score, ps, sp, r in scored:
+    ex = runner.executor
+    for score, ps, sp, r, sim in scored:
         if not math.isfinite(score):
             continue
         acc = acceptance(plant, ps, scs, hysteresis, seed=seed, max_sensitivity=max_sensitivity,
-                         robust=robust)
+                         robust=robust, nominal=sim, executor=ex)
         records.append({"space": sp.label, "start": r.name, "exact_mean_square": score,
                         "accepted": acc.accepted, "reasons": list(acc.reasons)})
         say(f"[{sp.label}] candidate {r.name}: {'accepted' if acc.accepted else 'rejected: ' + '; '.join(acc.reasons[:3])}")
@@ -250,9 +277,9 @@ def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity,
         if acc.accepted:
             return ps, acc, sp, r, records
     if first is None and scored:
-        score, ps, sp, r = scored[0]
+        score, ps, sp, r, sim = scored[0]
         acc = acceptance(plant, ps, scs, hysteresis, seed=seed, max_sensitivity=max_sensitivity,
-                         robust=False)
+                         robust=False, nominal=sim)
         first = (ps, acc, sp, r)
     if first is None:
         return None, None, None, None, records
@@ -316,6 +343,7 @@ class _Run:
     say: object
     eps_stages: tuple
     n_trial: int
+    runner: object = None
     starts: list = field(default_factory=list)
     glob: list = field(default_factory=list)
     skipped: list = field(default_factory=list)
@@ -331,7 +359,7 @@ class _Run:
             self.plant, spaces, self.scs, ts=self.ts, D=self.D, u_max=self.umax,
             hysteresis=self.hysteresis, seed=self.seed, max_sensitivity=self.max_sensitivity,
             robust=self.robust, rate_weight=self.rate_weight, budget=budget, say=self.say,
-            eps_stages=eps_stages, starts_fn=starts_fn)
+            eps_stages=eps_stages, starts_fn=starts_fn, runner=self.runner)
         self.starts += s
         self.glob += g
         self.skipped += sk
@@ -341,7 +369,7 @@ class _Run:
     def pick(self, cands):
         return _pick(self.plant, cands, self.scs, self.hysteresis, ts=self.ts, D=self.D,
                      u_max=self.umax, seed=self.seed, max_sensitivity=self.max_sensitivity,
-                     robust=self.robust, say=self.say)
+                     robust=self.robust, say=self.say, runner=self.runner)
 
     def fail(self, msg):
         return AcceptanceError(f"tuning {self.controller}: {msg}",

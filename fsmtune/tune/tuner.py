@@ -269,7 +269,8 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
          ts_s: float | None = None, delay_frames: int | None = None, u_max: float | None = None,
          noise_rms: float | None = None, seed: int = 0, max_sensitivity: float = 2.0,
          robust: bool = True, rate_weight: float = RATE_WEIGHT, budget="default", progress=None,
-         on_reject: str = "raise", feedback=None, ilc_trial_len: int | None = None) -> TuneResult:
+         on_reject: str = "raise", feedback=None, ilc_trial_len: int | None = None,
+         executor=None) -> TuneResult:
     """Tune a controller kind for robust performance on a scenario set (docs/tuning.md).
 
     Parameters
@@ -316,6 +317,11 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
         ``raise``: a result that is not accepted raises :class:`~fsmtune.errors.AcceptanceError`
         whose ``payload`` is :meth:`TuneResult.to_dict` (the reasons in ``solver.acceptance``);
         ``return``: return it with ``accepted = False``.
+    executor : concurrent.futures.Executor, optional
+        Runs the tune's independent work — each space's screen and global stage, each start of
+        a smoothing stage — as tasks (a ``ProcessPoolExecutor``, a Dask client's
+        ``get_executor()``; docs/tuning.md#parallel-work). The result is the same as without
+        one, bit for bit. ``None`` (default): everything in this process.
 
     Returns
     -------
@@ -346,8 +352,10 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     bud = _resolve_budget(budget, fb_kind)
     smooth = fb_kind in ("adrc", "improved-adrc")
     eps_stages = tuple(bud["eps"]) if smooth else (None,)
+    from .tasks import Runner
+
     run = _Run(controller, plant, scs, ts, D, umax, hysteresis, seed, max_sensitivity, robust,
-               rate_weight, bud, say, eps_stages, N_trial)
+               rate_weight, bud, say, eps_stages, N_trial, runner=Runner(executor))
 
     # -- 1-3: the feedback part -------------------------------------------------------------
     ps, acc, sp_best, r_best, records, _, cost_before, cost_after = _feedback_stage(run, feedback)

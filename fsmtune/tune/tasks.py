@@ -1,0 +1,201 @@
+"""The tuner's independent pieces of work, as tasks any executor can run.
+
+A tune's spaces are independent until their global objectives are compared, and the starts of
+a space are independent within a smoothing stage. :func:`space_global` (the screen, the first
+stage's problem and the global stage of one space), :func:`space_de` (a space's full global
+stage after the race) and :func:`polish_start` (one start through one smoothing stage) are
+module-level functions of picklable arguments: the tuner submits them to an executor
+(``concurrent.futures`` process pool, ``dask.distributed``'s ``Client.get_executor()``) or runs
+them in its own process, and gets the same numbers either way (docs/tuning.md#parallel-work).
+
+A task builds the problems it needs from a :class:`Context` and keeps them for the next task
+of the same tune in the same process (:func:`problem`); the compiled costs come from the
+on-disk cache (:mod:`fsmtune.sim.compile`), so a worker's first build is a library load.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = []
+
+#: built problems of the current tune in this process: {(token, space label, stage): Problem}
+_PROBLEMS: dict = {}
+
+
+@dataclass(frozen=True)
+class Context:
+    """What a task needs to build a space's problems: the loop, the scenarios, the options.
+
+    ``token`` names the tune (problems of another tune are dropped from this process's memo)."""
+
+    token: str
+    plant: object
+    scenarios: tuple
+    ts: float
+    D: int
+    u_max: float
+    hysteresis: object
+    seed: int
+    max_sensitivity: float
+    rate_weight: float
+    jit: bool
+    lin_var: tuple
+    cost_variants: tuple
+    radius_max: float
+    linear: bool
+    trial_lens: tuple
+    eps_stages: tuple
+
+
+def problem(ctx: Context, sp, k: int = 0):
+    """The problem of space ``sp`` at smoothing stage ``k`` (built once per process and tune;
+    later stages share the first one's compiled cost)."""
+    from .acceptance import RMSE_RATIO_MAX
+    from .analytic import LinearProblem
+    from .optimize import Problem
+
+    for key in [key for key in _PROBLEMS if key[0] != ctx.token]:
+        del _PROBLEMS[key]
+    key = (ctx.token, sp.label, k)
+    P = _PROBLEMS.get(key)
+    if P is not None:
+        return P
+    e = ctx.eps_stages[k]
+    if ctx.linear:
+        P = LinearProblem(ctx.plant, sp, ctx.scenarios, ts_s=ctx.ts, delay_frames=ctx.D,
+                          max_sensitivity=ctx.max_sensitivity, rate_weight=ctx.rate_weight,
+                          variants=list(ctx.lin_var), cost_variants=list(ctx.cost_variants),
+                          ratio_max=RMSE_RATIO_MAX, variant_radius_max=ctx.radius_max)
+    else:
+        shared = problem(ctx, sp, 0) if k > 0 else None
+        P = Problem(ctx.plant, sp, ctx.scenarios, ts_s=ctx.ts, delay_frames=ctx.D,
+                    u_max=ctx.u_max, hysteresis=ctx.hysteresis, eps=e,
+                    max_sensitivity=ctx.max_sensitivity, rate_weight=ctx.rate_weight,
+                    seed=ctx.seed, variants=list(ctx.lin_var), jit=ctx.jit,
+                    cost_variants=list(ctx.cost_variants), ratio_max=RMSE_RATIO_MAX,
+                    variant_radius_max=ctx.radius_max, shared=shared)
+    _PROBLEMS[key] = P
+    return P
+
+
+def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
+    """The first part of a space's work: the Sobol screen of the linear checks (a hopeless
+    space is skipped), the first stage's problem, the screen's start where few points are
+    feasible, and the global stage — ``n_race`` generations when racing (0: the whole one).
+
+    Returns ``{'lines', 'skipped', 'starts', 'record', 'x', 'f', 'iterations'}``."""
+    from .solver import global_stage
+    from .stages import _screen
+
+    lines = []
+    frac, xbest, vbest = _screen(ctx.plant, sp, ctx.ts, ctx.D, ctx.max_sensitivity,
+                                 list(ctx.lin_var), ctx.trial_lens, seed=ctx.seed)
+    if frac == 0.0 and vbest > 0.5:
+        lines.append(f"[{sp.label}] skipped: no point of the screen meets the linear constraints")
+        return {"lines": lines, "skipped": {"space": sp.label, "reason": (
+            f"no Sobol point meets the linear constraints (best violation {vbest:.3g})")}}
+    t0 = time.perf_counter()
+    P1 = problem(ctx, sp, 0)
+    lines.append(f"[{sp.label}] built stage 1 in {time.perf_counter() - t0:.1f} s "
+                 f"(screen: {100 * frac:.0f} % feasible)")
+    starts = list(starts)
+    if xbest is not None and frac < 0.05 and budget.get("screen_start", True):
+        starts.append(("screen", xbest))
+    out = {"lines": lines, "skipped": None, "starts": starts}
+    if not budget.get("global", True):
+        f = min((P1.objective(x) for _, x in starts), default=_bad())
+        return {**out, "record": None, "x": None, "f": f, "iterations": 0}
+    maxiter = int(budget["maxiter_global"]) if n_race <= 0 else n_race
+    rec, xg, fg = global_stage(P1, starts, ctx.seed, popsize=budget["popsize"], maxiter=maxiter,
+                               progress=lines.append if n_race <= 0 else None)
+    return {**out, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"]}
+
+
+def space_de(ctx: Context, sp, starts, budget: dict) -> dict:
+    """A space's whole global stage (after the race), from the start with the same seed.
+    Returns ``{'lines', 'record', 'x', 'f', 'iterations'}``."""
+    from .solver import global_stage
+
+    lines = []
+    rec, xg, fg = global_stage(problem(ctx, sp, 0), starts, ctx.seed, popsize=budget["popsize"],
+                               maxiter=int(budget["maxiter_global"]), progress=lines.append)
+    return {"lines": lines, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"]}
+
+
+def polish_start(ctx: Context, sp, rec: dict | None, name: str, x, k: int, maxiter: int) -> dict:
+    """One start of space ``sp`` through smoothing stage ``k`` (:func:`~.solver._polish_run`).
+
+    ``rec`` is the start's record after stage ``k − 1`` (``None`` at stage 0: it is made
+    here, from the start ``name`` at unit point ``x``). Returns ``{'lines', 'record'}``; the
+    record carries ``cost_end`` and ``feasible`` on the problem of its last stage."""
+    from .solver import _polish_run
+
+    lines = []
+    P = problem(ctx, sp, k)
+    label, n = sp.label, len(ctx.eps_stages)
+    if rec is None:
+        x = np.asarray(x, dtype=float)
+        rec = {"name": name, "x": x, "f_start": P.objective(x), "c_start": P.cost(x),
+               "iters": 0, "evals": 0, "status": "not started", "wall": 0.0, "f": math.inf,
+               "ok": P.simulable(x)}
+        if not rec["ok"]:
+            rec.update(f=rec["f_start"], status="start not simulable (unstable or diverging)")
+            lines.append(f"[{label}] start {name}: not simulable, skipped")
+    else:
+        rec = dict(rec)
+    if rec["ok"]:
+        _polish_run(P, rec, k, maxiter, n, label, lines.append)
+    Pl = problem(ctx, sp, rec.get("stage", 0))
+    rec["cost_end"] = Pl.cost(rec["x"])
+    rec["feasible"] = Pl.feasible(rec["x"])
+    return {"lines": lines, "record": rec}
+
+
+def simulate_task(plant, ps, scenarios, hysteresis, seed):
+    """``simulate(plant, ps, scenarios, hysteresis, seed=seed, analysis=False)`` (a task of the
+    exact pick and of the acceptance test)."""
+    from ..sim.simulate import simulate
+
+    return simulate(plant, ps, scenarios, hysteresis, seed=seed, analysis=False)
+
+
+def _bad() -> float:
+    from .optimize import BAD
+
+    return BAD
+
+
+class _Deferred:
+    """A task run when its result is first asked for (the in-process runner: progress lines
+    then come out between the tasks, as they would from a pool)."""
+
+    def __init__(self, fn, args):
+        self._fn, self._args, self._done, self._value, self._exc = fn, args, False, None, None
+
+    def result(self):
+        if not self._done:
+            try:
+                self._value = self._fn(*self._args)
+            except Exception as exc:  # noqa: BLE001 - re-raised below, as a future would
+                self._exc = exc
+            self._done = True
+        if self._exc is not None:
+            raise self._exc
+        return self._value
+
+
+class Runner:
+    """Runs tasks on an executor, or in this process when there is none."""
+
+    def __init__(self, executor=None):
+        self.executor = executor
+
+    def submit(self, fn, *args):
+        """A future (``result()``) of ``fn(*args)``."""
+        if self.executor is not None:
+            return self.executor.submit(fn, *args)
+        return _Deferred(fn, args)
