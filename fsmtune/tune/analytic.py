@@ -149,15 +149,15 @@ class LinearProblem(Problem):
             out.append(tuple(mats))
         return out
 
-    def _loop_tangents(self, lc, variant, pv, dctrl):
-        """The closed loop's derivatives ``(dA, dB, dC, dD)`` along each controller tangent in
-        ``dctrl``: the loop is affine in the controller's matrices, so each is the loop of the
-        tangent minus the loop of the zero controller (exact)."""
-        key = (id(lc), variant)
-        if key not in self._zero_loops:
+    def _loop_tangents(self, j, lc, variant, pv, dctrl):
+        """The derivatives ``(dA, dB, dC, dD)`` of loop ``j`` (0 nominal, then the cost
+        variants) along each controller tangent in ``dctrl``: the loop is affine in the
+        controller's matrices, so each is the loop of the tangent minus the loop of the zero
+        controller (exact)."""
+        if j not in self._zero_loops:
             zero = tuple(np.zeros_like(m) for m in dctrl[0])
-            self._zero_loops[key] = lc.closed_loop(pv, variant, zero)
-        base = self._zero_loops[key]
+            self._zero_loops[j] = lc.closed_loop(pv, variant, zero)
+        base = self._zero_loops[j]
         return [tuple(m - m0 for m, m0 in zip(lc.closed_loop(pv, variant, d), base)) for d in dctrl]
 
     def _cost_grad(self, x):
@@ -199,11 +199,11 @@ class LinearProblem(Problem):
             dpdx = pv * math.log(10.0) * span
             dctrl = [tuple(m * s for m in mats) for mats, s in zip(self._ctrl_jacobian(pv), dpdx)]
             grad = np.zeros(len(pv))
-            for (lc, i, _), (_, vjp), ge, gd in zip(loops, tapes, g_e, g_du):
+            for j, ((lc, i, _), (_, vjp), ge, gd) in enumerate(zip(loops, tapes, g_e, g_du)):
                 if not (np.any(ge) or np.any(gd)):
                     continue
                 bars = vjp(ge, gd)
-                for k, tang in enumerate(self._loop_tangents(lc, i, pv, dctrl)):
+                for k, tang in enumerate(self._loop_tangents(j, lc, i, pv, dctrl)):
                     grad[k] += sum(float(np.sum(b * t)) for b, t in zip(bars, tang))
         return f, grad
 
