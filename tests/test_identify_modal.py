@@ -123,3 +123,88 @@ def test_covariance_round_trips_through_the_plant_document():
     assert back.plant == fit.plant
     np.testing.assert_allclose(back.freqresp(TWO_PI * np.array([100.0, 900.0])),
                                fit.freqresp(TWO_PI * np.array([100.0, 900.0])))
+
+
+# ---------------------------------------------------------------- the refinement's numerics
+
+def _problem(fit_delay, feedthrough, seed=0):
+    from fsmtune.identify.plant_fit_modal import ModalProblem
+
+    rng = np.random.default_rng(seed)
+    w = np.geomspace(20.0, 2e4, 300)
+    truth = modal([(1.0, 300, 0.05), (-0.3, 900, 0.02), (0.2, 1800, 0.03)], 0.2e-3, 0.05)
+    H = truth.freqresp(w) * np.exp(0.05 * rng.standard_normal(w.size)
+                                    + 0.05j * rng.standard_normal(w.size))
+    prob = ModalProblem(w, H, rng.uniform(0.5, 2.0, w.size), fit_delay, feedthrough)
+    x = prob.pack(0.25e-3, [(0.9, TWO_PI * 310, 0.06), (-0.25, TWO_PI * 880, 0.03),
+                            (0.15, TWO_PI * 1850, 0.02)], 0.03)
+    return prob, x
+
+
+@pytest.mark.parametrize("fit_delay,feedthrough", [(True, True), (False, False), (True, False)])
+def test_modal_jacobian_and_normal_equations_match_their_definitions(fit_delay, feedthrough):
+    """The analytic Jacobian against central differences of the residual, and the normal
+    equations (formed from the grouped complex rows, a subset of parameters free) against
+    the products of the real-stacked matrices."""
+    prob, x = _problem(fit_delay, feedthrough)
+    r = prob.residual(x)
+    J = prob.jac(x)
+    assert J.shape == (r.size, x.size)
+    for j in range(x.size):
+        h = 1e-6 * max(1.0, abs(x[j]))
+        xp, xm = x.copy(), x.copy()
+        xp[j] += h
+        xm[j] -= h
+        fd = (prob.residual(xp) - prob.residual(xm)) / (2 * h)
+        np.testing.assert_allclose(J[:, j], fd, rtol=0, atol=1e-6 * np.abs(J[:, j]).max())
+    pt = prob.point(x)
+    assert pt.cost == pytest.approx(float(r @ r), rel=1e-12)
+    A, g = prob.normal(pt)
+    np.testing.assert_allclose(A, J.T @ J, rtol=1e-11, atol=1e-11 * np.abs(A).max())
+    np.testing.assert_allclose(g, J.T @ r, rtol=1e-11, atol=1e-11 * np.abs(g).max())
+    free = np.ones(x.size, dtype=bool)
+    free[[1, x.size - 2]] = False
+    A2, g2 = prob.normal(pt, free)
+    np.testing.assert_allclose(A2, J[:, free].T @ J[:, free], rtol=1e-11,
+                               atol=1e-11 * np.abs(A2).max())
+    np.testing.assert_allclose(g2, J[:, free].T @ r, rtol=1e-11, atol=1e-11 * np.abs(g2).max())
+
+
+def test_vector_fit_finds_the_poles_of_an_exact_rational_response():
+    from fsmtune.identify.plant_fit_vf import start, vector_fit_poles
+
+    truth = modal([(1.0, 300, 0.05), (-0.3, 900, 0.02), (0.2, 1800, 0.03)])
+    w = np.geomspace(20.0, 3000.0, 400) * TWO_PI
+    F = truth.freqresp(w)
+    q = 1.0 / np.abs(F)
+    poles = vector_fit_poles(w, F, q, 3)
+    want = [TWO_PI * f * (-z + 1j * math.sqrt(1 - z * z)) for f, z in ((300, 0.05), (900, 0.02),
+                                                                        (1800, 0.03))]
+    np.testing.assert_allclose(np.sort_complex(poles), np.sort_complex(want), rtol=1e-8)
+    modes, d = start(w, F, q, 0.0, 3, w[0] / 20, w[-1] * 20)
+    got = sorted(modes, key=lambda m: m[1])
+    for (k, wn, z), (kt, wt, zt) in zip(got, sorted(truth.all_modes, key=lambda m: m[1])):
+        assert (k, wn, z) == pytest.approx((kt, wt, zt), rel=1e-7)
+    assert abs(d) < 1e-8
+
+
+def test_levenberg_marquardt_stop_callback_ends_the_iteration():
+    from fsmtune.identify.plant_fit_modal import _STOP_EVERY, levenberg_marquardt
+
+    prob, _ = _problem(True, True)
+    x = prob.pack(0.0, [(0.5, TWO_PI * 200, 0.3), (-0.1, TWO_PI * 1200, 0.1),
+                        (0.1, TWO_PI * 2500, 0.1)], 0.0)  # far: many steps to go
+    lo, hi = prob.bounds(x, 2e-3)
+    seen = []
+
+    def stop(xx):
+        seen.append(xx.copy())
+        return True
+
+    x1, cost1, conv1, it1 = levenberg_marquardt(prob, x, lo, hi, max_iter=100, ftol=0.0,
+                                                stop=stop)
+    assert it1 == _STOP_EVERY and not conv1 and len(seen) == 1
+    np.testing.assert_array_equal(seen[0], x1)
+    x2, cost2, conv2, it2 = levenberg_marquardt(prob, x, lo, hi, max_iter=_STOP_EVERY, ftol=0.0)
+    np.testing.assert_array_equal(x1, x2)  # the same steps up to the stop
+    assert cost1 == cost2 < float(prob.residual(x) @ prob.residual(x))

@@ -52,6 +52,11 @@ _BIC_PATIENCE = 3
 #: Levenberg–Marquardt iterations: refits after a drop, final polish; per scanned order
 _ITER_STEP, _ITER_FINAL = 20, 300
 _ITER_SCAN, _FTOL_SCAN = 25, 1e-7
+#: the scan's starts race: after this many steps a start whose cost is above this multiple of
+#: the lowest is dropped (over the CubeSpec channel, 8 perturbed copies of it, its band to
+#: 1.1 kHz and the synthetic plants of the tests, an order's winner was at most 4.8x the
+#: leader after 3 steps; the race saves ~7 % of the scan's steps, ~17 % on CubeSpec)
+_RACE_STEPS, _RACE_RATIO = 3, 10.0
 #: steps between the polish's looks for a cancelling pair (see :func:`_cancelling`)
 _STOP_EVERY = 20
 #: modes backward elimination tries to remove (the weakest first)
@@ -358,48 +363,73 @@ def levenberg_marquardt(prob, x0, lo, hi, free=None, max_iter=100, ftol=1e-10, s
         The parameters, their weighted cost ``Σ r²``, whether the relative-decrease test
         stopped the iteration (``False``: iteration limit), the number of steps.
     """
-    x = np.clip(np.asarray(x0, dtype=float), lo, hi)
-    every = free is None or bool(np.all(free))
-    free = np.ones(x.size, dtype=bool) if free is None else free
-    pt = prob.point(x)
-    cost = pt.cost
-    if not math.isfinite(cost):
-        return x, math.inf, False, 0
-    lam = 1e-3
-    converged = False
-    it = 0
-    while it < max_iter:
-        A, g = prob.normal(pt, None if every else free)
-        dg = np.maximum(np.diag(A).copy(), 1e-12 * max(float(np.max(np.diag(A))), 1e-300))
-        stepped = False
-        while lam < 1e12:
-            try:
-                step = np.linalg.solve(A + lam * np.diag(dg), -g)
-            except np.linalg.LinAlgError:
-                lam *= 10.0
-                continue
-            xn = x.copy()
-            xn[free] += step
-            xn = np.clip(xn, lo, hi)
-            ptn = prob.point(xn)
-            cn = ptn.cost
-            if math.isfinite(cn) and cn < cost:
-                stepped = True
+    lm = _LM(prob, x0, lo, hi, free)
+    lm.run(max_iter, ftol, stop)
+    return lm.x, lm.cost, lm.converged, lm.it
+
+
+class _LM:
+    """The state of one :func:`levenberg_marquardt` iteration, so that it can be continued
+    (:meth:`run` again with a higher step limit takes exactly the steps one longer run
+    would have)."""
+
+    def __init__(self, prob, x0, lo, hi, free=None):
+        self.prob, self.lo, self.hi = prob, lo, hi
+        self.x = np.clip(np.asarray(x0, dtype=float), lo, hi)
+        self.every = free is None or bool(np.all(free))
+        self.free = np.ones(self.x.size, dtype=bool) if free is None else free
+        self.pt = prob.point(self.x)
+        self.cost = self.pt.cost
+        self.lam = 1e-3
+        self.converged = False
+        self.it = 0
+        self.done = not math.isfinite(self.cost)
+        if self.done:
+            self.cost = math.inf
+
+    def run(self, max_iter, ftol, stop=None):
+        """Steps until ``max_iter`` in all, the relative-decrease test ``ftol``, no descent
+        step, or ``stop``; returns ``self``."""
+        prob, lo, hi, free = self.prob, self.lo, self.hi, self.free
+        x, pt, cost, lam = self.x, self.pt, self.cost, self.lam
+        while not self.done and self.it < max_iter:
+            A, g = prob.normal(pt, None if self.every else free)
+            dA = np.diag(A)
+            dg = np.maximum(dA, 1e-12 * max(float(dA.max()), 1e-300))
+            stepped = False
+            while lam < 1e12:
+                M = A.copy()
+                M.flat[::M.shape[0] + 1] += lam * dg
+                try:
+                    step = np.linalg.solve(M, -g)
+                except np.linalg.LinAlgError:
+                    lam *= 10.0
+                    continue
+                xn = x.copy()
+                xn[free] += step
+                xn = np.clip(xn, lo, hi)
+                ptn = prob.point(xn)
+                cn = ptn.cost
+                if math.isfinite(cn) and cn < cost:
+                    stepped = True
+                    break
+                lam *= 4.0
+            if not stepped:
+                # no descent step left: a (local) minimum within the box
+                self.converged = self.done = True
                 break
-            lam *= 4.0
-        if not stepped:
-            converged = True  # no descent step left: a (local) minimum within the box
-            break
-        it += 1
-        rel = (cost - cn) / cost
-        x, pt, cost = xn, ptn, cn
-        lam = max(lam / 3.0, 1e-12)
-        if rel < ftol:
-            converged = True
-            break
-        if stop is not None and it % _STOP_EVERY == 0 and stop(x):
-            break
-    return x, cost, converged, it
+            self.it += 1
+            rel = (cost - cn) / cost
+            x, pt, cost = xn, ptn, cn
+            lam = max(lam / 3.0, 1e-12)
+            if rel < ftol:
+                self.converged = self.done = True
+                break
+            if stop is not None and self.it % _STOP_EVERY == 0 and stop(x):
+                self.done = True
+                break
+        self.x, self.pt, self.cost, self.lam = x, pt, cost, lam
+        return self
 
 
 def _solve(prob, x0, delay_max_s, max_iter, free=None, ftol=1e-10, stop=None):
@@ -807,8 +837,13 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
                 cands.append(probd.pack(t, st[0], st[1]))
         for _wi, seed in _seeds(prev, w, H, sigma, 1, []):
             cands.append(probd.pack(prev.tau, prev.modes + [seed], prev.d))
-        fits = [_solve(probd, x0, delay_max_s, _ITER_SCAN, ftol=_FTOL_SCAN) for x0 in cands]
-        fits = [f for f in fits if math.isfinite(f.rss)]
+        # the starts race: after a few steps one far behind the leader is given up
+        runs = [_LM(probd, x0, *probd.bounds(x0, delay_max_s)).run(_RACE_STEPS, _FTOL_SCAN)
+                for x0 in cands]
+        lead = min((r.cost for r in runs), default=math.inf)
+        runs = [r.run(_ITER_SCAN, _FTOL_SCAN) for r in runs if r.cost <= _RACE_RATIO * lead]
+        fits = [_Fit(probd, r.x, r.cost, r.converged, r.it) for r in runs
+                if math.isfinite(r.cost)]
         if not fits:
             history[-1]["stop"] = "no start for the next order"
             break

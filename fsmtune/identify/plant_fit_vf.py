@@ -37,9 +37,9 @@ def _lsq_t(At, q):
     the data row gives ``Aᵀy`` in the same product) with column scaling; ``None`` if
     singular."""
     At *= q
-    if not np.all(np.isfinite(At)):
-        return None
     B = _normal_t(At)
+    if not np.all(np.isfinite(B)):  # a non-finite design or data value reaches the products
+        return None
     AtA, g = B[:-1, :-1], B[:-1, -1]
     sc = np.sqrt(np.diag(AtA))
     sc[sc == 0] = 1.0
