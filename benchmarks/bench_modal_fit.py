@@ -9,9 +9,16 @@ removed first (vector fitting has no delay). Columns: modes (pole pairs), rms ma
 
 scikit-rf is an optional extra (``pip install scikit-rf`` or ``pip install .[bench]``); without
 it only fsmtune's rows are printed. Usage: ``python benchmarks/bench_modal_fit.py``.
+
+``--perturb N`` fits N copies of the channel whose response is multiplied by
+``1 + 1e-9·n`` (``n`` standard normal, seeds 1..N) and prints the spread of the whole-band
+result: the order scan's many short refinements make the chosen order and error depend on
+rounding, so one fit of the bundled file is one draw (docs/model.md#plant-identification).
 """
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import math
 import sys
 import time
@@ -47,8 +54,34 @@ def vector_fit(frf, n_pairs, tau):
     return time.perf_counter() - t, G
 
 
+def perturbed(frf_all, n):
+    """Whole-band fits of ``n`` rounding-level perturbations of the channel."""
+    fit_plant(frf_all, n_modes=1)  # imports out of the timing
+    rows = []
+    for seed in range(1, n + 1):
+        rng = np.random.default_rng(seed)
+        noise = 1 + 1e-9 * rng.standard_normal(frf_all.n)
+        frf = dataclasses.replace(frf_all, H=frf_all.H * noise)
+        t = time.perf_counter()
+        fit = fit_plant(frf, n_modes="auto")
+        dt = time.perf_counter() - t
+        rows.append((len(fit.plant.all_modes), fit.metrics["rms_log_error"], dt))
+        print(f"seed {seed:>3}: {rows[-1][0]:>2} modes, log rms {rows[-1][1]:.4f}, {dt:.2f} s")
+    lg = np.array([r[1] for r in rows])
+    print(f"log rms: median {np.median(lg):.4f}, min {lg.min():.4f}, max {lg.max():.4f}; "
+          f"<= 0.15 in {int(np.sum(lg <= 0.15))}/{n}; modes {min(r[0] for r in rows)}.."
+          f"{max(r[0] for r in rows)}; median time {np.median([r[2] for r in rows]):.2f} s")
+
+
 def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--perturb", type=int, default=0, metavar="N",
+                    help="spread of the whole-band fit over N rounding-level perturbations")
+    args = ap.parse_args()
     frf_all = read_frf(example_frf_path("cubespec"))
+    if args.perturb > 0:
+        perturbed(frf_all, args.perturb)
+        return
     try:
         import skrf  # noqa: F401
         have_skrf = True

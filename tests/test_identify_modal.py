@@ -208,3 +208,21 @@ def test_levenberg_marquardt_stop_callback_ends_the_iteration():
     x2, cost2, conv2, it2 = levenberg_marquardt(prob, x, lo, hi, max_iter=_STOP_EVERY, ftol=0.0)
     np.testing.assert_array_equal(x1, x2)  # the same steps up to the stop
     assert cost1 == cost2 < float(prob.residual(x) @ prob.residual(x))
+
+
+def test_levenberg_marquardt_continued_takes_the_steps_of_one_run():
+    """The scan's race runs every start a few steps and continues the leaders: a continued
+    run must end where one uninterrupted run ends."""
+    from fsmtune.identify.plant_fit_modal import _LM
+
+    prob, _ = _problem(True, True)
+    x = prob.pack(0.0, [(0.5, TWO_PI * 200, 0.3), (-0.1, TWO_PI * 1200, 0.1),
+                        (0.1, TWO_PI * 2500, 0.1)], 0.0)
+    lo, hi = prob.bounds(x, 2e-3)
+    one = _LM(prob, x, lo, hi).run(25, 1e-7)
+    part = _LM(prob, x, lo, hi).run(3, 1e-7)
+    assert part.it == 3 and part.cost > one.cost
+    part.run(25, 1e-7)
+    assert part.it == one.it > 3
+    np.testing.assert_array_equal(part.x, one.x)
+    assert part.cost == one.cost and part.converged == one.converged

@@ -8,19 +8,23 @@ parameter vector ``x = [tau?, (k, ln wn, ln zeta) per mode, d?]``. From the sing
   at once, with the delay of its own search and with the previous order's), and the previous
   order's fit with a mode seeded at the residual's largest peak (``|r_i|²/sigma_i²``
   smoothed over 7 points; a Sanathanan–Koerner fit of one mode to what the model misses on
-  the points within ±2 % of the peak). The lower cost is the order's fit; one with a mode on
+  the points within ±2 % of the peak). The starts race: after 3 steps, one whose cost is
+  above 10× the lowest is given up. The lower cost is the order's fit; one with a mode on
   a bound or cancelling another is no candidate.
 * **Refine.** Levenberg–Marquardt on the weighted complex log residual. It works on the
   normal equations (a p×p solve per step), formed in blocks of rows: one product of a tall
   matrix, or a tall SVD or QR, is what multi-threaded BLAS makes 10–100× slower on a loaded
-  machine.
+  machine. The residual and Jacobian are arrays over (mode, frequency); the Jacobian reuses
+  the residual's terms and is stored transposed and complex, so that its float view is the
+  real-stacked matrix and one product gives ``JᵀJ`` and ``Jᵀr``.
 * **Order.** With ``n_modes="auto"`` the order with the lowest Bayesian information
   criterion of the weighted residual, ``BIC = 2N·ln(RSS/2N) + p·ln(2N)`` (2N real residuals,
   p parameters), wins; the scan stops at an order whose residual is at the measurement's
   noise level, ``chi² = Σ|r_i|²/sigma_i² <= 1.3·(2N − p)`` (:func:`noise_sd`), after 3
   orders without a lower BIC, or at 16 modes. The feed-through ``d`` (modes above the band)
   comes with the second mode and stays only while significant (``|d| > 2·se(d)`` and a lower
-  BIC without it). The chosen fit is polished (up to 300 steps, again after the checks).
+  BIC without it). The chosen fit is polished (up to 300 steps, again after the checks);
+  the first polish ends early when two modes cancel, which the checks then merge.
 * **Checks.** A mode on a bound of the search box is dropped, two modes that cancel (their
   summed response below a quarter of either's while each exceeds the whole model's peak) are
   merged into one, and the rest refitted. A mode whose parameters the data do not determine on their own

@@ -10,13 +10,15 @@ is linear in ``c, d, c̃``; the zeros of ``σ(s) = 1 + Σ c̃_n/(s − a_n)`` (e
 ``A − b·c̃ᵀ``) are the next poles, unstable ones reflected. Rows are weighted by ``1/|H|``
 (times the fit's weights), so the error the iteration minimises is relative, close to the
 complex log residual of the nonlinear fit. The first poles sit at the frequencies of ``N``
-evenly spaced points of the band (the grid's density, linear or logarithmic), damping 1 %.
+evenly spaced points of the band (the grid's density, linear or logarithmic), damping 1 %;
+the relocation stops early once the poles no longer move (1e-9 relative).
 
 A pole pair with its residues is ``(b + c·s)/(s² + 2·zeta·wn·s + wn²)``; the modal model has
 no ``c·s`` term, so the modes' gains ``k_i`` and the feed-through are refitted linearly with
 the poles fixed (:func:`modal_start`), and the nonlinear refinement takes it from there.
 Only normal equations of a few dozen unknowns are solved (see :mod:`.plant_fit_modal` on tall
-factorisations under a loaded multi-threaded BLAS).
+factorisations under a loaded multi-threaded BLAS), from designs stored transposed (one row
+per unknown) so that the float view of the complex rows is the real-stacked system.
 """
 from __future__ import annotations
 
@@ -31,11 +33,11 @@ N_ITER = 8
 
 
 def _lsq_t(At, q):
-    """Weighted linear least squares ``min Σ q²·|A·x − y|²`` for real ``x`` from the transposed
-    complex design ``At = [Aᵀ; yᵀ]`` (unknowns, then the data, over the points; C-contiguous,
-    overwritten by its weighted form): normal equations (:func:`.plant_fit_modal._normal_t`,
-    the data row gives ``Aᵀy`` in the same product) with column scaling; ``None`` if
-    singular."""
+    """Weighted linear least squares ``min Σ q²·|A·x − y|²`` for real ``x`` from the
+    transposed complex design ``At = [Aᵀ; yᵀ]`` (unknowns, then the data, over the points;
+    C-contiguous, overwritten by its weighted form): normal equations
+    (:func:`.plant_fit_modal._normal_t`; the data row gives ``Aᵀy`` in the same product)
+    with column scaling; ``None`` if singular."""
     At *= q
     B = _normal_t(At)
     if not np.all(np.isfinite(B)):  # a non-finite design or data value reaches the products
