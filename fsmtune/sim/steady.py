@@ -4,10 +4,11 @@ For a loop without nonlinear terms, on ``ccd`` scenarios of beam sines and white
 the window mean squares that a simulation measures have a closed form once the transient has
 died (docs/tuning.md#analytic-cost): each sine contributes through the sensitivity at its
 frequency, the noise through an H2 norm. :func:`analytic_applies` says when that holds,
-:func:`steady_state_terms` computes the terms, :func:`h2_squared` is its H2 norm. The closed
-loop ``(A, B, C, D)`` is the one of :func:`fsmtune.sim.analysis.closed_loop_ss` (inputs
-``[w, r, c]``, outputs ``[y_true, y_seen, u]``). Also importable from
-:mod:`fsmtune.sim.analysis`.
+:func:`steady_state_terms` computes the terms, :func:`h2_squared` is its H2 norm, and
+:func:`steady_state_vjp` gives the terms' exact gradient with respect to the loop's matrices.
+The closed loop ``(A, B, C, D)`` is the one of :func:`fsmtune.sim.analysis.closed_loop_ss`
+(inputs ``[w, r, c]``, outputs ``[y_true, y_seen, u]``). The first three are also importable
+from :mod:`fsmtune.sim.analysis`.
 """
 from __future__ import annotations
 
