@@ -6,8 +6,8 @@ loop log: identify → hysteresis → tune ``improved-adrc-ilc`` and the baselin
 ``report.html``. Besides the files of ``fsmtune run`` it writes ``fit.png``, the identification
 plot of ``fsmtune identify --plot``. The library function is :func:`fsmtune.demo.run_demo`.
 
-The demo runs the full tune (as ``fsmtune run`` does), the kinds in a pool of ``--workers``
-processes (default: 2, or 1 on a one-core machine).
+The demo runs the full tune (as ``fsmtune run`` does); the tunes' tasks share a pool of
+``--workers`` processes (default: 2, or 1 on a one-core machine).
 """
 from __future__ import annotations
 
@@ -19,15 +19,15 @@ def add_arguments(parser) -> None:
 
     parser.add_argument("--out", required=True, metavar="DIR", help="directory for the results")
     parser.add_argument("--workers", type=integer(limit="workers"), default=None, metavar="N",
-                        help="processes for the kinds' tunes (default: 2, or 1 on a one-core machine)")
+                        help="processes for the tunes' tasks (default: 2, or 1 on a one-core machine)")
     parser.add_argument("--seed", type=integer(limit="seed"), default=0, metavar="N", help="tuner and noise seed")
     parser.add_argument("--json", action="store_true", help="print a summary document to stdout")
 
 
 def run(args) -> int:
     import os
-    from concurrent.futures import ProcessPoolExecutor
 
+    from ..batch import local_pool
     from ..demo import run_demo
     from ..pipeline import RunOptions, example_inputs
     from ..pipeline.unit import check_unit_dir
@@ -39,7 +39,7 @@ def run(args) -> int:
     if n == 1:
         res = run_demo(args.out, opts, progress=True)
     else:
-        with ProcessPoolExecutor(max_workers=n) as pool:
+        with local_pool(n)() as pool:
             res = run_demo(args.out, opts, progress=True, executor=pool)
     extra = [f"  and {res['files']['fit_plot']}"] if "fit_plot" in res["files"] else []
     return finish_unit(res["summary"], res if args.json else None, extra)

@@ -17,16 +17,19 @@ from .results import LoopSetup
 __all__: list = []
 
 
-def _tune(plant, kind, scenarios, hyst, ts_s, delay_frames, opts: RunOptions, say, feedback=None):
-    """Tune one kind with the library tuner (:func:`fsmtune.tune.tuner.tune`); returns the
-    :class:`~fsmtune.tune.tuner.TuneResult` whether accepted or not (the caller decides)."""
+def _tune(plant, kind, scenarios, hyst, ts_s, delay_frames, opts: RunOptions, say, feedback=None,
+          executor=None):
+    """Tune one kind with the library tuner (:func:`fsmtune.tune.tuner.tune`; its tasks on
+    ``executor`` when given); returns the :class:`~fsmtune.tune.tuner.TuneResult` whether
+    accepted or not (the caller decides)."""
     from ..tune.tuner import tune
 
     budget = opts.budget if isinstance(opts.budget, str) else dict(opts.budget)
     return tune(plant, kind, scenarios, hyst, ts_s=ts_s, delay_frames=delay_frames,
                 u_max=opts.u_max, seed=opts.seed, max_sensitivity=opts.max_sensitivity,
                 robust=opts.robust, budget=budget, progress=say, on_reject="return",
-                feedback=feedback, ilc_trial_len=opts.ilc_trial_len, **dict(opts.tune_kw))
+                feedback=feedback, ilc_trial_len=opts.ilc_trial_len, executor=executor,
+                **dict(opts.tune_kw))
 
 
 def _untuned(kind, ts_s, delay_frames, opts):
@@ -72,7 +75,8 @@ def _ps_fields(ps) -> tuple:
     return (ps.controller, ps.ts_s, ps.delay_frames, ps.u_max, dict(ps.gains), dict(ps.options))
 
 
-def _tune_or_simulate(kind, role, loop: LoopSetup, hysteresis, options, prog, feedback=None) -> _Outcome:
+def _tune_or_simulate(kind, role, loop: LoopSetup, hysteresis, options, prog, feedback=None,
+                      executor=None) -> _Outcome:
     """The expensive part of one kind; raises for the kind's own failures."""
     plant, D, scs = loop.plant, loop.delay_frames, loop.scenarios
     problem = loop.problem(kind)
@@ -85,7 +89,7 @@ def _tune_or_simulate(kind, role, loop: LoopSetup, hysteresis, options, prog, fe
         return _Outcome(kind, role, False, _ps_fields(ps), doc,
                         simulate(plant, ps, scs, hysteresis, seed=options.seed))
     tr = _tune(plant, kind, scs, hysteresis, options.ts_s, D, options,
-               lambda line: prog.say(f"  {kind}: {line}"), feedback)
+               lambda line: prog.say(f"  {kind}: {line}"), feedback, executor)
     rejected = None
     if not tr.accepted:
         from ..tune.acceptance import rejection_text
@@ -96,8 +100,9 @@ def _tune_or_simulate(kind, role, loop: LoopSetup, hysteresis, options, prog, fe
 
 
 def _tune_kind(kind, role, index, count, loop: LoopSetup, hysteresis, options: RunOptions,
-               progress=False, unit="", feedback=None) -> _Outcome:
-    """Tune (or simulate) one kind: the task of one tune, in this process or on a worker.
+               progress=False, unit="", feedback=None, executor=None) -> _Outcome:
+    """Tune (or simulate) one kind: the task of one tune, in this process or on a worker; with
+    ``executor`` (this process only: it is not sent anywhere) the tuner's own tasks run there.
 
     Its own failures (this input, the tuner giving up) are results; anything else raises."""
     prog = _Progress(progress, unit)
@@ -105,7 +110,7 @@ def _tune_kind(kind, role, index, count, loop: LoopSetup, hysteresis, options: R
     what = "tune" if options.tune else "simulate (untuned)"
     try:
         with prog.step(name, f"{what} {kind} ({index}/{count})"):
-            out = _tune_or_simulate(kind, role, loop, hysteresis, options, prog, feedback)
+            out = _tune_or_simulate(kind, role, loop, hysteresis, options, prog, feedback, executor)
     except AcceptanceError as exc:  # the tuner found no set to judge at all
         out = _Outcome(kind, role, options.tune, error=_tuning_message(kind, exc), error_code=3,
                        payload=exc.payload)

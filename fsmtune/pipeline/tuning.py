@@ -75,7 +75,7 @@ def learning_feedback_kind(options: RunOptions) -> str | None:
 
 
 def submit_tunes(loop: LoopSetup, hysteresis, options: RunOptions, executor, *, progress=False,
-                 unit="", kinds=None, feedback=None) -> dict:
+                 unit="", kinds=None, feedback=None, tune_executor=None) -> dict:
     """Start the tunes of ``kinds`` (default the delivered kind, then the baselines) on
     ``executor``; returns ``{kind: future}`` for :func:`tune_delivered` and
     :func:`tune_baselines`. The task and its arguments and result are picklable (a process
@@ -103,6 +103,10 @@ def submit_tunes(loop: LoopSetup, hysteresis, options: RunOptions, executor, *, 
         all of them, the delivered kind first.
     feedback : ParamSet, optional
         The feedback set the delivered (learning) kind learns on (``tune(feedback=…)``).
+    tune_executor : concurrent.futures.Executor, optional
+        Where each tune's own tasks run (``tune(executor=…)``); then ``executor`` must run its
+        tasks in this process (a thread pool: the tunes are drivers that wait on
+        ``tune_executor``).
 
     Returns
     -------
@@ -115,7 +119,7 @@ def submit_tunes(loop: LoopSetup, hysteresis, options: RunOptions, executor, *, 
         role = "tuned" if kind == options.kind else "baseline"
         out[kind] = executor.submit(_tune_kind, kind, role, all_kinds.index(kind) + 1,
                                     len(all_kinds), loop, hysteresis, options, progress, unit,
-                                    feedback if kind == options.kind else None)
+                                    feedback if kind == options.kind else None, tune_executor)
     return out
 
 

@@ -118,19 +118,45 @@ def _run_stages(frf, log, opts, stages: _Stages, prog, executor, scenarios, show
         first = [fb_kind, *others[:1]] if fb_kind else [opts.kind, *others]
         later = others[1:] if fb_kind else []
         kw = dict(progress=prog.enabled, unit=prog.unit)
+        drivers = None
         if executor is not None:
-            pending = submit_tunes(stages.loop, hyst, opts, executor, kinds=first, **kw)
-        known, feedback = {}, None
-        if fb_kind:
-            known[fb_kind] = fb = _kind_result(fb_kind, stages.loop, hyst, opts, prog, pending)
-            feedback = fb.params if fb.error is None else None
-            if executor is not None:
-                pending.update(submit_tunes(stages.loop, hyst, opts, executor,
-                                            kinds=[opts.kind, *later], feedback=feedback, **kw))
-        stages.delivered = tune_delivered(stages.loop, hyst, opts, prog=prog, pending=pending,
-                                          feedback=feedback)
-        stages.baselines = tune_baselines(stages.loop, hyst, opts, prog=prog, pending=pending,
-                                          known=known)
+            # each tune is a driver thread here whose own tasks (spaces, starts, candidates)
+            # share the executor: the cores stay busy to the end, not one kind per core
+            from concurrent.futures import ThreadPoolExecutor
+
+            from ..batch_workers import _Workers
+            from ..tune.tasks import Lanes
+
+            drivers = ThreadPoolExecutor(max_workers=1 + len(opts.baselines))
+            lanes = Lanes(executor, _Workers(executor).slots())
+            kw["executor"] = drivers
+
+        def submit(kinds, **more):
+            # the feedback kind and the delivered kind (the critical path) go first
+            for k in kinds:
+                lane = lanes.lane(0 if k in (fb_kind, opts.kind) else 1)
+                pending.update(submit_tunes(stages.loop, hyst, opts, kinds=[k],
+                                            tune_executor=lane, **kw, **more))
+        try:
+            if drivers is not None:
+                submit(first)
+            known, feedback = {}, None
+            if fb_kind:
+                known[fb_kind] = fb = _kind_result(fb_kind, stages.loop, hyst, opts, prog, pending)
+                feedback = fb.params if fb.error is None else None
+                if drivers is not None:
+                    submit([opts.kind, *later], feedback=feedback)
+            try:
+                stages.delivered = tune_delivered(stages.loop, hyst, opts, prog=prog,
+                                                  pending=pending, feedback=feedback)
+            finally:
+                if drivers is not None:
+                    lanes.release()
+            stages.baselines = tune_baselines(stages.loop, hyst, opts, prog=prog, pending=pending,
+                                              known=known)
+        finally:
+            if drivers is not None:
+                drivers.shutdown(wait=True, cancel_futures=True)
         if opts.tune:
             stages.firmware = export_firmware(stages.delivered, stages.loop, opts, prog=prog,
                                               hysteresis=hyst)

@@ -8,8 +8,8 @@ module-level functions of picklable arguments: the tuner submits them to an exec
 (``concurrent.futures`` process pool, ``dask.distributed``'s ``Client.get_executor()``) or runs
 them in its own process, and gets the same numbers either way (docs/tuning.md#parallel-work).
 
-A task builds the problems it needs from a :class:`Context` and keeps them for the next task
-of the same tune in the same process (:func:`problem`); the compiled costs come from the
+A task builds the problems it needs from a :class:`Context` and keeps the last few for the
+next tasks of the same tune in the same process (:func:`problem`); the compiled costs come from the
 on-disk cache (:mod:`fsmtune.sim.compile`), so a worker's first build is a library load.
 """
 from __future__ import annotations
@@ -22,8 +22,10 @@ import numpy as np
 
 __all__ = []
 
-#: built problems of the current tune in this process: {(token, space label, stage): Problem}
+#: built problems of the recent tunes in this process, least recently used first:
+#: {(token, space label, stage): Problem} (several tunes may share one worker)
 _PROBLEMS: dict = {}
+_PROBLEMS_MAX = 12
 
 
 @dataclass(frozen=True)
@@ -58,11 +60,10 @@ def problem(ctx: Context, sp, k: int = 0):
     from .analytic import LinearProblem
     from .optimize import Problem
 
-    for key in [key for key in _PROBLEMS if key[0] != ctx.token]:
-        del _PROBLEMS[key]
     key = (ctx.token, sp.label, k)
-    P = _PROBLEMS.get(key)
+    P = _PROBLEMS.pop(key, None)
     if P is not None:
+        _PROBLEMS[key] = P  # now the most recent
         return P
     e = ctx.eps_stages[k]
     if ctx.linear:
@@ -78,6 +79,8 @@ def problem(ctx: Context, sp, k: int = 0):
                     seed=ctx.seed, variants=list(ctx.lin_var), jit=ctx.jit,
                     cost_variants=list(ctx.cost_variants), ratio_max=RMSE_RATIO_MAX,
                     variant_radius_max=ctx.radius_max, shared=shared)
+    while len(_PROBLEMS) >= _PROBLEMS_MAX:
+        _PROBLEMS.pop(next(iter(_PROBLEMS)))
     _PROBLEMS[key] = P
     return P
 
@@ -199,3 +202,88 @@ class Runner:
         if self.executor is not None:
             return self.executor.submit(fn, *args)
         return _Deferred(fn, args)
+
+
+class Lanes:
+    """An executor's tasks in priority order: at most ``slots`` of them submitted at a time,
+    the rest held here, the lowest lane first (FIFO within a lane). :meth:`lane` gives an
+    executor-like view with one priority, so the tunes on a unit's critical path (the feedback
+    kind, then its learning) go ahead of the baselines' tasks in a shared pool."""
+
+    def __init__(self, executor, slots: int, reserve: bool = True):
+        import threading
+
+        self.executor = executor
+        self.slots = max(1, int(slots))
+        self._lock = threading.Lock()
+        self._held = []
+        self._running = 0
+        self._running_low = 0
+        self._count = 0
+        # while the first lane is open, the others leave it one slot (of two or more), so a
+        # task on the critical path never waits behind a long one of a baseline
+        self._reserve = bool(reserve) and self.slots > 1
+
+    def release(self) -> None:
+        """The first lane is done: the other lanes may use every slot."""
+        with self._lock:
+            self._reserve = False
+        self._dispatch()
+
+    def lane(self, priority: int) -> "_Lane":
+        """An object with ``submit(fn, *args) -> Future`` whose tasks have ``priority``."""
+        return _Lane(self, int(priority))
+
+    def _submit(self, priority, fn, args):
+        import heapq
+        from concurrent.futures import Future
+
+        fut = Future()
+        with self._lock:
+            self._count += 1
+            heapq.heappush(self._held, (priority, self._count, fn, args, fut))
+        self._dispatch()
+        return fut
+
+    def _dispatch(self):
+        import heapq
+
+        while True:
+            with self._lock:
+                if self._running >= self.slots or not self._held:
+                    return
+                low = self._held[0][0] > 0
+                if low and self._reserve and self._running_low >= self.slots - 1:
+                    return
+                _, _, fn, args, fut = heapq.heappop(self._held)
+                self._running += 1
+                self._running_low += low
+            try:
+                inner = self.executor.submit(fn, *args)
+            except Exception as exc:  # noqa: BLE001 - the caller sees it on its future
+                with self._lock:
+                    self._running -= 1
+                    self._running_low -= low
+                fut.set_exception(exc)
+                continue
+            inner.add_done_callback(lambda f, out=fut, lo=low: self._done(f, out, lo))
+
+    def _done(self, inner, out, low):
+        with self._lock:
+            self._running -= 1
+            self._running_low -= low
+        if inner.cancelled():
+            out.cancel()
+        elif inner.exception() is not None:
+            out.set_exception(inner.exception())
+        else:
+            out.set_result(inner.result())
+        self._dispatch()
+
+
+class _Lane:
+    def __init__(self, lanes, priority):
+        self._lanes, self._priority = lanes, priority
+
+    def submit(self, fn, *args):
+        return self._lanes._submit(self._priority, fn, args)
