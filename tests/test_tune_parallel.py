@@ -35,3 +35,50 @@ def test_tasks_on_a_pool_give_the_serial_result(pool):
 
     assert strip(there.solver["starts"]) == strip(here.solver["starts"])
     assert strip(there.solver["global"]) == strip(here.solver["global"])
+
+
+def test_lanes_run_the_first_lane_first_and_keep_it_a_slot():
+    import threading
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    from fsmtune.tune.tasks import Lanes
+
+    lock = threading.Lock()
+    state = {"low": 0, "max_low": 0, "order": []}
+
+    def job(name, low, dt):
+        with lock:
+            state["order"].append(name)
+            state["low"] += low
+            state["max_low"] = max(state["max_low"], state["low"])
+        time.sleep(dt)
+        with lock:
+            state["low"] -= low
+        return name
+
+    with ThreadPoolExecutor(max_workers=2) as inner:
+        lanes = Lanes(inner, 2)
+        hi, lo = lanes.lane(0), lanes.lane(1)
+        low = [lo.submit(job, f"b{i}", 1, 0.05) for i in range(4)]
+        high = [hi.submit(job, f"a{i}", 0, 0.05) for i in range(3)]
+        assert [f.result() for f in high] == ["a0", "a1", "a2"]
+        # while the first lane is open, the baselines never held both slots
+        assert state["max_low"] == 1
+        # ... and a queued first-lane task went ahead of every queued baseline task
+        assert "b3" not in state["order"][:state["order"].index("a2")]
+        lanes.release()
+        more = [lo.submit(job, f"c{i}", 1, 0.1) for i in range(4)]
+        assert [f.result() for f in low + more] == ["b0", "b1", "b2", "b3", "c0", "c1", "c2", "c3"]
+    assert state["max_low"] == 2  # released: both slots for the baselines
+
+
+def test_lanes_pass_a_task_error_to_its_future():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from fsmtune.tune.tasks import Lanes
+
+    with ThreadPoolExecutor(max_workers=1) as inner:
+        fut = Lanes(inner, 1).lane(0).submit(int, "not a number")
+        with pytest.raises(ValueError):
+            fut.result()
