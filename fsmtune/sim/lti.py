@@ -376,7 +376,8 @@ def _peak_gain(A, b, c, d, ts_s, w, z):
         wf = np.linspace(w[max(i - 1, 0)], w[min(i + 1, len(w) - 1)], 41)
         Hf = np.abs(freq_response(A, b, c, d, np.exp(1j * wf * ts_s)))
         j = int(np.argmax(Hf))
-        return (float(H[i]), float(w[i])) if H[i] >= Hf[j] else (float(Hf[j]), float(wf[j]))
+        best = (float(H[i]), float(w[i])) if H[i] >= Hf[j] else (float(Hf[j]), float(wf[j]))
+        return _other_peaks(A, b, c, d, ts_s, w, H, i, best)
     # The solve's argmax (first maximum, as np.argmax) is among the samples whose located value
     # is within the tie band of the located maximum: only those are solved, on the grid and on
     # the refinement, so the indices and values are the full solve's.
@@ -399,4 +400,30 @@ def _peak_gain(A, b, c, d, ts_s, w, z):
         Hi, Hs = Hs[0], Hs[1:]
     jj = int(np.argmax(Hs))
     j = int(fc[jj])
-    return (float(Hi), float(w[i])) if Hi >= Hs[jj] else (float(Hs[jj]), float(wf[j]))
+    best = (float(Hi), float(w[i])) if Hi >= Hs[jj] else (float(Hs[jj]), float(wf[j]))
+    return _other_peaks(A, b, c, d, ts_s, w, Hm if np.all(np.isfinite(Hm)) else None, i, best)
+
+
+#: secondary grid peaks refined besides the largest one, and how far below it they may be
+_OTHER_PEAKS, _OTHER_BAND = 2, 0.9
+
+
+def _other_peaks(A, b, c, d, ts_s, w, H, i, best):
+    """``best`` or a larger peak found by refining the next-largest local maxima of the grid
+    samples ``H`` (within :data:`_OTHER_BAND` of the largest). Two nearly equal resonances
+    then give the larger one whichever grid sample happens to be highest, so the peak is a
+    continuous function of the loop (a jump between them would stall a gradient search)."""
+    if H is None or len(H) < 3:
+        return best
+    inner = (H[1:-1] >= H[:-2]) & (H[1:-1] >= H[2:])
+    peaks = np.flatnonzero(inner) + 1
+    peaks = peaks[(np.abs(peaks - i) > 1) & (H[peaks] >= _OTHER_BAND * H[i])]
+    if peaks.size == 0:
+        return best
+    for k in peaks[np.argsort(H[peaks])[::-1][:_OTHER_PEAKS]]:
+        wf = np.linspace(w[k - 1], w[k + 1], 41)
+        Hf = np.abs(freq_response(A, b, c, d, np.exp(1j * wf * ts_s)))
+        j = int(np.argmax(Hf))
+        if Hf[j] > best[0]:
+            best = (float(Hf[j]), float(wf[j]))
+    return best

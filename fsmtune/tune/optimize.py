@@ -313,6 +313,8 @@ class Problem:
                                          popsize=popsize, tol=1e-3, mutation=(0.5, 1.0),
                                          recombination=0.7, rng=np.random.default_rng(seed),
                                          polish=False, init="sobol", x0=x0, updating="immediate")
+        # the final population, best first (further starts of a cheap problem's polish)
+        self.last_population = np.asarray(res.population)[np.argsort(res.population_energies)]
         return np.asarray(res.x), float(res.fun), res
 
     def polish(self, x0, maxiter: int = 60):

@@ -52,6 +52,8 @@ BUDGET_LIMITS = MappingProxyType({
     "variant_radius": ("float", 0.5, 1.0), "variant_radius_ilc": ("float", 0.5, 1.0),
     "polish_gap": ("float", 0.0, math.inf),
     "race_generations": ("int", 0, 1000), "race_gap": ("float", 0.0, math.inf),
+    "analytic_popsize": ("int", 1, 100), "analytic_maxiter": ("int", 0, 1000),
+    "analytic_pop_starts": ("int", 0, 20),
 })
 
 

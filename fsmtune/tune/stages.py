@@ -100,6 +100,11 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
         trial_lens=tuple(sorted({n_set or sc.trial_len for sc in scs})) if ilc else (),
         eps_stages=tuple(eps_stages))
     runner = runner or Runner()
+    if ctx.linear:
+        # the analytic cost takes a millisecond: a larger global stage, and the polish of a few
+        # more of its points, find the better of the PID's narrow basins
+        budget = {**budget, "popsize": budget.get("analytic_popsize", budget["popsize"]),
+                  "maxiter_global": budget.get("analytic_maxiter", budget["maxiter_global"])}
     stage_a, glob_rec, skipped, iters = _global_phase(ctx, spaces, runner, budget=budget, say=say,
                                                       starts_fn=starts_fn)
     cands, starts_rec, skipped_b, iters_b = _polish_phase(ctx, stage_a, runner, budget=budget,

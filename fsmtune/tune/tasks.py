@@ -115,7 +115,23 @@ def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
     maxiter = int(budget["maxiter_global"]) if n_race <= 0 else n_race
     rec, xg, fg = global_stage(P1, starts, ctx.seed, popsize=budget["popsize"], maxiter=maxiter,
                                progress=lines.append if n_race <= 0 else None)
+    if ctx.linear and n_race <= 0:
+        out["starts"] = starts + _population_starts(P1, xg, int(budget.get("analytic_pop_starts", 0)))
     return {**out, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"]}
+
+
+def _population_starts(P, xg, n: int) -> list:
+    """Up to ``n`` of the global stage's final population, best first, apart from its best
+    point ``xg`` and from each other (0.02 in the unit cube: a population that has converged
+    into one basin gives none), as named starts."""
+    out = []
+    for x in getattr(P, "last_population", ())[: 4 * n + 1]:
+        if len(out) >= n:
+            break
+        if np.allclose(x, xg, atol=0.02) or any(np.allclose(x, y, atol=0.02) for _, y in out):
+            continue
+        out.append((f"population {len(out) + 1}", np.asarray(x, dtype=float)))
+    return out
 
 
 def space_de(ctx: Context, sp, starts, budget: dict) -> dict:
