@@ -111,3 +111,21 @@ def test_cli_scheduler(cluster, batch):
         assert (out / unit / "fsm_gains.h").is_file()
     assert "Dask scheduler" in r.stderr and "mirror-a: started" in r.stderr
     assert "3/4 unit(s) ok" in r.stderr
+
+
+def test_a_tune_on_the_cluster_is_the_serial_tune(cluster):
+    # the tuner's own tasks (spaces, starts, candidates, variants) on Dask workers
+    from dataclasses import replace
+
+    from fsmtune.plant import PAPER_PLANT
+    from fsmtune.sim.scenarios import paper_table1
+    from fsmtune.tune.tuner import tune
+
+    _, client = cluster
+    scs = tuple(replace(s, duration_s=0.4, metric_start_s=0.2) for s in paper_table1()[:2])
+    kw = dict(seed=2, budget="fast", on_reject="return")
+    here = tune(PAPER_PLANT, "improved-adrc", scs, **kw)
+    there = tune(PAPER_PLANT, "improved-adrc", scs, executor=client.get_executor(pure=False), **kw)
+    assert dict(there.params.gains) == dict(here.params.gains)
+    assert [s.rmse for s in there.predicted.scenarios] == [s.rmse for s in here.predicted.scenarios]
+    assert there.accepted == here.accepted
