@@ -82,3 +82,22 @@ def test_lanes_pass_a_task_error_to_its_future():
         fut = Lanes(inner, 1).lane(0).submit(int, "not a number")
         with pytest.raises(ValueError):
             fut.result()
+
+
+def test_linear_kind_with_hysteresis_searches_on_the_analytic_cost():
+    # the PID with hysteresis: the whole search on the loop without it (analytic), then only
+    # the polish of its candidates on the simulated cost, the hysteresis in
+    from fsmtune.identify.hysteresis_models import BoucWen
+
+    hyst = BoucWen(d_p=2.0, alpha=0.4, beta=0.03, gamma=0.015, n=1.0).normalized(1.45)
+    res = tune(PAPER_PLANT, "pid", _short(), hyst, seed=1, on_reject="return",
+               budget={"maxiter_polish": (10,), "analytic_maxiter": 8})
+    spaces = {r["space"] for r in res.solver["global"]}
+    assert spaces == {"pid (analytic)"}  # no DE on the simulated cost
+    starts = res.solver["starts"]
+    sim_starts = [r for r in starts if r["space"] == "pid"]
+    assert sim_starts and all(r["name"].startswith("analytic ") for r in sim_starts)
+    # the simulated polish starts where the analytic one ended and can only improve on it there
+    assert all(r["objective_after"] <= r["objective_before"] for r in sim_starts)
+    # the set delivered is a simulated polish's end, not an analytic one
+    assert res.solver["space"] == "pid" and res.solver["start"].startswith("analytic ")

@@ -100,16 +100,52 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
         trial_lens=tuple(sorted({n_set or sc.trial_len for sc in scs})) if ilc else (),
         eps_stages=tuple(eps_stages))
     runner = runner or Runner()
+    pre = (not ctx.linear and hysteresis is not None and bool(spaces)
+           and is_linear_loop(spaces[0].kind, u_max, scs, None) and budget.get("global", True))
+    if pre:
+        return _with_analytic_stage(ctx, spaces, runner, budget=budget, say=say,
+                                    starts_fn=starts_fn)
     if ctx.linear:
-        # the analytic cost takes a millisecond: a larger global stage, and the polish of a few
-        # more of its points, find the better of the PID's narrow basins
-        budget = {**budget, "popsize": budget.get("analytic_popsize", budget["popsize"]),
-                  "maxiter_global": budget.get("analytic_maxiter", budget["maxiter_global"])}
+        budget = _analytic_budget(budget)
     stage_a, glob_rec, skipped, iters = _global_phase(ctx, spaces, runner, budget=budget, say=say,
                                                       starts_fn=starts_fn)
     cands, starts_rec, skipped_b, iters_b = _polish_phase(ctx, stage_a, runner, budget=budget,
                                                           say=say)
     return cands, starts_rec, glob_rec, skipped + skipped_b, iters + iters_b
+
+
+def _analytic_budget(budget) -> dict:
+    # the analytic cost takes a millisecond: a larger global stage, and the polish of a few
+    # more of its points, find the better of the PID's narrow basins
+    return {**budget, "popsize": budget.get("analytic_popsize", budget["popsize"]),
+            "maxiter_global": budget.get("analytic_maxiter", budget["maxiter_global"])}
+
+
+def _with_analytic_stage(ctx, spaces, runner, *, budget, say, starts_fn):
+    """:func:`_solve_spaces` for a linear kind whose loop is linear but for the hysteresis
+    (docs/tuning.md#analytic-stage): the whole search on the analytic cost of the loop without
+    it, then only the polish of its candidates on the simulated cost, the hysteresis in."""
+    import uuid
+    from dataclasses import replace as dc_replace
+
+    lin = dc_replace(ctx, token=uuid.uuid4().hex, hysteresis=None, linear=True)
+    tag = " (analytic)"
+    lspaces = [dc_replace(sp, label=sp.label + tag) for sp in spaces]
+    lbud = _analytic_budget(budget)
+    stage_a, glob_rec, skipped, iters = _global_phase(lin, lspaces, runner, budget=lbud, say=say,
+                                                      starts_fn=starts_fn)
+    lcands, starts_rec, skipped_b, iters_b = _polish_phase(lin, stage_a, runner, budget=lbud,
+                                                           say=say)
+    by_label = {sp.label + tag: sp for sp in spaces}
+    stage_b = {}
+    for lsp, r in lcands:
+        sp = by_label[lsp.label]
+        f, _, starts = stage_b.get(sp.label, (r.f_end, sp, []))
+        stage_b[sp.label] = (min(f, r.f_end), sp, starts + [(f"analytic {r.name}", r.x)])
+    cands, srec, skipped_c, iters_c = _polish_phase(ctx, list(stage_b.values()), runner,
+                                                    budget=budget, say=say)
+    return (cands, starts_rec + srec, glob_rec, skipped + skipped_b + skipped_c,
+            iters + iters_b + iters_c)
 
 
 def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
