@@ -142,7 +142,24 @@ class _Stub:
     def polish(self, x0, maxiter=0):
         from types import SimpleNamespace
 
-        return np.asarray(x0) + 0.1, 40.0, SimpleNamespace(nit=0, success=False, message="ABNORMAL")
+        # two iterations that only found worse points
+        return np.asarray(x0) + 0.1, 39.0, SimpleNamespace(nit=2, success=False, message="ABNORMAL")
+
+
+class _NoGradient(_Stub):
+    def polish(self, x0, maxiter=0):
+        from types import SimpleNamespace
+
+        return np.asarray(x0), 40.0, SimpleNamespace(nit=0, success=True, message="CONVERGED")
+
+
+def test_a_start_without_a_finite_gradient_is_no_candidate():
+    from fsmtune.tune.solver import _polish_run
+
+    r = {"name": "global", "x": np.array([0.2, 0.3]), "f_start": 2.7, "f": 2.7, "iters": 0,
+         "evals": 0, "status": "", "wall": 0.0}
+    _polish_run(_NoGradient(2.7), r, 0, 30, 2, "s", lambda s: None)
+    assert r["f"] == 40.0 and "unusable" in r["status"]
 
 
 def test_polish_never_loses_its_start():

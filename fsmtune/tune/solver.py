@@ -207,9 +207,14 @@ def _polish_run(P, r, k, maxiter, n_stages, label, say):
     r["iters"] += int(res.nit)
     r["evals"] += P.n_grad - n0
     r["status"] = "converged" if res.success else str(res.message)
-    if not f <= f0:
-        # the polish never loses its start: a point it cannot improve (a gradient that is not
-        # finite there, a line search that only found worse points) stays as it was
+    if int(res.nit) == 0 and not f < BAD:
+        # no finite gradient at the start itself: in the smoothed loop a robustness variant
+        # diverges there (its penalty is then not defined), so the point is not a candidate
+        x = x0
+        r["status"] = f"start unusable: no finite gradient there ({r['status']})"
+    elif not f <= f0:
+        # the polish never loses its start: a point it could not improve (a line search that
+        # found only worse points) stays as it was
         x, f = x0, f0
         r["status"] = f"start kept: the polish found no better point ({r['status']})"
     r["x"], r["f"] = x, f
