@@ -6,7 +6,9 @@ runs as a whole process (interpreter start included):
 * ``cold``: with an empty compiled-function cache (``FSMTUNE_CACHE_DIR`` a new folder);
 * ``warm``: again with the cache the cold run filled.
 
-``--other DIR`` runs the same commands against the checkout in ``DIR`` (for instance the
+``--serial-too`` adds this checkout with ``--workers 1`` (everything in one process; by default
+``fsmtune tune`` runs the tasks of the kinds that simulate on two processes where there are two
+cores). ``--other DIR`` runs the same commands against the checkout in ``DIR`` (for instance the
 previous ``main``: ``git worktree add /tmp/main0 origin/main``) in the same session, so both
 columns meet the same machine load.
 
@@ -73,13 +75,16 @@ def _iters(doc):
 
 
 def kinds_table(checkouts, kinds):
+    """One row per kind and checkout; a checkout is ``(label, dir)`` or ``(label, dir, extra
+    arguments of fsmtune tune)``."""
     print("| checkout | kind | cold s | warm s | iterations | exact RMSE per scenario (µrad) | exit |")
     print("|---|---|---|---|---|---|---|")
     for kind in kinds:
-        for label, co in checkouts:
+        for label, co, *extra in checkouts:
+            extra = tuple(extra[0]) if extra else ()
             with tempfile.TemporaryDirectory(prefix="fsmtune-bench-cache-") as cache:
-                cold, doc, rc = run_tune(co, kind, Path(cache))
-                warm, doc2, rc2 = run_tune(co, kind, Path(cache))
+                cold, doc, rc = run_tune(co, kind, Path(cache), extra=extra)
+                warm, doc2, rc2 = run_tune(co, kind, Path(cache), extra=extra)
             print(f"| {label} | {kind} | {cold:.1f} | {warm:.1f} | {_iters(doc)} | {_rmse(doc)} | {rc} |",
                   flush=True)
 
@@ -183,6 +188,9 @@ def main(argv=None):
     ap.add_argument("--kinds", default=None,
                     help=f"comma-separated kinds of the table (default {','.join(KINDS)})")
     ap.add_argument("--other", default=None, metavar="DIR", help="another checkout to run beside this one")
+    ap.add_argument("--serial-too", action="store_true",
+                    help="also run this checkout with --workers 1 (one process, as before the "
+                         "tuner's tasks; the default uses two processes on two cores)")
     ap.add_argument("--scaling", action="store_true",
                     help="time the library's tune against the horizon and the scenario count instead")
     ap.add_argument("--scaling-kinds", default=",".join(SCALING_KINDS))
@@ -196,7 +204,10 @@ def main(argv=None):
         return scaling([k for k in args.scaling_kinds.split(",") if k], quick=args.quick,
                        warm=not (args.no_warm or args.quick))
     kinds = args.kinds.split(",") if args.kinds else list(QUICK_KINDS if args.quick else KINDS)
-    checkouts = [("this", ROOT)] + ([("other", Path(args.other).resolve())] if args.other else [])
+    checkouts = [("this", ROOT)]
+    if args.serial_too:
+        checkouts.append(("this, --workers 1", ROOT, ("--workers", "1")))
+    checkouts += [("other", Path(args.other).resolve())] if args.other else []
     kinds_table(checkouts, [k for k in kinds if k])
 
 
