@@ -265,44 +265,17 @@ class ModalProblem:
         return np.asarray(lo), np.asarray(hi)
 
 
-def normal_equations(M, v=None):
-    """``MᵀM`` (and ``Mᵀv``) of a tall ``M``, summed over blocks of rows.
-
-    One product of the whole matrix is what multi-threaded OpenBLAS runs on all cores; on a
-    loaded 2-core machine its threads wait for each other and a 3840 × 46 product took 117 ms
-    instead of 0.7 ms. Blocks of at most ~2·10⁵ multiply-adds stay single-threaded.
-
-    Parameters
-    ----------
-    M : numpy.ndarray
-        ``m × p`` real matrix.
-    v : numpy.ndarray, optional
-        ``m`` vector.
-
-    Returns
-    -------
-    numpy.ndarray or (numpy.ndarray, numpy.ndarray)
-        ``MᵀM``, or ``(MᵀM, Mᵀv)`` when ``v`` is given.
-    """
-    p = M.shape[1]
-    step = max(8, 200_000 // max(p * p, 1))
-    A = np.zeros((p, p))
-    g = np.zeros(p)
-    for i in range(0, M.shape[0], step):
-        c = M[i:i + step]
-        A += c.T @ c
-        if v is not None:
-            g += c.T @ v[i:i + step]
-    return A if v is None else (A, g)
-
-
 def _normal_t(Jt):
-    """``Re(Jtᴴ·Jt)``-like product ``V·Vᵀ`` of the float view ``V`` of a C-contiguous complex
-    ``Jt`` (``p × N``): ``V`` is ``p × 2N`` with the real and imaginary parts interleaved, so
-    its rows are those of the real-stacked matrix and no stacked copy is made. With the
-    residual as the last row of ``Jt`` the last column is ``Jᵀr`` (no matrix-vector product:
-    OpenBLAS threads those from ~10⁴ elements). Blocks of columns as in
-    :func:`normal_equations`."""
+    """The normal matrix ``V·Vᵀ`` of the float view ``V`` of a C-contiguous complex ``Jt``
+    (``p × N``): ``V`` is ``p × 2N`` with the real and imaginary parts interleaved, so its
+    rows are those of the real-stacked matrix and no stacked copy is made. With the residual
+    as the last row of ``Jt`` the last column is ``Jᵀr`` (no matrix-vector product: OpenBLAS
+    threads those from ~10⁴ elements).
+
+    Summed over blocks of columns: one product of the whole matrix is what multi-threaded
+    OpenBLAS runs on all cores, and on a loaded 2-core machine its threads wait for each
+    other (a 3840 × 46 product took 117 ms instead of 0.7 ms; 34 × 640 blocks already thread).
+    Blocks of at most ~2·10⁵ multiply-adds stayed single-threaded for every ``p`` up to 70."""
     V = Jt.view(float)
     p, n = V.shape
     step = max(8, 200_000 // max(p * p, 1))
