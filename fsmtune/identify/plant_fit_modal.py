@@ -826,8 +826,8 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
             break
         # a fit with a mode on a bound or cancelling is no candidate order; it
         # still seeds the next order when no candidate of this one is clean
-        clean = [f for f in fits
-                 if not any(map(_hard, _flags(f, covariance(f, n_res), w).values()))]
+        # (the hard flags, a bound or a cancelling pair, do not depend on the covariance)
+        clean = [f for f in fits if not any(map(_hard, _flags(f, None, w).values()))]
         prev = min(clean or fits, key=lambda f: f.rss)
         history.append(record(prev, "order scanned" if clean else "order scanned (flagged)"))
         if not auto:
