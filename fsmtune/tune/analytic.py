@@ -221,13 +221,7 @@ class LinearProblem(Problem):
         if not math.isfinite(f0) or not np.all(np.isfinite(grad)):
             return BAD, np.zeros_like(x)
         if viol > 0:
-            h = _PENALTY_STEP
-            for i in range(len(x)):
-                xh = x.copy()
-                xh[i] = x[i] + h if x[i] + h <= 1.0 else x[i] - h
-                vh = self.violation(xh)
-                if math.isfinite(vh):
-                    grad[i] += _PENALTY * (vh - viol) / (xh[i] - x[i])
+            grad = grad + self._penalty_grad(x, viol, _PENALTY_STEP)
         if not np.all(np.isfinite(grad)):
             return BAD, np.zeros_like(x)
         return f0 + _PENALTY * viol, grad

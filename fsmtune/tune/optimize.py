@@ -278,16 +278,22 @@ class Problem:
         f = f0 + _PENALTY * viol
         grad = g * dpdx
         if viol > 0:
-            h = 1e-6
-            for i in range(len(x)):
-                xh = x.copy()
-                xh[i] = x[i] + h if x[i] + h <= 1.0 else x[i] - h
-                vh = self.violation(xh)
-                if math.isfinite(vh):
-                    grad[i] += _PENALTY * (vh - viol) / (xh[i] - x[i])
+            grad += self._penalty_grad(x, viol, 1e-6)
         if not np.all(np.isfinite(grad)):
             return BAD, np.zeros_like(x)
         return f, grad
+
+    def _penalty_grad(self, x, viol, h) -> np.ndarray:
+        """Forward differences (step ``h``, inwards at the cube's edge) of the constraint
+        penalty ``_PENALTY·violation`` at ``x``, where it is ``viol > 0``."""
+        out = np.zeros_like(x)
+        for i in range(len(x)):
+            xh = x.copy()
+            xh[i] = x[i] + h if x[i] + h <= 1.0 else x[i] - h
+            vh = self.violation(xh)
+            if math.isfinite(vh):
+                out[i] = _PENALTY * (vh - viol) / (xh[i] - x[i])
+        return out
 
     def simulable(self, x) -> bool:
         """The linear loop is stable and the (surrogate) cost is finite at ``x`` — the objective
