@@ -169,8 +169,8 @@ _MAPACCUM_CACHE: dict = {}
 def _mapaccum(F, name, n, opts):
     """``F.mapaccum(name, n, [0], [0])``, compiled when ``opts`` is non-empty, and cached.
 
-    Compiled means generated as C with its first forward and reverse derivatives and built
-    into a shared library of the on-disk cache (:func:`fsmtune.sim.compile.compiled`, keyed
+    Compiled means generated as C with its first reverse derivative (the tuner's gradients are
+    reverse mode) and built into a shared library of the on-disk cache (:func:`fsmtune.sim.compile.compiled`, keyed
     by the serialised step function, its whole expression graph with its constants, and the
     length): the next process loads it instead of running gcc again, and CasADi finds the
     derivatives in the same library. Without a C compiler CasADi's own JIT (``opts``) is
@@ -193,12 +193,12 @@ def _compiled_mapaccum(F, name, n, digest):
     """The rolled ``F`` as an external function of a cached library, or ``None``."""
     from .compile import cached, compiled, recipe_key
 
-    recipe = recipe_key("mapaccum-ad1", digest, name, int(n))
+    recipe = recipe_key("mapaccum-adj1", digest, name, int(n))
     got = cached(recipe, (name,))
     if got is not None:
         return got[0]
     T = F.mapaccum(name, n, [0], [0])
-    out = compiled([T, T.reverse(1), T.forward(1)], f"fsmtune_{name}", recipe=recipe)
+    out = compiled([T, T.reverse(1)], f"fsmtune_{name}", recipe=recipe)
     return out[0] if out[0] is not T else None
 
 
