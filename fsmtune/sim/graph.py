@@ -6,8 +6,9 @@
 evaluates it with ``map`` over its scenarios (:func:`_horizon_outputs`); a learning group rolls
 it over one trial and unrolls the trials in an MX graph with the kind's ``ilc_update`` between
 them as a vector operation (:func:`_trial_outputs`). The scenario data are embedded as ``DM``
-constants once, so a call converts nothing; the rolled functions are optionally JIT-compiled
-with gcc (docs/model.md#the-sampled-loop, docs/tuning.md#compiled-cost-and-the-cache).
+constants once, so a call converts nothing; the rolled functions are optionally compiled with
+gcc into the on-disk cache (docs/model.md#the-sampled-loop,
+docs/tuning.md#compiled-cost-and-the-cache).
 """
 from __future__ import annotations
 

@@ -161,7 +161,7 @@ class Problem:
                 return
         # a learning loop unrolls its trials (tens of trial functions per scenario): generated as
         # one C file that is megabytes that gcc takes minutes over, so there only the trial
-        # functions are JIT-compiled and the unrolled graph runs in CasADi's virtual machine
+        # function is compiled (into the disk cache) and the unrolled graph runs in CasADi's VM
         jit_parts = jit and self.ilc
         cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
                                eps=eps_arg, jit=jit_parts, seed=seed)
