@@ -156,33 +156,56 @@ def solve(problems, starts, seed: int, *, run_global=True, popsize=6, maxiter_gl
         glob, xg, _ = global_stage(P0, starts, seed, popsize=popsize, maxiter=maxiter_global,
                                    progress=progress)
         starts.append(("global", xg))
-    iters = (list(maxiter_polish) if isinstance(maxiter_polish, (list, tuple))
-             else [maxiter_polish] * len(problems))
-    iters += [iters[-1]] * (len(problems) - len(iters))
-    # stage 1 polishes every start; the later (tighter) stages only the best ``keep`` of them
-    runs = []
-    for name, x in starts:
-        x = np.asarray(x, dtype=float)
-        rec = {"name": name, "x": x, "f_start": P0.objective(x), "c_start": P0.cost(x), "iters": 0,
-               "evals": 0, "status": "not started", "wall": 0.0, "f": math.inf,
-               "ok": P0.simulable(x)}
-        if not rec["ok"]:
-            rec.update(f=rec["f_start"], status="start not simulable (unstable or diverging)")
-            say(f"[{label}] start {name}: not simulable, skipped")
-        runs.append(rec)
+    iters = stage_iterations(maxiter_polish, len(problems))
+    runs = [start_record(P0, name, x, say) for name, x in starts]
     for k, P in enumerate(problems):
-        live = [r for r in runs if r["ok"]]
-        if k > 0:
-            live = sorted(live, key=lambda r: r["f"])[:keep]
-        for r in live:
-            _polish_run(P, r, k, iters[k], len(problems), label, say)
-    out = []
+        for i in live_starts(runs, k, keep):
+            _polish_run(P, runs[i], k, iters[k], len(problems), label, say)
     for r in runs:
-        Pl = problems[r.get("stage", 0)]
-        x = r["x"]
-        out.append(StartResult(r["name"], label, x, Pl.space.gains(x), r["f_start"], r["f"], r["c_start"],
-                               Pl.cost(x), Pl.feasible(x), r["iters"], r["evals"], r["wall"], r["status"]))
-    return out, glob
+        finish_record(problems[r.get("stage", 0)], r)
+    return [start_result(r, label, P0.space) for r in runs], glob
+
+
+def stage_iterations(maxiter_polish, n_stages: int) -> list:
+    """L-BFGS-B iterations of each of ``n_stages`` stages: ``maxiter_polish`` (an int, or a
+    sequence whose last entry repeats)."""
+    iters = (list(maxiter_polish) if isinstance(maxiter_polish, (list, tuple))
+             else [maxiter_polish] * n_stages)
+    return iters + [iters[-1]] * (n_stages - len(iters))
+
+
+def start_record(P0, name, x, say) -> dict:
+    """The record of start ``name`` at unit point ``x`` before its first stage on ``P0``; a
+    start that cannot be simulated keeps its start objective and is not polished."""
+    x = np.asarray(x, dtype=float)
+    rec = {"name": name, "x": x, "f_start": P0.objective(x), "c_start": P0.cost(x), "iters": 0,
+           "evals": 0, "status": "not started", "wall": 0.0, "f": math.inf,
+           "ok": P0.simulable(x)}
+    if not rec["ok"]:
+        rec.update(f=rec["f_start"], status="start not simulable (unstable or diverging)")
+        say(f"[{P0.space.label}] start {name}: not simulable, skipped")
+    return rec
+
+
+def live_starts(runs, k: int, keep: int) -> list:
+    """The indices of the records polished at stage ``k``: every simulable one at the first
+    stage, the best ``keep`` of them (by objective) at each later one."""
+    live = [i for i, r in enumerate(runs) if r["ok"]]
+    return live if k == 0 else sorted(live, key=lambda i: runs[i]["f"])[:keep]
+
+
+def finish_record(P, r) -> None:
+    """Add the smooth cost and the feasibility at the record's end point on ``P``, the problem
+    of its last stage."""
+    r["cost_end"] = P.cost(r["x"])
+    r["feasible"] = P.feasible(r["x"])
+
+
+def start_result(r, label, space) -> StartResult:
+    """The :class:`StartResult` of a finished record (:func:`finish_record`)."""
+    x = r["x"]
+    return StartResult(r["name"], label, x, space.gains(x), r["f_start"], r["f"], r["c_start"],
+                       r["cost_end"], r["feasible"], r["iters"], r["evals"], r["wall"], r["status"])
 
 
 def _polish_run(P, r, k, maxiter, n_stages, label, say):

@@ -215,7 +215,7 @@ def _polish_phase(ctx, stage_a, runner, *, budget, say):
     (:func:`fsmtune.tune.tasks.polish_start`, one task per start and stage) — and up to
     ``budget['per_space']`` distinct end points of each kept as candidates. Returns
     ``(candidates as (space, StartResult), starts records, skipped records, iterations)``."""
-    from .solver import StartResult
+    from .solver import live_starts, stage_iterations, start_result
     from .tasks import polish_start
 
     cands, starts_rec, skipped = [], [], []
@@ -233,20 +233,15 @@ def _polish_phase(ctx, stage_a, runner, *, budget, say):
             continue
         chosen.append((sp, starts))
     n_st = len(ctx.eps_stages)
-    iters_k = list(budget["maxiter_polish"]) if isinstance(budget["maxiter_polish"], (list, tuple)) \
-        else [budget["maxiter_polish"]] * n_st
-    iters_k += [iters_k[-1]] * (n_st - len(iters_k))
+    iters_k = stage_iterations(budget["maxiter_polish"], n_st)
     keep = int(budget.get("keep", 2))
     records = {sp.label: [None] * len(starts) for sp, starts in chosen}
     for k in range(n_st):
         jobs = []
         for sp, starts in chosen:
             recs = records[sp.label]
-            if k == 0:
-                idx = range(len(starts))
-            else:
-                live = [i for i, r in enumerate(recs) if r["ok"]]
-                idx = sorted(live, key=lambda i: recs[i]["f"])[:keep]
+            # the first stage's records are made by its tasks (unsimulable starts skip there)
+            idx = range(len(starts)) if k == 0 else live_starts(recs, k, keep)
             for i in idx:
                 name, x = starts[i]
                 jobs.append((sp, i, runner.submit(polish_start, ctx, sp, recs[i], name, x, k,
@@ -258,9 +253,7 @@ def _polish_phase(ctx, stage_a, runner, *, budget, say):
             records[sp.label][i] = res["record"]
     iters = 0
     for sp, _ in chosen:
-        res = [StartResult(r["name"], sp.label, r["x"], sp.gains(r["x"]), r["f_start"], r["f"],
-                           r["c_start"], r["cost_end"], r["feasible"], r["iters"], r["evals"],
-                           r["wall"], r["status"]) for r in records[sp.label]]
+        res = [start_result(r, sp.label, sp) for r in records[sp.label]]
         iters += sum(r.iterations for r in res)
         starts_rec += [r.to_dict() for r in res]
         cands += [(sp, r) for r in _distinct_ends(res, budget["per_space"])]

@@ -14,7 +14,6 @@ on-disk cache (:mod:`fsmtune.sim.compile`), so a worker's first build is a libra
 """
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
@@ -110,7 +109,9 @@ def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
         starts.append(("screen", xbest))
     out = {"lines": lines, "skipped": None, "starts": starts}
     if not budget.get("global", True):
-        f = min((P1.objective(x) for _, x in starts), default=_bad())
+        from .optimize import BAD
+
+        f = min((P1.objective(x) for _, x in starts), default=BAD)
         return {**out, "record": None, "x": None, "f": f, "iterations": 0}
     maxiter = int(budget["maxiter_global"]) if n_race <= 0 else n_race
     rec, xg, fg = global_stage(P1, starts, ctx.seed, popsize=budget["popsize"], maxiter=maxiter,
@@ -151,26 +152,15 @@ def polish_start(ctx: Context, sp, rec: dict | None, name: str, x, k: int, maxit
     ``rec`` is the start's record after stage ``k − 1`` (``None`` at stage 0: it is made
     here, from the start ``name`` at unit point ``x``). Returns ``{'lines', 'record'}``; the
     record carries ``cost_end`` and ``feasible`` on the problem of its last stage."""
-    from .solver import _polish_run
+    from .solver import _polish_run, finish_record, start_record
 
     lines = []
     P = problem(ctx, sp, k)
     label, n = sp.label, len(ctx.eps_stages)
-    if rec is None:
-        x = np.asarray(x, dtype=float)
-        rec = {"name": name, "x": x, "f_start": P.objective(x), "c_start": P.cost(x),
-               "iters": 0, "evals": 0, "status": "not started", "wall": 0.0, "f": math.inf,
-               "ok": P.simulable(x)}
-        if not rec["ok"]:
-            rec.update(f=rec["f_start"], status="start not simulable (unstable or diverging)")
-            lines.append(f"[{label}] start {name}: not simulable, skipped")
-    else:
-        rec = dict(rec)
+    rec = start_record(P, name, x, lines.append) if rec is None else dict(rec)
     if rec["ok"]:
         _polish_run(P, rec, k, maxiter, n, label, lines.append)
-    Pl = problem(ctx, sp, rec.get("stage", 0))
-    rec["cost_end"] = Pl.cost(rec["x"])
-    rec["feasible"] = Pl.feasible(rec["x"])
+    finish_record(problem(ctx, sp, rec.get("stage", 0)), rec)
     return {"lines": lines, "record": rec}
 
 
@@ -180,12 +170,6 @@ def simulate_task(plant, ps, scenarios, hysteresis, seed):
     from ..sim.simulate import simulate
 
     return simulate(plant, ps, scenarios, hysteresis, seed=seed, analysis=False)
-
-
-def _bad() -> float:
-    from .optimize import BAD
-
-    return BAD
 
 
 class _Deferred:
