@@ -32,8 +32,10 @@ from pathlib import Path
 
 __all__ = ["compiled", "cached", "recipe_key", "cache_dir", "CC_FLAGS"]
 
-#: compiler flags of the cached libraries (part of the cache key)
-CC_FLAGS = ("-O2", "-shared", "-fPIC")
+#: compiler flags of the cached libraries (part of the cache key). ``-O1``: the generated loops
+#: run as fast as with ``-O2`` (a 1.3 MB improved-adrc cost: 7.5 ms per cost and 42 ms per cost
+#: and gradient either way) and compile in two thirds of the time (1.9 s instead of 2.9 s)
+CC_FLAGS = ("-O1", "-shared", "-fPIC")
 
 _TMP = None
 

@@ -132,7 +132,7 @@ def _jit_dir() -> str:
 _JIT_DIR = None
 
 
-def _jit_opts(flags=("-O2",)) -> dict:
+def _jit_opts(flags=("-O1",)) -> dict:
     # CasADi's own clean-up would run after our rmtree at exit and warn; the directory is ours.
     return {"jit": True, "compiler": "shell", "jit_cleanup": False,
             "jit_options": {"compiler": "gcc", "flags": list(flags), "verbose": False,
