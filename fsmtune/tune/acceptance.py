@@ -105,7 +105,7 @@ class Acceptance:
 
 
 def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_sensitivity=2.0,
-               robust=True, nominal=None, executor=None) -> Acceptance:
+               robust=True, nominal=None, executor=None, early_exit=False) -> Acceptance:
     """Simulate ``ps`` exactly on the nominal plant and (``robust``) every robustness variant,
     and say whether it may be written as a success (see the module docstring and
     docs/tuning.md#acceptance).
@@ -133,6 +133,9 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
         caller has it already (it is not simulated again).
     executor : concurrent.futures.Executor, optional
         Runs the variants' simulations as tasks (all at once); ``None``: one after the other here.
+    early_exit : bool
+        Skip the variants' simulations when a check of the nominal loop already rejects the set
+        (the reasons then name only those checks).
 
     Returns
     -------
@@ -171,7 +174,7 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
                 if frac > _SAT_FRACTION_MAX:
                     reasons.append(f"saturated in {100 * frac:.1f} % of the metric window on {s.name}")
     variants = []
-    if robust and not nominal.diverged:
+    if robust and not nominal.diverged and not (early_exit and reasons):
         runner = Runner(executor)
         vs = robustness_variants(plant, scenarios)
         futs = [runner.submit(simulate_task, pv, ps, scs, hysteresis, seed) for _, pv, scs in vs]

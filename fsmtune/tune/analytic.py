@@ -33,6 +33,12 @@ __all__ = ["LinearProblem", "is_linear_loop"]
 # switches of the peak's grid point), and at the optimum, where the penalty's gradient balances
 # the cost's, 1e-6 left errors of ~0.3 in components of ~50
 _PENALTY_STEP = 1e-9
+#: SLSQP iterations the polish's second run has at least (from a point near the optimum)
+_SECOND_RUN = 10
+#: a spectral-radius constraint of the polish counts only within this of its bound: an
+#: eigenvalue solver's rounding differs between a loop and its sign-inverted twin, and a
+#: constant value far from the bound keeps their searches the same bit for bit
+_RADIUS_SLACK = 0.005
 
 
 def is_linear_loop(kind: str, u_max: float, scenarios, hysteresis=None) -> bool:
@@ -65,6 +71,10 @@ class LinearProblem(Problem):
     eps : None
         Accepted for the interface (the linear cost has nothing to smooth).
     """
+
+    #: a tune of seconds: no 0.7 s ``scipy.stats`` import for the Sobol points (the constrained
+    #: polish from the DE's points is what finds the basin, docs/tuning.md#screen)
+    quasi = True
 
     def __init__(self, plant, space, scenarios, *, ts_s, delay_frames, max_sensitivity=2.0,
                  rate_weight=RATE_WEIGHT, variants=(), cost_variants=(), ratio_max=3.0,
@@ -206,6 +216,71 @@ class LinearProblem(Problem):
                 for k, tang in enumerate(self._loop_tangents(j, lc, i, pv, dctrl)):
                     grad[k] += sum(float(np.sum(b * t)) for b, t in zip(bars, tang))
         return f, grad
+
+    def margins(self, x, ms_grid=None) -> np.ndarray:
+        """The constraints of the polish as values that must be ``>= 0``: ``1 − |S(ω_i)|/t``
+        at every point of the check grid (and of the measured FRF's loop, when the plant has
+        one), ``t = ms_grid`` (default the ``Ms`` target), ``0.999 − ρ`` of the nominal loop and
+        of every robustness variant, and ``variant_radius_max − ρ_v`` where that bound is
+        tighter (each at most :data:`_RADIUS_SLACK`). All ``-1`` where the nominal loop is unstable or its response is not finite."""
+        t = self.ms_target if ms_grid is None else float(ms_grid)
+        pv = self.space.from_unit(np.clip(np.asarray(x, dtype=float), 0.0, 1.0))
+        lc = self.checks
+        with np.errstate(all="ignore"):
+            A, B = lc.closed_loop(pv)[:2]
+            rho = excitable_radius(A, B) if np.all(np.isfinite(A)) else math.inf
+            S = np.abs(lc.sensitivity(pv))
+            Sd = lc.data_sensitivity(pv)
+            if Sd is not None:
+                S = np.concatenate([S, np.abs(Sd)])
+            radii = np.array([r if math.isfinite(r) else 2.0 for r in lc.variant_radii(pv)])
+        n = S.size + 1 + radii.size * (2 if self.variant_radius_max < 0.999 else 1)
+        if not (rho < 1.0 and np.all(np.isfinite(S))):
+            return np.full(n, -1.0)
+        radii = np.concatenate([[rho], radii])
+        parts = [1.0 - S / t, np.minimum(0.999 - radii, _RADIUS_SLACK)]
+        if self.variant_radius_max < 0.999:
+            parts.append(np.minimum(self.variant_radius_max - radii[1:], _RADIUS_SLACK))
+        return np.concatenate(parts)
+
+    def polish(self, x0, maxiter: int = 60):
+        """SLSQP from ``x0`` on the unit cube: ``log J`` plus the robust penalty (exact
+        gradient, :meth:`_cost_grad`) under the constraints :meth:`margins` (forward-difference
+        Jacobian). ``Ms`` is a maximum over frequency: as one penalised number it has a kink
+        wherever two peaks of ``|S|`` are equal — where its optimum usually lies — and
+        L-BFGS-B stalls there; one constraint per grid frequency is smooth, and SLSQP follows
+        the curved boundary (docs/tuning.md#global-stage-and-polish). The grid can miss the top
+        of a sharp peak: where the refined ``Ms`` at the end is above the target, a second run
+        bounds the grid by the target scaled down by that excess (at least :data:`_SECOND_RUN` iterations).
+        Returns ``(x, f, result)`` with ``f`` the :meth:`objective` at ``x`` and the iterations
+        of both runs in ``result.nit``."""
+        from scipy.optimize import minimize
+
+        def fg(x):
+            f, g = self._cost_grad(np.clip(x, 0.0, 1.0))
+            self.n_grad += 1
+            if g is None or not (math.isfinite(f) and np.all(np.isfinite(g))):
+                return BAD, np.zeros_like(x)
+            return f, g
+
+        def run(x, t, n):
+            with np.errstate(all="ignore"):
+                return minimize(fg, x, jac=True, method="SLSQP",
+                                bounds=[(0.0, 1.0)] * self.space.dim,
+                                constraints=[{"type": "ineq", "fun": self.margins, "args": (t,)}],
+                                options={"maxiter": n, "ftol": 1e-9})
+
+        x0 = np.clip(np.asarray(x0, dtype=float), 0.0, 1.0)
+        res = run(x0, self.ms_target, maxiter)
+        x = np.clip(np.asarray(res.x, dtype=float), 0.0, 1.0)
+        ms = self.checks(self.space.from_unit(x)).ms
+        if math.isfinite(ms) and ms > self.ms_target * (1.0 + 1e-6):
+            grid = np.max(np.abs(self.checks.sensitivity(self.space.from_unit(x))))
+            nit = res.nit
+            res = run(x, self.ms_target * grid / ms, max(maxiter - nit, _SECOND_RUN))
+            res.nit += nit
+            x = np.clip(np.asarray(res.x, dtype=float), 0.0, 1.0)
+        return x, float(self.objective(x)), res
 
     def objective_grad(self, x):
         """``(f, ∂f/∂x)``: the exact gradient of ``log J`` and of the robust penalty (adjoint

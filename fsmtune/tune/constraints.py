@@ -31,7 +31,7 @@ from ..controllers.ilc import ilc_gains, learning_arch
 from ..sim.analysis import excitable_radius, freq_grid, freq_response, ilc_norm_of_loop
 from ..sim.discretise import plant_ss
 from ..sim.linear_loop import ClosedLoopStack
-from ..sim.lti import _hautus_radius, _peak_gain
+from ..sim.lti import _hautus_radius, _peak_gain, modal_response
 
 __all__ = ["LinearChecks", "CheckValues"]
 
@@ -133,6 +133,7 @@ class LinearChecks:
                         for idx in groups.values()]
         self._single = [ClosedLoopStack([v], self._nc, arch) for v in self._variants]
         self._Pd = None
+        self._Pm = None
         if getattr(plant, "measured", None) is not None:
             from ..sim.data_loop import sampled_frf
 
@@ -197,21 +198,45 @@ class LinearChecks:
         return tuple(m[0] for m in stack(ctrl))
 
     def sensitivity(self, pvec, w_rad_s=None):
-        """``S(e^{jωTs})`` (``w → y_true``) on the check grid or at ``w_rad_s``."""
-        A, B, C, D = self.closed_loop(pvec)
-        w = self._w if w_rad_s is None else np.asarray(w_rad_s)
-        z = np.exp(1j * w * self.ts)
-        return freq_response(A, B[:, 0], C[0], D[0, 0], z)
+        """``S(e^{jωTs})`` (``w → y_true``) on the check grid or at ``w_rad_s``, as
+        ``1/(1 − C_y·P·z^−D)`` from the controller's response and the sampled plant's (on the
+        grid: computed once). A fraction of the closed loop's solve on the grid, and bit for
+        bit the same loop for a sign-inverted plant (``C_y`` and ``P`` both change sign
+        exactly)."""
+        from ..sim.data_loop import open_loop_on_data
+
+        if w_rad_s is None:
+            z = self._z
+            if self._Pm is None:
+                Ap, Bp, Cp = self._plant
+                self._Pm = freq_response(Ap, Bp[:, 0], Cp[0], 0.0, z)
+            P = self._Pm
+        else:
+            z = np.exp(1j * np.asarray(w_rad_s, dtype=float) * self.ts)
+            Ap, Bp, Cp = self._plant
+            P = freq_response(Ap, Bp[:, 0], Cp[0], 0.0, z)
+        Ac, Bc, Cc, Dc = self.controller_ss(pvec)
+        # the controller's modal sum where accurate: a gain's sign enters only its B and D, so
+        # the decomposition of its A is the same for a sign-inverted plant
+        H = modal_response(Ac, Bc[:, 1], Cc[0], Dc[0, 1])
+        Cy = freq_response(Ac, Bc[:, 1], Cc[0], Dc[0, 1], z) if H is None else H(z)
+        return 1.0 / (1.0 + open_loop_on_data(Cy, P, z, self.D))
 
     def data_ms(self, pvec) -> float:
         """``max |S|`` on the measured FRF at ``pvec`` (NaN when the plant carries none)."""
+        S = self.data_sensitivity(pvec)
+        return math.nan if S is None else float(np.max(np.abs(S)))
+
+    def data_sensitivity(self, pvec):
+        """``S`` of the loop on the measured FRF, on the check grid (``None`` when the plant
+        carries none)."""
         if self._Pd is None:
-            return math.nan
+            return None
         Ac, Bc, Cc, Dc = self.controller_ss(pvec)
         from ..sim.data_loop import open_loop_on_data
 
         Cy = freq_response(Ac, Bc[:, 1], Cc[0], Dc[0, 1], self._z)
-        return float(np.max(np.abs(1.0 / (1.0 + open_loop_on_data(Cy, self._Pd, self._z, self.D)))))
+        return 1.0 / (1.0 + open_loop_on_data(Cy, self._Pd, self._z, self.D))
 
     def eso_radius(self, pvec) -> float:
         """Spectral radius of the observer's own error matrix (NaN without an ESO)."""

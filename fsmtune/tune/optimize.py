@@ -99,6 +99,10 @@ class Problem:
         with one extra frame of delay), an aperiodic error no learning can remove.
     """
 
+    #: the global stage's initial population and the screen: SciPy's scrambled Sobol points
+    #: (False), or :func:`~fsmtune.tune.space.quasi_random` (True: no ``scipy.stats`` import)
+    quasi = False
+
     def __init__(self, plant, space: Space, scenarios, *, ts_s, delay_frames, u_max=math.inf,
                  hysteresis=None, eps=None, max_sensitivity=2.0, rate_weight=RATE_WEIGHT, seed=0,
                  jit=True, variants=(), cost_variants=(), ratio_max=3.0, variant_radius_max=0.999,
@@ -307,18 +311,23 @@ class Problem:
 
     # -- stages ------------------------------------------------------------------------------
     def global_search(self, seed: int, popsize: int = 6, maxiter: int = 15, x0=None):
-        """Differential evolution on the unit cube (Sobol initial population, seeded).
+        """Differential evolution on the unit cube (scrambled Sobol initial population, seeded;
+        quasi-random, :func:`~fsmtune.tune.space.quasi_random`, where :attr:`quasi` is set).
 
         Returns ``(x_best, f_best, result)``; the population's best few distinct points are in
         ``result.population``."""
         from scipy.optimize import differential_evolution
 
+        from .space import quasi_random
+
         bounds = [(0.0, 1.0)] * self.space.dim
+        init = (quasi_random(max(5, popsize * self.space.dim), self.space.dim, seed)
+                if self.quasi else "sobol")
         with np.errstate(all="ignore"):
             res = differential_evolution(self.objective, bounds, strategy="best1bin", maxiter=maxiter,
                                          popsize=popsize, tol=1e-3, mutation=(0.5, 1.0),
                                          recombination=0.7, rng=np.random.default_rng(seed),
-                                         polish=False, init="sobol", x0=x0, updating="immediate")
+                                         polish=False, init=init, x0=x0, updating="immediate")
         # the final population, best first (further starts of a cheap problem's polish)
         self.last_population = np.asarray(res.population)[np.argsort(res.population_energies)]
         return np.asarray(res.x), float(res.fun), res

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..controllers.registry import KIND_NAMES, PAPER_GAINS
 
-__all__ = ["Var", "Space", "feedback_spaces", "ilc_spaces", "bandwidth_start", "paper_start",
+__all__ = ["Var", "Space", "quasi_random", "feedback_spaces", "ilc_spaces", "bandwidth_start", "paper_start",
            "FEEDBACK_KIND", "KIND_NAMES", "BUDGET_LIMITS", "check_budget"]
 
 #: admissible values of the tuner's budget keys (``fsmtune.tune.BUDGETS``; docs/limits.md):
@@ -106,6 +106,22 @@ def check_budget(budget, *, path=None) -> dict:
 
 #: the feedback kind an ILC kind learns on top of
 FEEDBACK_KIND = {"improved-adrc-ilc": "improved-adrc"}
+
+
+def quasi_random(n: int, dim: int, seed: int) -> np.ndarray:
+    """``n`` points of the unit cube ``[0, 1)^dim``: the Kronecker (R_d) sequence
+    ``frac(u + i·α)``, ``α_j = φ_d^-(j+1)`` with ``φ_d`` the root of ``x^(d+1) = x + 1``, shifted
+    by a ``u`` drawn from ``seed`` (a Cranley–Patterson rotation).
+
+    Low discrepancy in any dimension and for any ``n``, for the screen and the global stage's
+    initial population; written here because ``scipy.stats.qmc`` costs 0.7 s of import in
+    every process that tunes."""
+    phi = 2.0
+    for _ in range(60):  # the fixed point of x = (1 + x)^(1/(d+1)), a contraction
+        phi = (1.0 + phi) ** (1.0 / (dim + 1))
+    alpha = phi ** -np.arange(1, dim + 1, dtype=float)
+    u = np.random.default_rng(seed).random(dim)
+    return np.mod(u + np.arange(1, n + 1, dtype=float)[:, None] * alpha, 1.0)
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,8 @@ from ..errors import AcceptanceError
 from .acceptance import _COST_VARIANTS, _VARIANTS, acceptance, robustness_variants
 from .analytic import is_linear_loop
 from .optimize import BAD
-from .space import FEEDBACK_KIND, Space, bandwidth_start, feedback_spaces, ilc_spaces, paper_start
+from .space import (FEEDBACK_KIND, Space, bandwidth_start, feedback_spaces, ilc_spaces, paper_start,
+                    quasi_random)
 
 __all__ = []
 
@@ -43,16 +44,21 @@ def _primary_gains(d):
 
 
 def _screen(plant, space, ts, D, max_sensitivity, variants, trial_lens=(), n=64, seed=0,
-            radius_max=0.999):
-    """Sobol screen of the linear checks: the fraction of feasible points and the best point
-    (by the violation), so that hopeless spaces are skipped before anything is compiled."""
-    from scipy.stats import qmc
-
+            radius_max=0.999, quasi=False):
+    """Screen of the linear checks on ``n`` scrambled Sobol points (``quasi``: the sequence of
+    :func:`~fsmtune.tune.space.quasi_random`): the fraction of feasible points and the best
+    point (by the violation), so that hopeless spaces are skipped before anything is
+    compiled."""
     from .constraints import LinearChecks
 
     ps = ParamSet(space.kind, ts, D, math.inf, dict(space.fixed), dict(space.options))
     lc = LinearChecks(plant, ps, space.names, D, ts, trial_lens, variants)
-    pts = qmc.Sobol(space.dim, scramble=True, seed=seed).random(n)
+    if quasi:
+        pts = quasi_random(n, space.dim, seed)
+    else:
+        from scipy.stats import qmc
+
+        pts = qmc.Sobol(space.dim, scramble=True, seed=seed).random(n)
     best, best_v, n_ok = None, math.inf, 0
     for x in pts:
         pv = space.from_unit(x)
@@ -301,8 +307,10 @@ def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity,
     for score, ps, sp, r, sim in scored:
         if not math.isfinite(score):
             continue
+        # a candidate that fails a check of its nominal loop (Ms, the observer) is not run on
+        # the variants: it is rejected whatever they give
         acc = acceptance(plant, ps, scs, hysteresis, seed=seed, max_sensitivity=max_sensitivity,
-                         robust=robust, nominal=sim, executor=ex)
+                         robust=robust, nominal=sim, executor=ex, early_exit=True)
         records.append({"space": sp.label, "start": r.name, "exact_mean_square": score,
                         "accepted": acc.accepted, "reasons": list(acc.reasons)})
         say(f"[{sp.label}] candidate {r.name}: {'accepted' if acc.accepted else 'rejected: ' + '; '.join(acc.reasons[:3])}")
@@ -310,6 +318,12 @@ def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity,
             first = (ps, acc, sp, r)
         if acc.accepted:
             return ps, acc, sp, r, records
+    if first is not None and robust and not first[1].variants and not first[1].nominal.diverged:
+        # none passes: the best-ranked is returned with its whole test, variants included
+        ps, _, sp, r = first
+        first = (ps, acceptance(plant, ps, scs, hysteresis, seed=seed,
+                                max_sensitivity=max_sensitivity, robust=True,
+                                nominal=first[1].nominal, executor=ex), sp, r)
     if first is None and scored:
         score, ps, sp, r, sim = scored[0]
         acc = acceptance(plant, ps, scs, hysteresis, seed=seed, max_sensitivity=max_sensitivity,

@@ -85,7 +85,7 @@ def problem(ctx: Context, sp, k: int = 0):
 
 
 def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
-    """The first part of a space's work: the Sobol screen of the linear checks (a hopeless
+    """The first part of a space's work: the screen of the linear checks (a hopeless
     space is skipped), the first stage's problem, the screen's start where few points are
     feasible, and the global stage — ``n_race`` generations when racing (0: the whole one).
 
@@ -95,11 +95,11 @@ def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
 
     lines = []
     frac, xbest, vbest = _screen(ctx.plant, sp, ctx.ts, ctx.D, ctx.max_sensitivity,
-                                 list(ctx.lin_var), ctx.trial_lens, seed=ctx.seed)
+                                 list(ctx.lin_var), ctx.trial_lens, seed=ctx.seed, quasi=ctx.linear)
     if frac == 0.0 and vbest > 0.5:
         lines.append(f"[{sp.label}] skipped: no point of the screen meets the linear constraints")
         return {"lines": lines, "skipped": {"space": sp.label, "reason": (
-            f"no Sobol point meets the linear constraints (best violation {vbest:.3g})")}}
+            f"no screen point meets the linear constraints (best violation {vbest:.3g})")}}
     t0 = time.perf_counter()
     P1 = problem(ctx, sp, 0)
     lines.append(f"[{sp.label}] built stage 1 in {time.perf_counter() - t0:.1f} s "
@@ -117,7 +117,11 @@ def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
     rec, xg, fg = global_stage(P1, starts, ctx.seed, popsize=budget["popsize"], maxiter=maxiter,
                                progress=lines.append if n_race <= 0 else None)
     if ctx.linear and n_race <= 0:
-        out["starts"] = starts + _population_starts(P1, xg, int(budget.get("analytic_pop_starts", 0)))
+        # on the analytic cost the polish starts are the DE's best point (appended by the
+        # caller) and distinct points of its final population: the rule starts are in that
+        # population (the first one as its first individual), and the constrained polish
+        # (LinearProblem.polish) from the DE's points reaches the best basin
+        out["starts"] = _population_starts(P1, xg, int(budget.get("analytic_pop_starts", 0)))
     return {**out, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"]}
 
 

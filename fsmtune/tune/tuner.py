@@ -56,7 +56,7 @@ BUDGETS = {
                     keep=1, polish_spaces=2, polish_spaces_ilc=2, ilc_spaces=2, ilc_popsize=5, ilc_maxiter=6,
                     jit=True, variant_radius_ilc=0.98, variant_radius=0.999, screen_start=True,
                     polish_gap=5.0, race_generations=3, race_gap=10.0,
-                    analytic_popsize=8, analytic_maxiter=25, analytic_pop_starts=3,
+                    analytic_popsize=6, analytic_maxiter=15, analytic_pop_starts=2,
                     **{"global": True}),
     "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=(15,), eps=(1.0,), per_space=1, keep=1,
                  polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False,
@@ -294,7 +294,7 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     u_max : float, optional
         Actuator limit ``|u| ≤ u_max`` (input unit); ``None``: none.
     seed : int
-        Seeds the noise of the scenario data and every random choice of the solver (DE, Sobol):
+        Seeds the noise of the scenario data and every random choice of the solver (DE, its screens and populations):
         the same call gives bit-for-bit the same gains and figures.
     max_sensitivity : float
         Bound on ``Ms`` of the linear part (default 2, a modulus margin of 0.5).
