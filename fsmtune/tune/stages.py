@@ -237,28 +237,32 @@ def _polish_phase(ctx, stage_a, runner, *, budget, say):
                                                          f"ranks {rank + 1} of {len(stage_a)}"})
             say(f"[{sp.label}] not polished (global objective {fg:.4g}, rank {rank + 1})")
             continue
-        chosen.append((sp, starts))
+        chosen.append((sp, starts, fg))
     n_st = len(ctx.eps_stages)
     iters_k = stage_iterations(budget["maxiter_polish"], n_st)
     keep = int(budget.get("keep", 2))
-    records = {sp.label: [None] * len(starts) for sp, starts in chosen}
+    records = {sp.label: [None] * len(starts) for sp, starts, _ in chosen}
+    # a start this far behind its space's global objective is not polished: the polish gains
+    # 0.1 to 3 units (the paper's gains, 1e3 times the DE point's mean square, took 25 % of
+    # the improved-adrc polish's CPU and never won)
+    gap = float(budget.get("polish_gap", math.inf))
     for k in range(n_st):
         jobs = []
-        for sp, starts in chosen:
+        for sp, starts, fg in chosen:
             recs = records[sp.label]
             # the first stage's records are made by its tasks (unsimulable starts skip there)
             idx = range(len(starts)) if k == 0 else live_starts(recs, k, keep)
             for i in idx:
                 name, x = starts[i]
                 jobs.append((sp, i, runner.submit(polish_start, ctx, sp, recs[i], name, x, k,
-                                                  iters_k[k])))
+                                                  iters_k[k], fg + gap)))
         for sp, i, fut in jobs:
             res = fut.result()
             for line in res["lines"]:
                 say(line)
             records[sp.label][i] = res["record"]
     iters = 0
-    for sp, _ in chosen:
+    for sp, _, _ in chosen:
         res = [start_result(r, sp.label, sp) for r in records[sp.label]]
         iters += sum(r.iterations for r in res)
         starts_rec += [r.to_dict() for r in res]

@@ -14,6 +14,7 @@ on-disk cache (:mod:`fsmtune.sim.compile`), so a worker's first build is a libra
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -150,19 +151,26 @@ def space_de(ctx: Context, sp, starts, budget: dict) -> dict:
     return {"lines": lines, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"]}
 
 
-def polish_start(ctx: Context, sp, rec: dict | None, name: str, x, k: int, maxiter: int) -> dict:
+def polish_start(ctx: Context, sp, rec: dict | None, name: str, x, k: int, maxiter: int,
+                 f_skip: float = math.inf) -> dict:
     """One start of space ``sp`` through smoothing stage ``k`` (:func:`~.solver._polish_run`).
 
     ``rec`` is the start's record after stage ``k − 1`` (``None`` at stage 0: it is made
-    here, from the start ``name`` at unit point ``x``). Returns ``{'lines', 'record'}``; the
-    record carries ``cost_end`` and ``feasible`` on the problem of its last stage."""
+    here, from the start ``name`` at unit point ``x``; a start whose objective there is above
+    ``f_skip`` is recorded but not polished). Returns ``{'lines', 'record'}``; the record
+    carries ``cost_end`` and ``feasible`` on the problem of its last stage."""
     from .solver import _polish_run, finish_record, start_record
 
     lines = []
     P = problem(ctx, sp, k)
     label, n = sp.label, len(ctx.eps_stages)
-    rec = start_record(P, name, x, lines.append) if rec is None else dict(rec)
-    if rec["ok"]:
+    fresh = rec is None
+    rec = start_record(P, name, x, lines.append) if fresh else dict(rec)
+    if fresh and rec["ok"] and rec["f_start"] > f_skip:
+        rec.update(f=rec["f_start"], status=f"not polished: start objective above {f_skip:.4g}")
+        lines.append(f"[{label}] start {name}: not polished (objective {rec['f_start']:.4g}, "
+                     f"far behind the global stage's)")
+    elif rec["ok"]:
         _polish_run(P, rec, k, maxiter, n, label, lines.append)
     finish_record(problem(ctx, sp, rec.get("stage", 0)), rec)
     return {"lines": lines, "record": rec}
