@@ -85,7 +85,7 @@ def test_cubespec_whole_band_meets_the_target():
     frf = read_frf(example_frf_path("cubespec"))
     fit = fit_plant(frf)
     assert fit.metrics["rms_log_error"] <= 0.15, fit.metrics["order"]["history"]
-    assert 8 <= fit.metrics["n_modes"] <= 16
+    assert 8 <= fit.metrics["n_modes"] <= 18
     for m in fit.plant.all_modes:
         assert 1e-4 < m[2] < 20 and frf.w_rad_s[0] / 20 < m[1] < frf.w_rad_s[-1] * 20
     se = fit.standard_errors

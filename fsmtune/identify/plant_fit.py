@@ -99,7 +99,7 @@ def fit_plant(frf, fmin_hz: float | None = None, fmax_hz: float | None = None,
         Number of second-order modes. ``"auto"`` (default) chooses it: orders 1, 2, … are
         fitted (vector-fitting start, nonlinear refinement) until the residual reaches the noise
         level or the BIC of the weighted log residual has not improved for 3 orders, and the
-        lowest BIC wins (docs/model.md#plant-identification), up to 16 modes, the stated limit
+        lowest BIC wins (docs/model.md#plant-identification), up to 18 modes, the stated limit
         (``fsmtune.validate.LIMITS["modes"]``) and the band's points; a log one mode fits to
         its noise level gives exactly the single-mode result. A number asks for that many
         (1 is the single-mode plant of docs/model.md#the-plant); modes the data do not support

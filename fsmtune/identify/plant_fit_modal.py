@@ -21,9 +21,8 @@ parameter vector ``x = [tau?, (k, ln wn, ln zeta) per mode, d?]``. From the sing
   criterion of the weighted residual, ``BIC = 2N·ln(RSS/2N) + p·ln(2N)`` (2N real residuals,
   p parameters), wins; the scan stops at an order whose residual is at the measurement's
   noise level, ``chi² = Σ|r_i|²/sigma_i² <= 1.3·(2N − p)`` (:func:`noise_sd`), after 3
-  orders without a lower BIC, or at 16 modes. The feed-through ``d`` (modes above the band)
-  comes with the second mode and stays only while significant (``|d| > 2·se(d)`` and a lower
-  BIC without it). The chosen fit is polished (up to 300 steps, again after the checks);
+  orders without a lower BIC, or at 18 modes. The feed-through ``d`` (modes above the band)
+  comes with the second mode and is dropped at the end when the BIC without it is as low. The chosen fit is polished (up to 300 steps, again after the checks);
   the first polish ends early when two modes cancel, which the checks then merge.
 * **Checks.** A mode on a bound of the search box is dropped, two modes that cancel (their
   summed response below a quarter of either's while each exceeds the whole model's peak) are
@@ -49,8 +48,10 @@ NOISE_RATIO = 1.3
 #: the single mode's: a Welch estimate of one mode, whose smooth bias the noise level from
 #: second differences does not see, otherwise gets four modes for 5 % less error
 MODAL_GAIN_MIN = 0.8
-#: the order ``n_modes="auto"`` scans up to (and the stated limit, and the band's points)
-AUTO_MAX_MODES = 16
+#: the order ``n_modes="auto"`` scans up to (and the stated limit, and the band's points): on
+#: 24 rounding-level perturbations of the CubeSpec channel (7 resonances and an anti-resonance
+#: over 0.8-3000 Hz) a limit of 16 left the whole-band rms log error above 0.15 in 5, 18 in 1
+AUTO_MAX_MODES = 18
 #: orders scanned past the lowest BIC before the scan stops
 _BIC_PATIENCE = 3
 #: Levenberg–Marquardt iterations: refits after a drop, final polish; per scanned order
@@ -848,7 +849,10 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
 
 
 def _settle_feedthrough(fit, n_res, delay_max_s):
-    """Drop ``d`` when not significant (``|d| <= 2·se``, or a lower BIC without it)."""
+    """Drop ``d`` when the fit without it has a BIC as low. Its marginal interval alone does not
+    decide: ``d`` is correlated with the modes near the band's top, and a ``d`` within two
+    standard errors of 0 was seen carrying a third of the CubeSpec channel's fit (the
+    rms log error 0.15 without the drop, 0.45 with it)."""
     if not fit.prob.feedthrough:
         return fit
     cov = covariance(fit, n_res)
@@ -859,6 +863,4 @@ def _settle_feedthrough(fit, n_res, delay_max_s):
     if alt is None:
         return fit
     alt = _solve(alt.prob, alt.x, delay_max_s, _ITER_FINAL)
-    if abs(fit.d) <= 2.0 * se or alt.bic(n_res) <= fit.bic(n_res):
-        return alt
-    return fit
+    return alt if alt.bic(n_res) <= fit.bic(n_res) else fit
