@@ -222,7 +222,8 @@ class LinearProblem(Problem):
         at every point of the check grid (and of the measured FRF's loop, when the plant has
         one), ``t = ms_grid`` (default the ``Ms`` target), ``0.999 − ρ`` of the nominal loop and
         of every robustness variant, and ``variant_radius_max − ρ_v`` where that bound is
-        tighter (each at most :data:`_RADIUS_SLACK`). All ``-1`` where the nominal loop is unstable or its response is not finite."""
+        tighter (each at most :data:`_RADIUS_SLACK`). All ``-1`` where the nominal loop is
+        unstable or its response is not finite."""
         t = self.ms_target if ms_grid is None else float(ms_grid)
         pv = self.space.from_unit(np.clip(np.asarray(x, dtype=float), 0.0, 1.0))
         lc = self.checks
@@ -251,7 +252,8 @@ class LinearProblem(Problem):
         L-BFGS-B stalls there; one constraint per grid frequency is smooth, and SLSQP follows
         the curved boundary (docs/tuning.md#global-stage-and-polish). The grid can miss the top
         of a sharp peak: where the refined ``Ms`` at the end is above the target, a second run
-        bounds the grid by the target scaled down by that excess (at least :data:`_SECOND_RUN` iterations).
+        bounds the grid by the target scaled down by that excess (at least
+        :data:`_SECOND_RUN` iterations).
         Returns ``(x, f, result)`` with ``f`` the :meth:`objective` at ``x`` and the iterations
         of both runs in ``result.nit``."""
         from scipy.optimize import minimize
@@ -267,10 +269,19 @@ class LinearProblem(Problem):
             with np.errstate(all="ignore"):
                 return minimize(fg, x, jac=True, method="SLSQP",
                                 bounds=[(0.0, 1.0)] * self.space.dim,
-                                constraints=[{"type": "ineq", "fun": self.margins, "args": (t,)}],
+                                constraints=[{"type": "ineq", "fun": self.margins,
+                                              "args": (t,)}],
                                 options={"maxiter": n, "ftol": 1e-9})
 
+        from threadpoolctl import threadpool_limits
+
         x0 = np.clip(np.asarray(x0, dtype=float), 0.0, 1.0)
+        # SLSQP's own linear algebra rounds differently on more than one BLAS thread: one
+        # thread, as in a worker process, so a tune here and on a pool end bit for bit alike
+        with threadpool_limits(limits=1, user_api="blas"):
+            return self._polish_runs(run, x0, maxiter)
+
+    def _polish_runs(self, run, x0, maxiter):
         res = run(x0, self.ms_target, maxiter)
         x = np.clip(np.asarray(res.x, dtype=float), 0.0, 1.0)
         ms = self.checks(self.space.from_unit(x)).ms

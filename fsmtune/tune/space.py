@@ -109,9 +109,9 @@ FEEDBACK_KIND = {"improved-adrc-ilc": "improved-adrc"}
 
 
 def quasi_random(n: int, dim: int, seed: int) -> np.ndarray:
-    """``n`` points of the unit cube ``[0, 1)^dim``: the Kronecker (R_d) sequence
-    ``frac(u + i·α)``, ``α_j = φ_d^-(j+1)`` with ``φ_d`` the root of ``x^(d+1) = x + 1``, shifted
-    by a ``u`` drawn from ``seed`` (a Cranley–Patterson rotation).
+    """``n`` points of the unit cube ``[0, 1)^dim`` (``dim`` dimensions): the Kronecker (R_d)
+    sequence ``frac(u + i·α)``, ``α_j = φ_d^-(j+1)`` with ``φ_d`` the root of
+    ``x^(d+1) = x + 1``, shifted by a ``u`` drawn from ``seed`` (a Cranley–Patterson rotation).
 
     Low discrepancy in any dimension and for any ``n``, for the screen and the global stage's
     initial population; written here because ``scipy.stats.qmc`` costs 0.7 s of import in
