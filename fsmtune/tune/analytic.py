@@ -70,6 +70,9 @@ class LinearProblem(Problem):
         Variants whose mean squares enter the robust-ratio penalty.
     eps : None
         Accepted for the interface (the linear cost has nothing to smooth).
+    constrained : bool
+        Polish with SLSQP under one constraint per frequency (:meth:`polish`); ``False``: the
+        penalised objective with L-BFGS-B, as :class:`Problem` does.
     """
 
     #: a tune of seconds: no 0.7 s ``scipy.stats`` import for the Sobol points (the constrained
@@ -78,7 +81,7 @@ class LinearProblem(Problem):
 
     def __init__(self, plant, space, scenarios, *, ts_s, delay_frames, max_sensitivity=2.0,
                  rate_weight=RATE_WEIGHT, variants=(), cost_variants=(), ratio_max=3.0,
-                 variant_radius_max=0.999, eps=None):
+                 variant_radius_max=0.999, eps=None, constrained=True):
         self.space = space
         self.eps = None
         self.ps = ParamSet(space.kind, ts_s, delay_frames, math.inf, dict(space.fixed), dict(space.options))
@@ -98,6 +101,7 @@ class LinearProblem(Problem):
         self.cost_variants = tuple(name for name, _, _ in cost_variants)
         self._thr = math.log(0.8 * ratio_max ** 2)
         self.variant_radius_max = float(variant_radius_max)
+        self.constrained = bool(constrained)
         self.build_s = 0.0
         self.closed_loop = None
         self.n_eval = 0
@@ -256,6 +260,8 @@ class LinearProblem(Problem):
         :data:`_SECOND_RUN` iterations).
         Returns ``(x, f, result)`` with ``f`` the :meth:`objective` at ``x`` and the iterations
         of both runs in ``result.nit``."""
+        if not self.constrained:
+            return super().polish(x0, maxiter=maxiter)
         from scipy.optimize import minimize
 
         def fg(x):

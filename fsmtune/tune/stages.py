@@ -134,7 +134,10 @@ def _with_analytic_stage(ctx, spaces, runner, *, budget, say, starts_fn):
     import uuid
     from dataclasses import replace as dc_replace
 
-    lin = dc_replace(ctx, token=uuid.uuid4().hex, hysteresis=None, linear=True)
+    # penalised: the constrained polish ends exactly on the Ms bound of the loop without the
+    # hysteresis, where the loop with it limit-cycles (the demo's PID: no simulable candidate);
+    # the penalised polish's ends, and its rule starts, lie inside
+    lin = dc_replace(ctx, token=uuid.uuid4().hex, hysteresis=None, linear=True, penalised=True)
     tag = " (analytic)"
     lspaces = [dc_replace(sp, label=sp.label + tag) for sp in spaces]
     lbud = _analytic_budget(budget)

@@ -32,7 +32,9 @@ _PROBLEMS_MAX = 12
 class Context:
     """What a task needs to build a space's problems: the loop, the scenarios, the options.
 
-    ``token`` names the tune (problems of another tune are dropped from this process's memo)."""
+    ``token`` names the tune (problems of another tune are dropped from this process's memo).
+    ``penalised``: a linear problem polishes with the penalised constraints (L-BFGS-B) and its
+    rule starts, as the analytic stage of a loop with hysteresis does (docs/tuning.md#analytic-stage)."""
 
     token: str
     plant: object
@@ -51,6 +53,7 @@ class Context:
     linear: bool
     trial_lens: tuple
     eps_stages: tuple
+    penalised: bool = False
 
 
 def problem(ctx: Context, sp, k: int = 0):
@@ -70,7 +73,8 @@ def problem(ctx: Context, sp, k: int = 0):
         P = LinearProblem(ctx.plant, sp, ctx.scenarios, ts_s=ctx.ts, delay_frames=ctx.D,
                           max_sensitivity=ctx.max_sensitivity, rate_weight=ctx.rate_weight,
                           variants=list(ctx.lin_var), cost_variants=list(ctx.cost_variants),
-                          ratio_max=RMSE_RATIO_MAX, variant_radius_max=ctx.radius_max)
+                          ratio_max=RMSE_RATIO_MAX, variant_radius_max=ctx.radius_max,
+                          constrained=not ctx.penalised)
     else:
         shared = problem(ctx, sp, 0) if k > 0 else None
         P = Problem(ctx.plant, sp, ctx.scenarios, ts_s=ctx.ts, delay_frames=ctx.D,
@@ -122,7 +126,8 @@ def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
         # caller) and distinct points of its final population: the rule starts are in that
         # population (the first one as its first individual), and the constrained polish
         # (LinearProblem.polish) from the DE's points reaches the best basin
-        out["starts"] = _population_starts(P1, xg, int(budget.get("analytic_pop_starts", 0)))
+        out["starts"] = (starts if ctx.penalised else []) + _population_starts(
+            P1, xg, int(budget.get("analytic_pop_starts", 0)))
     return {**out, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"]}
 
 
