@@ -86,6 +86,10 @@ def test_cubespec_whole_band_meets_the_target():
     fit = fit_plant(frf)
     assert fit.metrics["rms_log_error"] <= 0.15, fit.metrics["order"]["history"]
     assert 8 <= fit.metrics["n_modes"] <= 18
+    # accepted, with the 1 kHz resonance as the design mode: not one of a pair of modes that
+    # nearly cancel (their gains are large only against each other, their damping undetermined)
+    assert fit.accepted, fit.acceptance_issues
+    assert 950 < fit.plant.wn_rad_s / (2 * np.pi) < 1050 and 0.01 < fit.plant.zeta < 0.05
     for m in fit.plant.all_modes:
         assert 1e-4 < m[2] < 20 and frf.w_rad_s[0] / 20 < m[1] < frf.w_rad_s[-1] * 20
     se = fit.standard_errors

@@ -10,6 +10,7 @@ import time
 import numpy as np
 
 from ..plant import PlantModel
+from .plant_fit_modal import _flags
 from .plant_fit_result import PlantFit
 
 
@@ -55,7 +56,12 @@ def modal_result(fit, order_record, w, weighting_used, taus, starts, nfev, units
     modes = fit.modes
     order = [int(i) for i in np.argsort(wn)]
     sorted_modes = [modes[i] for i in order]
-    dom = int(np.argmax([abs(m[0]) for m in sorted_modes]))
+    # the dominant mode: the largest gain, but not one of a (nearly) cancelling pair, whose
+    # members' gains are large only against each other (two modes 1 Hz apart imitating one
+    # residue with an s term; their damping is not determined on its own)
+    paired = {i for i, why in _flags(fit, None, w).items() if "cancels" in why}
+    cand = [j for j, i in enumerate(order) if i not in paired] or list(range(len(order)))
+    dom = max(cand, key=lambda j: abs(sorted_modes[j][0]))
     plant = PlantModel.modal(sorted_modes, float(tau), float(d), dominant=dom, **units)
 
     n_res = 2 * w.size

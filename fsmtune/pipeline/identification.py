@@ -91,10 +91,11 @@ def identify_plant(frf_path, options: RunOptions, *, prog=None, shown=None) -> P
             raise UnitFailed("error", 2, _shown_reason(exc, shown)) from None
         res = PlantResult(frf, fit, source_info(frf_path))
         if not fit.accepted:
+            # the fit's own reasons: the rms bound is only one of them (an undetermined
+            # damping of the dominant mode was reported as "rms 0.132 > 0.3")
             raise UnitFailed("rejected", 3,
-                             f"{frf_path.name}: plant fit not accepted (rms log error "
-                             f"{fit.metrics.get('rms_log_error', float('nan')):.3g} > "
-                             f"{fit.max_rms_log_error:g}, status {fit.metrics.get('status')}); "
+                             f"{frf_path.name}: plant fit not accepted "
+                             f"({'; '.join(fit.acceptance_issues)}); "
                              "narrow the band (--fmin/--fmax)", partial=res)
     return res
 
