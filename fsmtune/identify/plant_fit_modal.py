@@ -50,7 +50,7 @@ NOISE_RATIO = 1.3
 MODAL_GAIN_MIN = 0.8
 #: the order ``n_modes="auto"`` scans up to (and the stated limit, and the band's points): on
 #: 24 rounding-level perturbations of the CubeSpec channel (7 resonances and an anti-resonance
-#: over 0.8-3000 Hz) a limit of 16 left the whole-band rms log error above 0.15 in 5, 18 in 1
+#: over 0.8-3000 Hz) a limit of 16 left the whole-band rms log error above 0.15 in 5, 18 in 3
 AUTO_MAX_MODES = 18
 #: orders scanned past the lowest BIC before the scan stops
 _BIC_PATIENCE = 3
