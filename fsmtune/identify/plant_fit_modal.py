@@ -22,8 +22,9 @@ parameter vector ``x = [tau?, (k, ln wn, ln zeta) per mode, d?]``. From the sing
   p parameters), wins; the scan stops at an order whose residual is at the measurement's
   noise level, ``chi² = Σ|r_i|²/sigma_i² <= 1.3·(2N − p)`` (:func:`noise_sd`), after 3
   orders without a lower BIC, or at 18 modes. The feed-through ``d`` (modes above the band)
-  comes with the second mode and is dropped at the end when the BIC without it is as low. The chosen fit is polished (up to 300 steps, again after the checks);
-  the first polish ends early when two modes cancel, which the checks then merge.
+  comes with the second mode and is dropped at the end when the BIC without it is as low.
+  The chosen fit is polished (up to 300 steps, again after the checks); the first polish
+  ends early when two modes cancel, which the checks then merge.
 * **Checks.** A mode on a bound of the search box is dropped, two modes that cancel (their
   summed response below a quarter of either's while each exceeds the whole model's peak) are
   merged into one, and the rest refitted. A mode whose parameters the data do not determine on their own

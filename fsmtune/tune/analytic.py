@@ -285,18 +285,16 @@ class LinearProblem(Problem):
         # SLSQP's own linear algebra rounds differently on more than one BLAS thread: one
         # thread, as in a worker process, so a tune here and on a pool end bit for bit alike
         with threadpool_limits(limits=1, user_api="blas"):
-            return self._polish_runs(run, x0, maxiter)
-
-    def _polish_runs(self, run, x0, maxiter):
-        res = run(x0, self.ms_target, maxiter)
-        x = np.clip(np.asarray(res.x, dtype=float), 0.0, 1.0)
-        ms = self.checks(self.space.from_unit(x)).ms
-        if math.isfinite(ms) and ms > self.ms_target * (1.0 + 1e-6):
-            grid = np.max(np.abs(self.checks.sensitivity(self.space.from_unit(x))))
-            nit = res.nit
-            res = run(x, self.ms_target * grid / ms, max(maxiter - nit, _SECOND_RUN))
-            res.nit += nit
+            res = run(x0, self.ms_target, maxiter)
             x = np.clip(np.asarray(res.x, dtype=float), 0.0, 1.0)
+            pv = self.space.from_unit(x)
+            ms = self.checks(pv).ms
+            if math.isfinite(ms) and ms > self.ms_target * (1.0 + 1e-6):
+                grid = np.max(np.abs(self.checks.sensitivity(pv)))
+                nit = res.nit
+                res = run(x, self.ms_target * grid / ms, max(maxiter - nit, _SECOND_RUN))
+                res.nit += nit
+                x = np.clip(np.asarray(res.x, dtype=float), 0.0, 1.0)
         return x, float(self.objective(x)), res
 
     def objective_grad(self, x):

@@ -38,7 +38,7 @@ import numpy as np
 from ..controllers.base import ParamSet
 from .constraints import LinearChecks
 from .solver import StartResult, global_stage, solve  # noqa: F401 (re-exported)
-from .space import Space
+from .space import Space, quasi_random
 
 __all__ = ["Problem", "StartResult", "solve", "global_stage", "BAD", "RATE_WEIGHT", "ILC_NORM_MAX"]
 
@@ -317,8 +317,6 @@ class Problem:
         Returns ``(x_best, f_best, result)``; the population's best few distinct points are in
         ``result.population``."""
         from scipy.optimize import differential_evolution
-
-        from .space import quasi_random
 
         bounds = [(0.0, 1.0)] * self.space.dim
         init = (quasi_random(max(5, popsize * self.space.dim), self.space.dim, seed)

@@ -35,8 +35,8 @@ import numpy as np
 
 from ..controllers.registry import KIND_NAMES, PAPER_GAINS
 
-__all__ = ["Var", "Space", "quasi_random", "feedback_spaces", "ilc_spaces", "bandwidth_start", "paper_start",
-           "FEEDBACK_KIND", "KIND_NAMES", "BUDGET_LIMITS", "check_budget"]
+__all__ = ["Var", "Space", "quasi_random", "feedback_spaces", "ilc_spaces", "bandwidth_start",
+           "paper_start", "FEEDBACK_KIND", "KIND_NAMES", "BUDGET_LIMITS", "check_budget"]
 
 #: admissible values of the tuner's budget keys (``fsmtune.tune.BUDGETS``; docs/limits.md):
 #: ``(kind, lo, hi)``, kind ``int``, ``float``, ``bool`` or ``ints``/``floats`` (a list of 1 to 5

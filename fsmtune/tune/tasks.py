@@ -34,7 +34,8 @@ class Context:
 
     ``token`` names the tune (problems of another tune are dropped from this process's memo).
     ``penalised``: a linear problem polishes with the penalised constraints (L-BFGS-B) and its
-    rule starts, as the analytic stage of a loop with hysteresis does (docs/tuning.md#analytic-stage)."""
+    rule starts, as the analytic stage of a loop with hysteresis does
+    (docs/tuning.md#analytic-stage)."""
 
     token: str
     plant: object

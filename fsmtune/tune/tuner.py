@@ -294,7 +294,8 @@ def tune(plant, controller: str = "improved-adrc-ilc", scenarios="paper-table1",
     u_max : float, optional
         Actuator limit ``|u| ≤ u_max`` (input unit); ``None``: none.
     seed : int
-        Seeds the noise of the scenario data and every random choice of the solver (DE, its screens and populations):
+        Seeds the noise of the scenario data and every random choice of the solver (DE, its
+        screens and populations):
         the same call gives bit-for-bit the same gains and figures.
     max_sensitivity : float
         Bound on ``Ms`` of the linear part (default 2, a modulus margin of 0.5).
