@@ -209,6 +209,7 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
             for line in de["lines"]:
                 say(line)
             rec, xg, fg = de["record"], de["x"], de["f"]
+            res = {**res, "starts": de["starts"]}
             iters += de["iterations"]
         else:
             rec, xg, fg = res["record"], res["x"], res["f"]
@@ -250,20 +251,34 @@ def _polish_phase(ctx, stage_a, runner, *, budget, say):
     # the improved-adrc polish's CPU and never won)
     gap = float(budget.get("polish_gap", math.inf))
     for k in range(n_st):
-        jobs = []
+        todo = {}
         for sp, starts, fg in chosen:
             recs = records[sp.label]
             # the first stage's records are made by its tasks (unsimulable starts skip there)
-            idx = range(len(starts)) if k == 0 else live_starts(recs, k, keep)
-            for i in idx:
-                name, x = starts[i]
-                jobs.append((sp, i, runner.submit(polish_start, ctx, sp, recs[i], name, x, k,
-                                                  iters_k[k], fg + gap)))
-        for sp, i, fut in jobs:
-            res = fut.result()
-            for line in res["lines"]:
-                say(line)
-            records[sp.label][i] = res["record"]
+            todo[sp.label] = list(range(len(starts)) if k == 0 else live_starts(recs, k, keep))
+        done = {label: set() for label in todo}
+        while any(todo.values()):
+            jobs = []
+            for sp, starts, fg in chosen:
+                recs = records[sp.label]
+                for i in todo[sp.label]:
+                    name, x = starts[i]
+                    jobs.append((sp, i, runner.submit(polish_start, ctx, sp, recs[i], name, x, k,
+                                                      iters_k[k], fg + gap)))
+                done[sp.label].update(todo[sp.label])
+                todo[sp.label] = []
+            for sp, i, fut in jobs:
+                res = fut.result()
+                for line in res["lines"]:
+                    say(line)
+                records[sp.label][i] = res["record"]
+                if k > 0 and res["record"].get("stage") != k:
+                    # not usable at this width (a variant diverges there): the next best start
+                    # of the space takes its place, so that a kept start is always polished
+                    nxt = [j for j in live_starts(records[sp.label], k, len(records[sp.label]))
+                           if j not in done[sp.label]
+                           and records[sp.label][j].get("stage") == k - 1]
+                    todo[sp.label] += nxt[:1]
     iters = 0
     for sp, _, _ in chosen:
         res = [start_result(r, sp.label, sp) for r in records[sp.label]]
@@ -488,7 +503,7 @@ def _learning_stage(run: _Run, ps):
     x0s = {s.label: x0 for _, s, x0 in ranked}
     lbud = {**bud, "popsize": bud["ilc_popsize"], "maxiter_global": bud["ilc_maxiter"],
             "polish_spaces": bud["ilc_spaces"], "maxiter_polish": bud["maxiter_polish"][-1:],
-            "variant_radius": 0.999, "screen_start": False}
+            "variant_radius": 0.999, "screen_start": False, "pop_starts": 0}
     # starts of the learning: the norm-grid point and the DE point (a Sobol screen point
     # of the linear checks adds nothing there: the lifted norm is what the grid ranks)
     lcands = run.solve([s for _, s, _ in ranked], lbud, (run.eps_stages[-1],),

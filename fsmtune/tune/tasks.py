@@ -122,6 +122,8 @@ def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
     maxiter = int(budget["maxiter_global"]) if n_race <= 0 else n_race
     rec, xg, fg = global_stage(P1, starts, ctx.seed, popsize=budget["popsize"], maxiter=maxiter,
                                progress=lines.append if n_race <= 0 else None)
+    if not ctx.linear and n_race <= 0:
+        out["starts"] = starts + _population_starts(P1, xg, int(budget.get("pop_starts", 0)))
     if ctx.linear and n_race <= 0:
         # on the analytic cost the polish starts are the DE's best point (appended by the
         # caller) and distinct points of its final population: the rule starts are in that
@@ -148,13 +150,18 @@ def _population_starts(P, xg, n: int) -> list:
 
 def space_de(ctx: Context, sp, starts, budget: dict) -> dict:
     """A space's whole global stage (after the race), from the start with the same seed.
-    Returns ``{'lines', 'record', 'x', 'f', 'iterations'}``."""
+    Returns ``{'lines', 'record', 'x', 'f', 'iterations', 'starts'}`` (``starts`` with the
+    distinct population points of ``budget['pop_starts']`` added, for a simulated kind)."""
     from .solver import global_stage
 
     lines = []
-    rec, xg, fg = global_stage(problem(ctx, sp, 0), starts, ctx.seed, popsize=budget["popsize"],
+    P = problem(ctx, sp, 0)
+    rec, xg, fg = global_stage(P, starts, ctx.seed, popsize=budget["popsize"],
                                maxiter=int(budget["maxiter_global"]), progress=lines.append)
-    return {"lines": lines, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"]}
+    if not ctx.linear:
+        starts = list(starts) + _population_starts(P, xg, int(budget.get("pop_starts", 0)))
+    return {"lines": lines, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"],
+            "starts": list(starts)}
 
 
 def polish_start(ctx: Context, sp, rec: dict | None, name: str, x, k: int, maxiter: int,
