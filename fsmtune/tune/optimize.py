@@ -56,7 +56,17 @@ def ratio_penalty(ops, ms_variant, ms_nominal, thr):
     """``max(0, log(ms_v/ms_nom) − thr)²``, the robust-ratio term of one scenario on one cost
     variant (``ops``: ``casadi`` or ``numpy``). A variant that diverges to NaN gives NaN, so
     the objective is not finite there: with ``fmax`` it would cost nothing (``fmax(NaN, 0)``
-    is 0), and the global stage would seek exactly such points."""
+    is 0), and the global stage would seek exactly such points.
+
+    Parameters
+    ----------
+    ops : module
+        ``casadi`` or ``numpy`` (``log`` and ``fabs``).
+    ms_variant, ms_nominal : number or symbol
+        The scenario's window mean square on the variant and on the nominal loop.
+    thr : float
+        ``log`` of the allowed ratio (``log(0.8·ratio_max²)``).
+    """
     r = ops.log(ms_variant + 1e-12) - ops.log(ms_nominal + 1e-12) - thr
     return (0.5 * (r + ops.fabs(r))) ** 2
 
