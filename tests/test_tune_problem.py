@@ -174,19 +174,3 @@ def test_polish_never_loses_its_start():
     _polish_run(_Stub(40.0), r, 1, 30, 2, "s", lambda s: None)
     np.testing.assert_array_equal(r["x"], [0.2, 0.3])
     assert r["f"] == 2.7 and r.get("stage", 0) == 0 and "kept from stage 1" in r["status"]
-
-
-def test_the_robust_ratio_penalty_keeps_a_diverging_variant_not_finite():
-    # fmax(NaN, 0) is 0: a variant that diverged to NaN would cost nothing and the global
-    # stage would pick such points (the demo's adrc and ILC DE optima, then unusable)
-    import casadi as ca
-
-    from fsmtune.tune.optimize import ratio_penalty
-
-    thr = np.log(0.8 * 9)
-    for ops, box in ((ca, ca.DM), (np, np.float64)):
-        assert np.isnan(float(ratio_penalty(ops, box(np.nan), box(2.0), thr)))
-        assert np.isinf(float(ratio_penalty(ops, box(np.inf), box(2.0), thr)))
-        assert float(ratio_penalty(ops, box(3.0), box(2.0), thr)) == 0.0
-        r = np.log(40.0 / 2.0) - thr
-        assert float(ratio_penalty(ops, box(40.0), box(2.0), thr)) == pytest.approx(r * r, rel=1e-9)

@@ -173,3 +173,20 @@ def test_a_sign_inverted_mirror_gets_the_negated_set_and_the_same_loop():
     for name in ("kp", "ki", "kd"):
         assert b.params.gains[name] == -a.params.gains[name]
     assert [s.rmse for s in b.baseline.scenarios] == [s.rmse for s in a.baseline.scenarios]
+
+
+def test_population_starts_of_a_simulated_kind_are_distinct_polished_starts():
+    # budget pop_starts: besides the DE's best point, distinct points of its final population
+    # are polished as starts "population 1", ... (each at least 0.02 from the others)
+    from fsmtune.tune.tuner import BUDGETS
+
+    bud = {**BUDGETS["fast"], "pop_starts": 2, "jit": False}
+    r = tune(PAPER_PLANT, "adrc", _short(0.5, 0.3), seed=2, budget=bud, robust=False,
+             on_reject="return")
+    d = r.to_dict()["solver"]
+    space = d["space"]
+    names = [s["name"] for s in d["starts"] if s["space"] == space]
+    pops = [n for n in names if n.startswith("population")]
+    assert "global" in names and 1 <= len(pops) <= 2
+    polished = [s for s in d["starts"] if s["name"] in pops and s["space"] == space]
+    assert all(s["iterations"] > 0 or "not" in s["status"] for s in polished)

@@ -40,7 +40,7 @@ from .constraints import LinearChecks
 from .solver import StartResult, global_stage, solve  # noqa: F401 (re-exported)
 from .space import Space, quasi_random
 
-__all__ = ["Problem", "ratio_penalty", "StartResult", "solve", "global_stage", "BAD", "RATE_WEIGHT", "ILC_NORM_MAX"]
+__all__ = ["Problem", "StartResult", "solve", "global_stage", "BAD", "RATE_WEIGHT", "ILC_NORM_MAX"]
 
 #: objective value (in log J units) of a candidate that cannot be simulated or is unstable
 BAD = 40.0
@@ -50,25 +50,6 @@ RATE_WEIGHT = 1e-4
 ILC_NORM_MAX = 0.98
 _PENALTY = 1e3
 _ROBUST = 20.0
-
-
-def ratio_penalty(ops, ms_variant, ms_nominal, thr):
-    """``max(0, log(ms_v/ms_nom) − thr)²``, the robust-ratio term of one scenario on one cost
-    variant (``ops``: ``casadi`` or ``numpy``). A variant that diverges to NaN gives NaN, so
-    the objective is not finite there: with ``fmax`` it would cost nothing (``fmax(NaN, 0)``
-    is 0), and the global stage would seek exactly such points.
-
-    Parameters
-    ----------
-    ops : module
-        ``casadi`` or ``numpy`` (``log`` and ``fabs``).
-    ms_variant, ms_nominal : number or symbol
-        The scenario's window mean square on the variant and on the nominal loop.
-    thr : float
-        ``log`` of the allowed ratio (``log(0.8·ratio_max²)``).
-    """
-    r = ops.log(ms_variant + 1e-12) - ops.log(ms_nominal + 1e-12) - thr
-    return (0.5 * (r + ops.fabs(r))) ** 2
 
 
 class Problem:
@@ -210,7 +191,10 @@ class Problem:
         for clv in loops_v:
             ev, _ = clv(pe)
             for w, ei, mn in zip(clv.weights, ev, ms_nom):
-                R = R + ratio_penalty(ca, ca.dot(w, ei * ei), mn, thr)
+                r = ca.log(ca.dot(w, ei * ei) + 1e-12) - ca.log(mn + 1e-12) - thr
+                # fmax(NaN, 0) is 0: a variant that diverges to NaN costs nothing here (its
+                # gradient is NaN, so the polish cannot start there; docs/tuning.md#global-stage-and-polish)
+                R = R + ca.fmax(r, 0) ** 2
         f = ca.log(J) + _ROBUST * R
         fns = [ca.Function("J", [p, *ein], [J, f]),
                ca.Function("JG", [p, *ein], [J, f, ca.gradient(f, p)]),

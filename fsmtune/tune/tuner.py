@@ -57,7 +57,7 @@ BUDGETS = {
                     jit=True, variant_radius_ilc=0.98, variant_radius=0.999, screen_start=True,
                     polish_gap=5.0, race_generations=3, race_gap=10.0,
                     analytic_popsize=6, analytic_maxiter=15, analytic_pop_starts=2,
-                    pop_starts=0, pop_starts_ilc=2, **{"global": True}),
+                    pop_starts=0, **{"global": True}),
     "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=(15,), eps=(1.0,), per_space=1, keep=1,
                  polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False,
                  variant_radius_ilc=0.98, analytic_popsize=4, analytic_maxiter=4,
@@ -234,10 +234,6 @@ def _resolve_budget(budget, fb_kind) -> dict:
         # variant pole near the unit circle rings (aperiodically) for seconds, which no learning
         # removes, so that variant's RMSE would stay far above 3x the learned nominal
         bud["polish_spaces"] = bud.get("polish_spaces_ilc", bud["polish_spaces"])
-        # the DE's best point is often not the best basin after the polish (paper-table1,
-        # seeds 0-5: polished, it ends at mean squares 8-39; the best of it and two distinct
-        # points of the final population, at 8-12)
-        bud["pop_starts"] = bud.get("pop_starts_ilc", bud.get("pop_starts", 0))
         bud["variant_radius"] = bud.get("variant_radius_ilc", bud.get("variant_radius", 0.999))
     elif fb_kind == "adrc" and isinstance(budget, str):
         # the traditional ADRC is a baseline: only its best space by global objective is
