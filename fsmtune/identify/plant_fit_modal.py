@@ -271,21 +271,14 @@ def _normal_t(Jt):
     """The normal matrix ``V·Vᵀ`` of the float view ``V`` of a C-contiguous complex ``Jt``
     (``p × N``): ``V`` is ``p × 2N`` with the real and imaginary parts interleaved, so its
     rows are those of the real-stacked matrix and no stacked copy is made. With the residual
-    as the last row of ``Jt`` the last column is ``Jᵀr`` (no matrix-vector product: OpenBLAS
-    threads those from ~10⁴ elements).
+    as the last row of ``Jt`` the last column is ``Jᵀr`` (no matrix-vector product).
 
-    Summed over blocks of columns: one product of the whole matrix is what multi-threaded
-    OpenBLAS runs on all cores, and on a loaded 2-core machine its threads wait for each
-    other (a 3840 × 46 product took 117 ms instead of 0.7 ms; 34 × 640 blocks already thread).
-    Blocks of at most ~2·10⁵ multiply-adds stayed single-threaded for every ``p`` up to 70."""
+    One product, which :func:`grow` runs on one BLAS thread: on several, on a loaded 2-core
+    machine, a 3840 × 46 product took 117 ms instead of 0.7 ms (the threads wait for each
+    other); on one it takes 0.43 ms where a sum over single-threaded blocks of columns took
+    0.73 ms."""
     V = Jt.view(float)
-    p, n = V.shape
-    step = max(8, 200_000 // max(p * p, 1))
-    A = np.zeros((p, p))
-    for i in range(0, n, step):
-        c = V[:, i:i + step]
-        A += c @ c.T
-    return A
+    return V @ V.T
 
 
 class _Fit:
@@ -733,6 +726,15 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
     (_Fit, dict)
         The fit, and the order selection's record (``history``, ``dropped``, ``noise``).
     """
+    from threadpoolctl import threadpool_limits
+
+    # one BLAS thread: the products are small (tens × a few thousand), and OpenBLAS threads
+    # from ~10⁴ elements, where on a loaded 2-core machine its threads wait for each other
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes)
+
+
+def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes):
     from .plant_fit_vf import start as vf_start
 
     auto = n_modes == "auto"
