@@ -174,3 +174,56 @@ def test_polish_never_loses_its_start():
     _polish_run(_Stub(40.0), r, 1, 30, 2, "s", lambda s: None)
     np.testing.assert_array_equal(r["x"], [0.2, 0.3])
     assert r["f"] == 2.7 and r.get("stage", 0) == 0 and "kept from stage 1" in r["status"]
+
+
+class _Table:
+    """A problem of one smoothing stage over a 1-D cube: the objective of each point from a
+    table, a polish that moves a point to its listed end (``BAD`` where it is not usable)."""
+
+    n_grad = 0
+
+    def __init__(self, eps, f, ends):
+        from types import SimpleNamespace
+
+        self.eps, self.f, self.ends = eps, f, ends
+        self.space = SimpleNamespace(label="s", gains=lambda x: {"g": float(x[0])})
+
+    def objective(self, x):
+        return self.f.get(round(float(x[0]), 6), 40.0)
+
+    cost = objective
+
+    def simulable(self, x):
+        return True
+
+    def feasible(self, x):
+        return True
+
+    def polish(self, x0, maxiter=0):
+        from types import SimpleNamespace
+
+        x = np.array([self.ends[round(float(x0[0]), 6)]])
+        return x, self.objective(x), SimpleNamespace(nit=3, success=True, message="CONVERGED")
+
+
+def test_a_kept_start_unusable_at_a_later_stage_hands_its_place_to_the_next(monkeypatch):
+    # stage 1 ranks a first (1.0), b second (2.0); at stage 2 a's end is not usable (a variant
+    # of the narrower surrogate diverges there): b is polished at stage 2 in its place
+    from fsmtune.tune import tasks
+    from fsmtune.tune.stages import _polish_phase
+    from fsmtune.tune.tasks import Runner
+
+    stages = [_Table(1.0, {0.1: 5.0, 0.2: 5.5, 0.3: 6.0, 0.11: 1.0, 0.21: 2.0, 0.31: 3.0},
+                     {0.1: 0.11, 0.2: 0.21, 0.3: 0.31}),
+              _Table(0.1, {0.21: 2.0, 0.22: 1.5}, {0.21: 0.22})]
+    monkeypatch.setattr(tasks, "problem", lambda ctx, sp, k=0: stages[k])
+    ctx = type("Ctx", (), {"eps_stages": (1.0, 0.1)})()
+    sp = stages[0].space
+    starts = [("a", np.array([0.1])), ("b", np.array([0.2])), ("c", np.array([0.3]))]
+    budget = {"maxiter_polish": (30, 20), "keep": 1, "per_space": 3, "polish_gap": 10.0}
+    cands, recs, _, _ = _polish_phase(ctx, [(5.0, sp, starts)], Runner(), budget=budget,
+                                      say=lambda s: None)
+    by = {r["name"]: r for r in recs}
+    assert "kept from stage 1" in by["a"]["status"] and by["a"]["objective_after"] == 1.0
+    assert by["b"]["objective_after"] == 1.5 and by["b"]["iterations"] == 6
+    assert by["c"]["objective_after"] == 3.0 and by["c"]["iterations"] == 3
