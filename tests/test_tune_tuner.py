@@ -190,3 +190,20 @@ def test_population_starts_of_a_simulated_kind_are_distinct_polished_starts():
     assert "global" in names and 1 <= len(pops) <= 2
     polished = [s for s in d["starts"] if s["name"] in pops and s["space"] == space]
     assert all(s["iterations"] > 0 or "not" in s["status"] for s in polished)
+
+
+def test_early_exit_acceptance_stops_after_the_variants_that_break_loops_first(
+        integ_result, monkeypatch):
+    # with no variant allowed above half the nominal RMSE every variant fails: the pick's
+    # early exit simulates k x1.3 and delay +1 frame only, the whole test all five, in order
+    import importlib
+
+    acc_mod = importlib.import_module("fsmtune.tune.acceptance")
+    monkeypatch.setattr(acc_mod, "RMSE_RATIO_MAX", 0.5)
+    full = acceptance(PAPER_PLANT, integ_result.params, _short(), seed=3)
+    early = acceptance(PAPER_PLANT, integ_result.params, _short(), seed=3, early_exit=True)
+    assert [n for n, _ in full.variants] == list(VARIANT_NAMES)
+    assert [n for n, _ in early.variants] == [n for n in VARIANT_NAMES
+                                              if n in ("k x1.3", "delay +1 frame")]
+    assert not early.accepted and not full.accepted
+    assert set(early.reasons) < set(full.reasons)

@@ -134,8 +134,9 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
     executor : concurrent.futures.Executor, optional
         Runs the variants' simulations as tasks (all at once); ``None``: one after the other here.
     early_exit : bool
-        Skip the variants' simulations when a check of the nominal loop already rejects the set
-        (the reasons then name only those checks).
+        Skip the variants' simulations when a check of the nominal loop already rejects the set,
+        and the other variants when one of ``k x1.3`` and ``delay +1 frame`` (simulated first)
+        does (the reasons then name only the checks made).
 
     Returns
     -------
@@ -177,16 +178,27 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
     if robust and not nominal.diverged and not (early_exit and reasons):
         runner = Runner(executor)
         vs = robustness_variants(plant, scenarios)
-        futs = [runner.submit(simulate_task, pv, ps, scs, hysteresis, seed) for _, pv, scs in vs]
-        for (name, _, _), fut in zip(vs, futs):
-            sim = fut.result()
-            variants.append((name, sim))
-            for s, n in zip(sim.scenarios, nominal.scenarios):
-                if s.diverged:
-                    reasons.append(f"{name}: diverges on {s.name}")
-                elif s.rmse > RMSE_RATIO_MAX * n.rmse:
-                    reasons.append(f"{name}: RMSE {s.rmse:.3g} > {RMSE_RATIO_MAX:g} x nominal "
-                                   f"{n.rmse:.3g} on {s.name}")
+        # with early_exit, the variants that break loops first (those the tuner's cost
+        # simulates) go first, and a failure there skips the others
+        groups = ([[v for v in vs if v[0] in _COST_VARIANTS],
+                   [v for v in vs if v[0] not in _COST_VARIANTS]] if early_exit else [vs])
+        for i, group in enumerate(groups):
+            if i > 0 and reasons:
+                break
+            futs = [runner.submit(simulate_task, pv, ps, scs, hysteresis, seed)
+                    for _, pv, scs in group]
+            for (name, _, _), fut in zip(group, futs):
+                sim = fut.result()
+                variants.append((name, sim))
+                for s, n in zip(sim.scenarios, nominal.scenarios):
+                    if s.diverged:
+                        reasons.append(f"{name}: diverges on {s.name}")
+                    elif s.rmse > RMSE_RATIO_MAX * n.rmse:
+                        reasons.append(f"{name}: RMSE {s.rmse:.3g} > {RMSE_RATIO_MAX:g} x "
+                                       f"nominal {n.rmse:.3g} on {s.name}")
+        order = {name: i for i, (name, _, _) in enumerate(vs)}
+        variants.sort(key=lambda t: order[t[0]])
+        reasons.sort(key=lambda r: order.get(r.split(":")[0], -1))
     return Acceptance(not reasons, tuple(reasons), nominal, ms, rho, tuple(variants))
 
 

@@ -340,7 +340,9 @@ def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity,
             first = (ps, acc, sp, r)
         if acc.accepted:
             return ps, acc, sp, r, records
-    if first is not None and robust and not first[1].variants and not first[1].nominal.diverged:
+    n_var = len(robustness_variants(plant, scs)) if robust else 0
+    if (first is not None and robust and len(first[1].variants) < n_var
+            and not first[1].nominal.diverged):
         # none passes: the best-ranked is returned with its whole test, variants included
         ps, _, sp, r = first
         first = (ps, acceptance(plant, ps, scs, hysteresis, seed=seed,
