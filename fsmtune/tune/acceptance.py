@@ -104,6 +104,19 @@ class Acceptance:
         return d
 
 
+def _variant_reasons(name, sim, nominal) -> list:
+    """What rejects a set on the variant ``name`` (its simulation ``sim``): a scenario that
+    diverges, or whose RMSE exceeds :data:`RMSE_RATIO_MAX` × its nominal one."""
+    out = []
+    for s, n in zip(sim.scenarios, nominal.scenarios):
+        if s.diverged:
+            out.append(f"{name}: diverges on {s.name}")
+        elif s.rmse > RMSE_RATIO_MAX * n.rmse:
+            out.append(f"{name}: RMSE {s.rmse:.3g} > {RMSE_RATIO_MAX:g} x nominal "
+                       f"{n.rmse:.3g} on {s.name}")
+    return out
+
+
 def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_sensitivity=2.0,
                robust=True, nominal=None, executor=None, early_exit=False) -> Acceptance:
     """Simulate ``ps`` exactly on the nominal plant and (``robust``) every robustness variant,
@@ -182,23 +195,19 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
         # simulates) go first, and a failure there skips the others
         groups = ([[v for v in vs if v[0] in _COST_VARIANTS],
                    [v for v in vs if v[0] not in _COST_VARIANTS]] if early_exit else [vs])
-        for i, group in enumerate(groups):
-            if i > 0 and reasons:
+        found = {}
+        for group in groups:
+            if any(why for _, why in found.values()):
                 break
             futs = [runner.submit(simulate_task, pv, ps, scs, hysteresis, seed)
                     for _, pv, scs in group]
             for (name, _, _), fut in zip(group, futs):
                 sim = fut.result()
-                variants.append((name, sim))
-                for s, n in zip(sim.scenarios, nominal.scenarios):
-                    if s.diverged:
-                        reasons.append(f"{name}: diverges on {s.name}")
-                    elif s.rmse > RMSE_RATIO_MAX * n.rmse:
-                        reasons.append(f"{name}: RMSE {s.rmse:.3g} > {RMSE_RATIO_MAX:g} x "
-                                       f"nominal {n.rmse:.3g} on {s.name}")
-        order = {name: i for i, (name, _, _) in enumerate(vs)}
-        variants.sort(key=lambda t: order[t[0]])
-        reasons.sort(key=lambda r: order.get(r.split(":")[0], -1))
+                found[name] = (sim, _variant_reasons(name, sim, nominal))
+        for name, _, _ in vs:  # in the variants' own order, whichever ran first
+            if name in found:
+                variants.append((name, found[name][0]))
+                reasons += found[name][1]
     return Acceptance(not reasons, tuple(reasons), nominal, ms, rho, tuple(variants))
 
 

@@ -193,7 +193,8 @@ class Problem:
             for w, ei, mn in zip(clv.weights, ev, ms_nom):
                 r = ca.log(ca.dot(w, ei * ei) + 1e-12) - ca.log(mn + 1e-12) - thr
                 # fmax(NaN, 0) is 0: a variant that diverges to NaN costs nothing here (its
-                # gradient is NaN, so the polish cannot start there; docs/tuning.md#global-stage-and-polish)
+                # gradient is NaN, so the polish cannot start there;
+                # docs/tuning.md#global-stage-and-polish)
                 R = R + ca.fmax(r, 0) ** 2
         f = ca.log(J) + _ROBUST * R
         fns = [ca.Function("J", [p, *ein], [J, f]),

@@ -122,16 +122,23 @@ def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
     maxiter = int(budget["maxiter_global"]) if n_race <= 0 else n_race
     rec, xg, fg = global_stage(P1, starts, ctx.seed, popsize=budget["popsize"], maxiter=maxiter,
                                progress=lines.append if n_race <= 0 else None)
-    if not ctx.linear and n_race <= 0:
-        out["starts"] = starts + _population_starts(P1, xg, int(budget.get("pop_starts", 0)))
-    if ctx.linear and n_race <= 0:
-        # on the analytic cost the polish starts are the DE's best point (appended by the
-        # caller) and distinct points of its final population: the rule starts are in that
-        # population (the first one as its first individual), and the constrained polish
-        # (LinearProblem.polish) from the DE's points reaches the best basin
-        out["starts"] = (starts if ctx.penalised else []) + _population_starts(
-            P1, xg, int(budget.get("analytic_pop_starts", 0)))
+    if n_race <= 0:
+        out["starts"] = _polish_starts(ctx, P1, starts, xg, budget)
     return {**out, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"]}
+
+
+def _polish_starts(ctx: Context, P, starts, xg, budget: dict) -> list:
+    """The named starts a space's polish gets after its whole global stage on ``P`` (best
+    point ``xg``, appended by the caller): ``starts`` and ``budget['pop_starts']`` distinct
+    points of the DE's final population for a simulated kind. On the analytic cost the DE's
+    points only, up to ``budget['analytic_pop_starts']`` of them: the rule starts are in that
+    population (the first one as its first individual), and the constrained polish
+    (LinearProblem.polish) from the DE's points reaches the best basin; the penalised one
+    keeps its rule starts."""
+    if not ctx.linear:
+        return list(starts) + _population_starts(P, xg, int(budget.get("pop_starts", 0)))
+    return (list(starts) if ctx.penalised else []) + _population_starts(
+        P, xg, int(budget.get("analytic_pop_starts", 0)))
 
 
 def _population_starts(P, xg, n: int) -> list:
@@ -150,18 +157,16 @@ def _population_starts(P, xg, n: int) -> list:
 
 def space_de(ctx: Context, sp, starts, budget: dict) -> dict:
     """A space's whole global stage (after the race), from the start with the same seed.
-    Returns ``{'lines', 'record', 'x', 'f', 'iterations', 'starts'}`` (``starts`` with the
-    distinct population points of ``budget['pop_starts']`` added, for a simulated kind)."""
+    Returns ``{'lines', 'record', 'x', 'f', 'iterations', 'starts'}`` (the polish's starts,
+    :func:`_polish_starts`)."""
     from .solver import global_stage
 
     lines = []
     P = problem(ctx, sp, 0)
     rec, xg, fg = global_stage(P, starts, ctx.seed, popsize=budget["popsize"],
                                maxiter=int(budget["maxiter_global"]), progress=lines.append)
-    if not ctx.linear:
-        starts = list(starts) + _population_starts(P, xg, int(budget.get("pop_starts", 0)))
     return {"lines": lines, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"],
-            "starts": list(starts)}
+            "starts": _polish_starts(ctx, P, starts, xg, budget)}
 
 
 def polish_start(ctx: Context, sp, rec: dict | None, name: str, x, k: int, maxiter: int,
