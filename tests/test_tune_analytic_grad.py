@@ -163,3 +163,47 @@ def test_h2_squared_is_the_impulse_response_energy():
 def test_h2_squared_at_the_stability_edge_is_inf():
     A = np.diag([1.0, 0.5])  # λ·λ = 1: the Lyapunov system is singular
     assert h2_squared(A, [1.0, 1.0], [1.0, 0.0], 0.0) == math.inf
+
+
+def test_constraint_jacobian_matches_central_differences(problem):
+    # the |S| rows are exact (the controller's tangents through the resolvent); a radius row is
+    # a forward difference where it is active and zero at its slack
+    pr = problem
+    n_active = 0
+    for x in _points(pr, 6, seed=3):
+        m = pr.margins(x)
+        jac = pr.margins_jac(x)
+        assert jac.shape == (m.size, pr.space.dim)
+        num = np.array([(pr.margins(x + 1e-7 * e) - pr.margins(x - 1e-7 * e)) / 2e-7
+                        for e in np.eye(pr.space.dim)]).T
+        n_s = pr.checks.sensitivity(pr.space.from_unit(x)).size
+        assert np.abs(num[:n_s]).max() > 0.1
+        np.testing.assert_allclose(jac[:n_s], num[:n_s], rtol=1e-5, atol=1e-6 * np.abs(num[:n_s]).max())
+        slack = m[n_s:] >= 0.005
+        assert np.all(jac[n_s:][slack] == 0)
+        n_active += int(np.sum(~slack))
+        np.testing.assert_allclose(jac[n_s:][~slack], num[n_s:][~slack], rtol=1e-4, atol=1e-5)
+    assert n_active > 0
+
+
+def test_constraint_jacobian_on_a_measured_frf_covers_the_data_rows():
+    scs = paper_table1()
+    ts, D = scs[0].ts_s, scs[0].delay_frames
+    w = np.logspace(np.log10(2 * np.pi * 5), np.log10(2 * np.pi * 480), 60)
+    s = 1j * w
+    pl = PAPER_PLANT
+    H = pl.k * pl.wn_rad_s ** 2 / (s ** 2 + 2 * pl.zeta * pl.wn_rad_s * s + pl.wn_rad_s ** 2)
+    H = H * np.exp(-s * pl.delay_s) * (1 + 0.05 * np.sin(w / 300.0))
+    mp = pl.with_measurement(w, H)
+    sp = feedback_spaces("pid", pl, ts)[0]
+    pr = LinearProblem(mp, sp, scs, ts_s=ts, delay_frames=D)
+    x = _points(pr, 1, seed=4)[0]
+    jac = pr.margins_jac(x)
+    num = np.array([(pr.margins(x + 1e-7 * e) - pr.margins(x - 1e-7 * e)) / 2e-7
+                    for e in np.eye(pr.space.dim)]).T
+    n_grid = pr.checks.sensitivity(pr.space.from_unit(x)).size
+    n_data = pr.checks.data_sensitivity(pr.space.from_unit(x)).size
+    assert jac.shape[0] == n_grid + n_data + 1
+    rows = slice(n_grid, n_grid + n_data)
+    assert np.abs(num[rows]).max() > 0.1
+    np.testing.assert_allclose(jac[rows], num[rows], rtol=1e-5, atol=1e-6 * np.abs(num[rows]).max())

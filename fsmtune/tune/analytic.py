@@ -39,6 +39,23 @@ _SECOND_RUN = 10
 #: eigenvalue solver's rounding differs between a loop and its sign-inverted twin, and a
 #: constant value far from the bound keeps their searches the same bit for bit
 _RADIUS_SLACK = 0.005
+#: forward-difference step (unit cube) of an active spectral-radius constraint's Jacobian row
+_RADIUS_STEP = 1.5e-8
+
+
+def _resolvent_sides(A, b, c, z):
+    """``X = (zI − A)⁻¹·b`` and ``Y = c·(zI − A)⁻¹`` at every point of ``z`` (rows), from one
+    eigendecomposition of ``A`` where its eigenvectors are well conditioned, else by solves."""
+    lam, V = np.linalg.eig(A)
+    if np.all(np.isfinite(lam)) and np.linalg.cond(V) < 1e8:
+        W = np.linalg.inv(V)
+        R = 1.0 / (z[:, None] - lam[None, :])
+        return (R * (W @ b)) @ V.T, (R * (c @ V)) @ W
+    M = z[:, None, None] * np.eye(A.shape[0]) - A
+    ones = np.ones((z.size, 1))
+    X = np.linalg.solve(M, (ones * b)[..., None])[..., 0]
+    Y = np.linalg.solve(np.swapaxes(M, 1, 2), (ones * c)[..., None])[..., 0]
+    return X, Y
 
 
 def is_linear_loop(kind: str, u_max: float, scenarios, hysteresis=None) -> bool:
@@ -108,6 +125,7 @@ class LinearProblem(Problem):
         self.n_grad = 0
         self._dctrl = None
         self._zero_loops = {}
+        self._last_parts = None
 
     def _terms(self, lc, scs, pv, variant=None):
         A, B, C, D = lc.closed_loop(pv, variant)
@@ -229,29 +247,92 @@ class LinearProblem(Problem):
         tighter (each at most :data:`_RADIUS_SLACK`). All ``-1`` where the nominal loop is
         unstable or its response is not finite."""
         t = self.ms_target if ms_grid is None else float(ms_grid)
-        pv = self.space.from_unit(np.clip(np.asarray(x, dtype=float), 0.0, 1.0))
-        lc = self.checks
-        with np.errstate(all="ignore"):
-            A, B = lc.closed_loop(pv)[:2]
-            rho = excitable_radius(A, B) if np.all(np.isfinite(A)) else math.inf
-            S = np.abs(lc.sensitivity(pv))
-            Sd = lc.data_sensitivity(pv)
-            if Sd is not None:
-                S = np.concatenate([S, np.abs(Sd)])
-            radii = np.array([r if math.isfinite(r) else 2.0 for r in lc.variant_radii(pv)])
+        _, S, rho, radii = self._parts(x)
+        S = np.abs(S)
         n = S.size + 1 + radii.size * (2 if self.variant_radius_max < 0.999 else 1)
         if not (rho < 1.0 and np.all(np.isfinite(S))):
             return np.full(n, -1.0)
+        return np.concatenate([1.0 - S / t, self._radius_margins(rho, radii)])
+
+    def _parts(self, x):
+        """``(pv, S, ρ, ρ_v)`` at the unit point ``x`` (clipped): the gains, :meth:`_sensitivities`
+        and :meth:`_radii`; the last point's are kept, since SLSQP asks for the constraints and
+        then their Jacobian at one point."""
+        x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+        key = x.tobytes()
+        if self._last_parts is None or self._last_parts[0] != key:
+            pv = self.space.from_unit(x)
+            with np.errstate(all="ignore"):
+                S = self._sensitivities(pv)
+                rho, radii = self._radii(pv)
+            self._last_parts = (key, pv, S, rho, radii)
+        return self._last_parts[1:]
+
+    def _sensitivities(self, pv):
+        """``S`` on the check grid, then on the measured FRF's loop when the plant has one."""
+        S = self.checks.sensitivity(pv)
+        Sd = self.checks.data_sensitivity(pv)
+        return S if Sd is None else np.concatenate([S, Sd])
+
+    def _radii(self, pv):
+        """``(ρ, ρ_v)``: the nominal loop's spectral radius and the variants' (2 where not
+        finite)."""
+        lc = self.checks
+        A, B = lc.closed_loop(pv)[:2]
+        rho = excitable_radius(A, B) if np.all(np.isfinite(A)) else math.inf
+        radii = np.array([r if math.isfinite(r) else 2.0 for r in lc.variant_radii(pv)])
+        return rho, radii
+
+    def _radius_margins(self, rho, radii):
         radii = np.concatenate([[rho], radii])
-        parts = [1.0 - S / t, np.minimum(0.999 - radii, _RADIUS_SLACK)]
+        parts = [np.minimum(0.999 - radii, _RADIUS_SLACK)]
         if self.variant_radius_max < 0.999:
             parts.append(np.minimum(self.variant_radius_max - radii[1:], _RADIUS_SLACK))
         return np.concatenate(parts)
 
+    def margins_jac(self, x, ms_grid=None) -> np.ndarray:
+        """``∂ margins/∂x`` (rows: the entries of :meth:`margins`). The ``|S|`` rows are exact:
+        ``dS = S²·P·z^−D·dC_y`` with ``dC_y = dc·X + Y·dA·X + Y·db + dd`` along each of the
+        controller's tangents (``X = (zI − A)⁻¹b``, ``Y = c·(zI − A)⁻¹``); a radius row is
+        zero where it sits at its slack and a forward difference where it is active (the
+        eigenvalues move without a cheap closed form). A forward difference of the whole
+        vector cost ``dim`` evaluations of every response and radius; this costs about one."""
+        t = self.ms_target if ms_grid is None else float(ms_grid)
+        x = np.clip(np.asarray(x, dtype=float), 0.0, 1.0)
+        pv, S, rho, radii = self._parts(x)
+        lc = self.checks
+        dim = self.space.dim
+        rm = self._radius_margins(rho, radii)
+        jac = np.zeros((S.size + rm.size, dim))
+        if not (rho < 1.0 and np.all(np.isfinite(S))):
+            return jac
+        with np.errstate(all="ignore"):
+            Ac, Bc, Cc, Dc = lc.controller_ss(pv)
+            X, Y = _resolvent_sides(Ac, Bc[:, 1], Cc[0], lc._z)
+            zD = lc._z ** (-int(lc.D))
+            plants = [lc._Pm * zD] + ([lc._Pd * zD] if lc._Pd is not None else [])
+            Pz = np.concatenate(plants)
+            X, Y = np.concatenate([X] * len(plants)), np.concatenate([Y] * len(plants))
+            # ∂|S|/∂(dC_y) = Re(conj(S)·S²·P·z^−D·dC_y)/|S|, with the margin's −1/t
+            w = np.conj(S) * S * S * Pz / (-np.abs(S) * t)
+            span = np.array([math.log10(v.hi) - math.log10(v.lo) for v in self.space.variables])
+            dpdx = pv * math.log(10.0) * span
+            for k, (mats, s) in enumerate(zip(self._ctrl_jacobian(pv), dpdx)):
+                dA, dB, dC, dD = (m * s for m in mats)
+                dCy = np.sum(Y * (X @ dA.T + dB[:, 1]), axis=1) + X @ dC[0] + dD[0, 1]
+                jac[:S.size, k] = np.real(w * dCy)
+            active = np.flatnonzero(rm < _RADIUS_SLACK)
+            for k in range(dim if active.size else 0):
+                xk = x.copy()
+                xk[k] += _RADIUS_STEP
+                rk = self._radius_margins(*self._radii(self.space.from_unit(xk)))
+                jac[S.size + active, k] = (rk[active] - rm[active]) / _RADIUS_STEP
+        return jac
+
     def polish(self, x0, maxiter: int = 60):
         """SLSQP from ``x0`` on the unit cube: ``log J`` plus the robust penalty (exact
-        gradient, :meth:`_cost_grad`) under the constraints :meth:`margins` (forward-difference
-        Jacobian). ``Ms`` is a maximum over frequency: as one penalised number it has a kink
+        gradient, :meth:`_cost_grad`) under the constraints :meth:`margins` (Jacobian
+        :meth:`margins_jac`). ``Ms`` is a maximum over frequency: as one penalised number it has a kink
         wherever two peaks of ``|S|`` are equal — where its optimum usually lies — and
         L-BFGS-B stalls there; one constraint per grid frequency is smooth, and SLSQP follows
         the curved boundary (docs/tuning.md#global-stage-and-polish). The grid can miss the top
@@ -276,7 +357,7 @@ class LinearProblem(Problem):
                 return minimize(fg, x, jac=True, method="SLSQP",
                                 bounds=[(0.0, 1.0)] * self.space.dim,
                                 constraints=[{"type": "ineq", "fun": self.margins,
-                                              "args": (t,)}],
+                                              "jac": self.margins_jac, "args": (t,)}],
                                 options={"maxiter": n, "ftol": 1e-9})
 
         from threadpoolctl import threadpool_limits
