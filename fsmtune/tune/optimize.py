@@ -313,22 +313,62 @@ class Problem:
         return self.violation(x) <= tol
 
     # -- stages ------------------------------------------------------------------------------
-    def global_search(self, seed: int, popsize: int = 6, maxiter: int = 15, x0=None):
+    def global_search(self, seed: int, popsize: int = 6, maxiter: int = 15, x0=None, *,
+                      stop_after=None, resume=None):
         """Differential evolution on the unit cube (scrambled Sobol initial population, seeded;
         quasi-random, :func:`~fsmtune.tune.space.quasi_random`, where :attr:`quasi` is set).
 
+        ``stop_after``: run that many generations only and put the search's whole state (the
+        population in the solver's own coordinates, its energies, the random generator's
+        state, the counters; plain arrays and numbers, picklable) in ``result.state``.
+        ``resume``: such a state; the search goes on from it to ``maxiter`` generations and
+        ends bit for bit where one uninterrupted run ends (the race of the spaces,
+        docs/tuning.md#global-stage, stops a search after a few generations and continues
+        the ones still in it).
+
         Returns ``(x_best, f_best, result)``; the population's best few distinct points are in
         ``result.population``."""
-        from scipy.optimize import differential_evolution
+        from scipy.optimize._differentialevolution import DifferentialEvolutionSolver
 
         bounds = [(0.0, 1.0)] * self.space.dim
         init = (quasi_random(max(5, popsize * self.space.dim), self.space.dim, seed)
                 if self.quasi else "sobol")
+        rng = np.random.default_rng(seed)
+        stop = maxiter if stop_after is None else min(int(stop_after), maxiter)
         with np.errstate(all="ignore"):
-            res = differential_evolution(self.objective, bounds, strategy="best1bin", maxiter=maxiter,
-                                         popsize=popsize, tol=1e-3, mutation=(0.5, 1.0),
-                                         recombination=0.7, rng=np.random.default_rng(seed),
-                                         polish=False, init=init, x0=x0, updating="immediate")
+            de = DifferentialEvolutionSolver(
+                self.objective, bounds, strategy="best1bin", maxiter=maxiter, popsize=popsize,
+                tol=1e-3, mutation=(0.5, 1.0), recombination=0.7, rng=rng, polish=False,
+                init=init, x0=x0, updating="immediate")
+            nit, done = 0, False
+            if resume is not None:
+                de.population = np.array(resume["population"], dtype=float)
+                de.population_energies = np.array(resume["energies"], dtype=float)
+                de.feasible = np.array(resume["feasible"], dtype=bool)
+                de.constraint_violation = np.array(resume["violation"], dtype=float)
+                rng.bit_generator.state = resume["rng"]
+                # the index array the solver shuffles in place to draw its donors
+                de._random_population_index = np.array(resume["index"])
+                de._nfev = int(resume["nfev"])
+                nit, done = int(resume["nit"]), bool(resume["done"])
+            elif np.all(np.isinf(de.population_energies)):
+                # the start of DifferentialEvolutionSolver.solve
+                de.feasible, de.constraint_violation = de._calculate_population_feasibilities(de.population)
+                de.population_energies[de.feasible] = de._calculate_population_energies(
+                    de.population[de.feasible])
+                de._promote_lowest_energy()
+            while not done and nit < stop:
+                nit += 1
+                next(de)
+                done = bool(de.converged())
+            res = de._result(nit=nit, message="converged" if done else "generations done")
+        if stop_after is not None:
+            res.state = {"population": de.population.copy(), "energies": de.population_energies.copy(),
+                         "feasible": np.array(de.feasible, dtype=bool).copy(),
+                         "violation": np.array(de.constraint_violation, dtype=float).copy(),
+                         "rng": rng.bit_generator.state, "index": de._random_population_index.copy(),
+                         "nfev": int(de._nfev), "nit": nit,
+                         "done": done}
         # the final population, best first (further starts of a cheap problem's polish)
         self.last_population = np.asarray(res.population)[np.argsort(res.population_energies)]
         return np.asarray(res.x), float(res.fun), res

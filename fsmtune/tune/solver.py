@@ -69,7 +69,8 @@ class StartResult:
                 "wall_s": round(self.wall_s, 3), "status": self.status}
 
 
-def global_stage(problem, starts, seed: int, *, popsize=6, maxiter=15, progress=None):
+def global_stage(problem, starts, seed: int, *, popsize=6, maxiter=15, progress=None,
+                 stop_after=None, resume=None):
     """Differential evolution on ``problem``, the first of the given starts joining the Sobol
     initial population (:meth:`~fsmtune.tune.optimize.Problem.global_search`).
 
@@ -88,25 +89,30 @@ def global_stage(problem, starts, seed: int, *, popsize=6, maxiter=15, progress=
         DE generations.
     progress : callable(str) or None
         Receives one line with the generations, evaluations, best objective and wall time.
+    stop_after, resume :
+        Stop after that many generations / go on from such a stop's state
+        (:meth:`~fsmtune.tune.optimize.Problem.global_search`).
 
     Returns
     -------
-    (dict, numpy.ndarray, float)
+    (dict, numpy.ndarray, float, dict or None)
         ``record`` (the ``solver.global`` entry: space, method, iterations, evaluations,
-        objective, wall_s), the best unit-cube point and its objective.
+        objective, wall_s), the best unit-cube point, its objective and, with ``stop_after``,
+        the search's state.
     """
 
     say = progress or (lambda s: None)
     label = problem.space.label
     t0 = time.perf_counter()
     x0 = starts[0][1] if starts else None
-    xg, fg, res = problem.global_search(seed, popsize=popsize, maxiter=maxiter, x0=x0)
+    xg, fg, res = problem.global_search(seed, popsize=popsize, maxiter=maxiter, x0=x0,
+                                        stop_after=stop_after, resume=resume)
     rec = {"space": label, "method": "differential_evolution", "iterations": int(res.nit),
            "evaluations": int(res.nfev), "objective": fg if math.isfinite(fg) else None,
            "wall_s": round(time.perf_counter() - t0, 3)}
     say(f"[{label}] global (DE, {res.nit} gen, {res.nfev} evals): objective {fg:.4g}"
-        f" in {time.perf_counter() - t0:.1f} s")
-    return rec, xg, fg
+        f" in {time.perf_counter() - t0:.1f} s" + (" after the race" if resume else ""))
+    return rec, xg, fg, res.get("state")
 
 
 def solve(problems, starts, seed: int, *, run_global=True, popsize=6, maxiter_global=15,
@@ -153,7 +159,7 @@ def solve(problems, starts, seed: int, *, run_global=True, popsize=6, maxiter_gl
     starts = list(starts)
     glob = {}
     if run_global:
-        glob, xg, _ = global_stage(P0, starts, seed, popsize=popsize, maxiter=maxiter_global,
+        glob, xg, _, _ = global_stage(P0, starts, seed, popsize=popsize, maxiter=maxiter_global,
                                    progress=progress)
         starts.append(("global", xg))
     iters = stage_iterations(maxiter_polish, len(problems))

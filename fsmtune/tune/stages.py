@@ -165,8 +165,9 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
 
     With several spaces the global stages race (docs/tuning.md#global-stage): each space's DE
     runs ``race_generations`` generations first, and only the spaces within ``race_gap`` of the
-    best short run get their full DE — rerun from the start with the same seed, so a space that
-    stays in the race ends exactly where an unraced run would. A space stopped in the race is
+    best short run get the rest of it, from the state the race left (the population, its
+    energies and the random generator's state), so a space that stays in the race ends
+    exactly where an unraced run would. A space stopped in the race is
     farther behind than ``polish_gap`` and would not be polished anyway."""
     from .tasks import space_de, space_global
 
@@ -196,7 +197,8 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
         # the spaces still in the race get their whole DE, all at once
         keep = [(sp, res) for sp, res in first if not res["f"] > f_race + gap]
         full = dict(zip([sp.label for sp, _ in keep],
-                        [runner.submit(space_de, ctx, sp, res["starts"], budget) for sp, res in keep]))
+                        [runner.submit(space_de, ctx, sp, res["starts"], budget, res["state"])
+                         for sp, res in keep]))
     stage_a = []
     for sp, res in first:
         if racing and sp.label not in full:

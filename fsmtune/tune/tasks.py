@@ -119,12 +119,13 @@ def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
 
         f = min((P1.objective(x) for _, x in starts), default=BAD)
         return {**out, "record": None, "x": None, "f": f, "iterations": 0}
-    maxiter = int(budget["maxiter_global"]) if n_race <= 0 else n_race
-    rec, xg, fg = global_stage(P1, starts, ctx.seed, popsize=budget["popsize"], maxiter=maxiter,
-                               progress=lines.append if n_race <= 0 else None)
+    rec, xg, fg, state = global_stage(P1, starts, ctx.seed, popsize=budget["popsize"],
+                                      maxiter=int(budget["maxiter_global"]),
+                                      stop_after=n_race if n_race > 0 else None,
+                                      progress=lines.append if n_race <= 0 else None)
     if n_race <= 0:
         out["starts"] = _polish_starts(ctx, P1, starts, xg, budget)
-    return {**out, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"]}
+    return {**out, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"], "state": state}
 
 
 def _polish_starts(ctx: Context, P, starts, xg, budget: dict) -> list:
@@ -155,17 +156,23 @@ def _population_starts(P, xg, n: int) -> list:
     return out
 
 
-def space_de(ctx: Context, sp, starts, budget: dict) -> dict:
-    """A space's whole global stage (after the race), from the start with the same seed.
-    Returns ``{'lines', 'record', 'x', 'f', 'iterations', 'starts'}`` (the polish's starts,
-    :func:`_polish_starts`)."""
+def space_de(ctx: Context, sp, starts, budget: dict, state=None) -> dict:
+    """The rest of a space's global stage after the race: from the race's ``state`` (see
+    :meth:`~fsmtune.tune.optimize.Problem.global_search`; ``None``: from the start with the
+    same seed), to the same end as an uninterrupted run. Returns ``{'lines', 'record', 'x',
+    'f', 'iterations', 'starts'}`` (the polish's starts, :func:`_polish_starts`);
+    ``iterations`` counts the generations after the race."""
     from .solver import global_stage
 
     lines = []
     P = problem(ctx, sp, 0)
-    rec, xg, fg = global_stage(P, starts, ctx.seed, popsize=budget["popsize"],
-                               maxiter=int(budget["maxiter_global"]), progress=lines.append)
-    return {"lines": lines, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"],
+    rec, xg, fg, _ = global_stage(P, starts, ctx.seed, popsize=budget["popsize"],
+                                  maxiter=int(budget["maxiter_global"]), progress=lines.append,
+                                  resume=state)
+    if state is not None:
+        rec = {**rec, "race_generations": int(state["nit"])}
+    return {"lines": lines, "record": rec, "x": xg, "f": fg,
+            "iterations": rec["iterations"] - (int(state["nit"]) if state is not None else 0),
             "starts": _polish_starts(ctx, P, starts, xg, budget)}
 
 
