@@ -89,9 +89,11 @@ def global_stage(problem, starts, seed: int, *, popsize=6, maxiter=15, progress=
         DE generations.
     progress : callable(str) or None
         Receives one line with the generations, evaluations, best objective and wall time.
-    stop_after, resume :
-        Stop after that many generations / go on from such a stop's state
+    stop_after : int, optional
+        Stop after that many generations and return the search's state
         (:meth:`~fsmtune.tune.optimize.Problem.global_search`).
+    resume : dict, optional
+        Such a state: go on from it to ``maxiter`` generations.
 
     Returns
     -------
