@@ -110,3 +110,20 @@ def test_variant_ilc_norms_match_analysis_on_the_variant_plant():
     assert nom == pytest.approx(max(lc([0.34, 0.05]).ilc_norms), rel=1e-12)
     ref = max(ilc_norm(k13, ps, sc) for sc in (scs[0], scs[3]))
     assert var == pytest.approx(ref, rel=1e-9)
+
+
+def test_ilc_norm_keeps_each_loops_response_and_never_a_stale_one():
+    # the learning stage varies gains that do not enter the loop: the response is kept per
+    # loop; a changed loop (feedback gains, a variant) must still get its own
+    ps = _integ("parallel", q=2)
+    scs = paper_table1()
+    n = scs[0].trial_len
+    lc = LinearChecks(PAPER_PLANT, ps, ("g", "g2"), trial_lens=[n], variants=[(PAPER_PLANT, 2)])
+    points = [([0.34, 0.05], {"ilc_p": 0.2}), ([0.34, 0.05], {"ilc_p": 0.6}),
+              ([0.20, 0.03], {"ilc_p": 0.2}), ([0.34, 0.05], {"ilc_p": 0.2})]
+    for pv, extra in points:
+        fresh = LinearChecks(PAPER_PLANT, ps, ("g", "g2"), trial_lens=[n], variants=[(PAPER_PLANT, 2)])
+        assert lc.ilc_norm(pv, n, ilc_gains=extra) == fresh.ilc_norm(pv, n, ilc_gains=extra)
+        assert lc.variant_ilc_norms(pv, extra) == fresh.variant_ilc_norms(pv, extra)
+    assert lc.ilc_norm([0.34, 0.05], n, ilc_gains={"ilc_p": 0.2}) != lc.ilc_norm(
+        [0.34, 0.05], n, ilc_gains={"ilc_p": 0.6})

@@ -28,7 +28,7 @@ import numpy as np
 from ..controllers import base
 from ..controllers.base import ParamSet, linear_part_function, linear_part_matrices
 from ..controllers.ilc import ilc_gains, learning_arch
-from ..sim.analysis import excitable_radius, freq_grid, freq_response, ilc_norm_of_loop
+from ..sim.analysis import excitable_radius, freq_grid, freq_response
 from ..sim.discretise import plant_ss
 from ..sim.linear_loop import ClosedLoopStack
 from ..sim.lti import _hautus_radius, _peak_gain, modal_response
@@ -141,6 +141,7 @@ class LinearChecks:
             self._Pd = sampled_frf(*plant.measured, plant.model, self.ts, self._w)
         self._variant_keys = [(pv, int(dv)) for pv, dv in variants]
         self._last_ctrl = None
+        self._ilc_responses = {}
 
     def variant_ilc_norms(self, pvec, ilc_gains=None) -> tuple:
         """The largest lifted ILC norm over the trial lengths on each variant (``inf`` where the
@@ -261,10 +262,29 @@ class LinearChecks:
         return ilc_gains(base.NUMPY, self.ps, g)
 
     def ilc_norm(self, pvec, n, A=None, B=None, C=None, D=None, ilc_gains=None) -> float:
-        """Lifted ILC norm on a trial of ``n`` samples (``inf`` when the loop is unstable)."""
+        """Lifted ILC norm on a trial of ``n`` samples (``inf`` when the loop is unstable):
+        :func:`~fsmtune.sim.analysis.ilc_norm_of_loop`, with the loop's stability and its
+        response at the trial's DFT bins kept per loop. The learning stage varies only the
+        learning gains, which do not enter the loop, so each loop's response is computed once
+        instead of at every evaluation (it was most of the learning objective's time)."""
+        from ..controllers.ilc import ilc_norm_from_response
+
         if A is None:
             A, B, C, D = self.closed_loop(pvec)
-        return ilc_norm_of_loop(A, B, C, D, self.ps, self.ilc_gains(pvec, ilc_gains), n)
+        key = (int(n), A.tobytes(), B[:, 2].tobytes(), C[1].tobytes(), float(D[1, 2]))
+        G = self._ilc_responses.get(key)
+        if G is None:
+            if not excitable_radius(A, B) < 1.0:
+                G = False
+            else:
+                zk = np.exp(2j * np.pi * np.arange(int(n)) / int(n))
+                G = freq_response(A, B[:, 2], C[1], D[1, 2], zk)
+            if len(self._ilc_responses) >= 64:
+                self._ilc_responses.pop(next(iter(self._ilc_responses)))
+            self._ilc_responses[key] = G
+        if G is False:
+            return math.inf
+        return ilc_norm_from_response(self.ps, self.ilc_gains(pvec, ilc_gains), G)
 
     def __call__(self, pvec, ilc_gains=None) -> CheckValues:
         """All constraint values at ``pvec`` (free gains in :attr:`free` order)."""
