@@ -57,6 +57,12 @@ def _plant_ss(plant, ts):
     return hit
 
 
+def _ctrl_key(ctrl) -> bytes:
+    """The linear part's matrices as one key (shapes included)."""
+    return b"".join(np.asarray(m, dtype=float).tobytes() + bytes(str(np.shape(m)), "ascii")
+                    for m in ctrl)
+
+
 @dataclass(frozen=True)
 class CheckValues:
     """Constraint values at one gain vector.
@@ -142,6 +148,9 @@ class LinearChecks:
         self._variant_keys = [(pv, int(dv)) for pv, dv in variants]
         self._last_ctrl = None
         self._ilc_responses = {}
+        # values that depend only on the controller's linear part (the learning stage varies
+        # gains that do not enter it: its loop's Ms and radii are the same at every point)
+        self._by_ctrl = {}
 
     def variant_ilc_norms(self, pvec, ilc_gains=None) -> tuple:
         """The largest lifted ILC norm over the trial lengths on each variant (``inf`` where the
@@ -166,6 +175,20 @@ class LinearChecks:
     def variant_radii(self, pvec) -> tuple:
         """Spectral radius of the linear closed loop on each variant (plant, delay) pair."""
         ctrl = self.controller_ss(pvec)
+        key = ("radii", _ctrl_key(ctrl))
+        hit = self._by_ctrl.get(key)
+        if hit is None:
+            hit = self._keep(key, self._variant_radii(ctrl))
+        return hit
+
+    def _keep(self, key, value):
+        """``value``, kept under ``key`` in the per-controller values (a few, oldest out)."""
+        if len(self._by_ctrl) >= 16:
+            self._by_ctrl.pop(next(iter(self._by_ctrl)))
+        self._by_ctrl[key] = value
+        return value
+
+    def _variant_radii(self, ctrl) -> tuple:
         out = [math.inf] * len(self._variants)
         with np.errstate(all="ignore"):
             for idx, stack in self._groups:
@@ -293,11 +316,18 @@ class LinearChecks:
             A, B, C, D = self.closed_loop(pvec)
             if not np.all(np.isfinite(A)):
                 return CheckValues(math.inf, math.inf, math.inf, tuple(math.inf for _ in self.trial_lens))
-            rho = excitable_radius(A, B)
+            key = ("loop", _ctrl_key(self.controller_ss(pvec)))
+            hit = self._by_ctrl.get(key)
+            if hit is None:
+                rho = excitable_radius(A, B)
+                ms = math.inf
+                if rho < 1.0:
+                    ms = _peak_gain(A, B[:, 0], C[0], D[0, 0], self.ts, self._w, self._z)[0]
+                    if self._Pd is not None:
+                        ms = max(ms, self.data_ms(pvec))
+                hit = self._keep(key, (rho, ms))
+            rho, ms = hit
             if rho < 1.0:
-                ms = _peak_gain(A, B[:, 0], C[0], D[0, 0], self.ts, self._w, self._z)[0]
-                if self._Pd is not None:
-                    ms = max(ms, self.data_ms(pvec))
                 norms = tuple(self.ilc_norm(pvec, n, A, B, C, D, ilc_gains) for n in self.trial_lens)
             else:
                 ms = math.inf
