@@ -221,9 +221,41 @@ def test_a_kept_start_unusable_at_a_later_stage_hands_its_place_to_the_next(monk
     sp = stages[0].space
     starts = [("a", np.array([0.1])), ("b", np.array([0.2])), ("c", np.array([0.3]))]
     budget = {"maxiter_polish": (30, 20), "keep": 1, "per_space": 3, "polish_gap": 10.0}
-    cands, recs, _, _ = _polish_phase(ctx, [(5.0, sp, starts)], Runner(), budget=budget,
+    cands, recs, _, _ = _polish_phase(ctx, [(5.0, sp, starts, {})], Runner(), budget=budget,
                                       say=lambda s: None)
     by = {r["name"]: r for r in recs}
     assert "kept from stage 1" in by["a"]["status"] and by["a"]["objective_after"] == 1.0
     assert by["b"]["objective_after"] == 1.5 and by["b"]["iterations"] == 6
     assert by["c"]["objective_after"] == 3.0 and by["c"]["iterations"] == 3
+
+
+def test_only_the_best_rule_start_within_the_gap_is_polished(monkeypatch):
+    # rule starts are the fallbacks for a DE point the polish cannot use: of those within
+    # polish_gap only the best rule_starts by objective are polished; the DE's own points and
+    # the analytic kinds' starts are not demoted
+    from types import SimpleNamespace
+
+    from fsmtune.tune import tasks
+    from fsmtune.tune.stages import _polish_phase
+    from fsmtune.tune.tasks import Runner, _polish_starts
+
+    f = {0.1: 7.6, 0.2: 6.75, 0.3: 40.0, 0.4: 2.7, 0.11: 6.2, 0.21: 3.4, 0.41: 2.5}
+    table = _Table(1.0, f, {0.1: 0.11, 0.2: 0.21, 0.4: 0.41})
+    table.last_population = ()
+    monkeypatch.setattr(tasks, "problem", lambda ctx, sp, k=0: table)
+    starts = [("paper", np.array([0.1])), ("screen", np.array([0.2])), ("bandwidth", np.array([0.3]))]
+    sim = SimpleNamespace(linear=False, penalised=False, eps_stages=(1.0,))
+    budget = {"polish_gap": 5.0, "rule_starts": 1, "pop_starts": 0, "maxiter_polish": (30,),
+              "keep": 1, "per_space": 3}
+    out, demoted = _polish_starts(sim, table, starts, np.array([0.4]), 2.7, budget)
+    assert [n for n, _ in out] == ["paper", "screen", "bandwidth"]
+    # bandwidth is far behind (the gap decides it), paper behind screen
+    assert list(demoted) == ["paper"] and "1 better rule start" in demoted["paper"]
+    assert _polish_starts(sim, table, starts, np.array([0.4]), 2.7, {**budget, "rule_starts": 2})[1] == {}
+    lin = SimpleNamespace(linear=True, penalised=True)
+    assert _polish_starts(lin, table, starts, np.array([0.4]), 2.7, budget)[1] == {}
+    cands, recs, _, _ = _polish_phase(sim, [(2.7, table.space, out + [("global", np.array([0.4]))],
+                                             demoted)], Runner(), budget=budget, say=lambda s: None)
+    by = {r["name"]: r for r in recs}
+    assert by["paper"]["iterations"] == 0 and "better rule start" in by["paper"]["status"]
+    assert by["screen"]["objective_after"] == 3.4 and by["global"]["objective_after"] == 2.5

@@ -54,6 +54,7 @@ BUDGET_LIMITS = MappingProxyType({
     "race_generations": ("int", 0, 1000), "race_gap": ("float", 0.0, math.inf),
     "analytic_popsize": ("int", 1, 100), "analytic_maxiter": ("int", 0, 1000),
     "analytic_pop_starts": ("int", 0, 20), "pop_starts": ("int", 0, 20),
+    "rule_starts": ("int", 0, 20),
 })
 
 

@@ -149,8 +149,8 @@ def _with_analytic_stage(ctx, spaces, runner, *, budget, say, starts_fn):
     stage_b = {}
     for lsp, r in lcands:
         sp = by_label[lsp.label]
-        f, _, starts = stage_b.get(sp.label, (r.f_end, sp, []))
-        stage_b[sp.label] = (min(f, r.f_end), sp, starts + [(f"analytic {r.name}", r.x)])
+        f, _, starts, _ = stage_b.get(sp.label, (r.f_end, sp, [], {}))
+        stage_b[sp.label] = (min(f, r.f_end), sp, starts + [(f"analytic {r.name}", r.x)], {})
     cands, srec, skipped_c, iters_c = _polish_phase(ctx, list(stage_b.values()), runner,
                                                     budget=budget, say=say)
     return (cands, starts_rec + srec, glob_rec, skipped + skipped_b + skipped_c,
@@ -188,7 +188,7 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
             continue
         first.append((sp, res))
     if not budget.get("global", True):
-        return [(res["f"], sp, res["starts"]) for sp, res in first], glob_rec, skipped, iters
+        return [(res["f"], sp, res["starts"], {}) for sp, res in first], glob_rec, skipped, iters
     iters += sum(res["iterations"] for _, res in first)
     f_race = min((res["f"] for _, res in first), default=BAD)
     gap = float(budget.get("race_gap", math.inf))
@@ -211,12 +211,12 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
             for line in de["lines"]:
                 say(line)
             rec, xg, fg = de["record"], de["x"], de["f"]
-            res = {**res, "starts": de["starts"]}
+            res = {**res, "starts": de["starts"], "demoted": de["demoted"]}
             iters += de["iterations"]
         else:
             rec, xg, fg = res["record"], res["x"], res["f"]
         glob_rec.append(rec)
-        stage_a.append((fg, sp, res["starts"] + [("global", xg)]))
+        stage_a.append((fg, sp, res["starts"] + [("global", xg)], res.get("demoted", {})))
     return stage_a, glob_rec, skipped, iters
 
 
@@ -234,7 +234,7 @@ def _polish_phase(ctx, stage_a, runner, *, budget, say):
     stage_a.sort(key=lambda t: t[0])
     f_best = stage_a[0][0] if stage_a else BAD
     chosen = []
-    for rank, (fg, sp, starts) in enumerate(stage_a):
+    for rank, (fg, sp, starts, demoted) in enumerate(stage_a):
         # a space whose global objective is far behind the best one's (log J units: a gap of 5
         # is a factor 150 in mean square) is not polished; the polish gains 0.1 to 3 units
         far = fg > f_best + budget.get("polish_gap", math.inf)
@@ -243,30 +243,32 @@ def _polish_phase(ctx, stage_a, runner, *, budget, say):
                                                          f"ranks {rank + 1} of {len(stage_a)}"})
             say(f"[{sp.label}] not polished (global objective {fg:.4g}, rank {rank + 1})")
             continue
-        chosen.append((sp, starts, fg))
+        chosen.append((sp, starts, fg, demoted))
     n_st = len(ctx.eps_stages)
     iters_k = stage_iterations(budget["maxiter_polish"], n_st)
     keep = int(budget.get("keep", 2))
-    records = {sp.label: [None] * len(starts) for sp, starts, _ in chosen}
+    records = {sp.label: [None] * len(starts) for sp, starts, _, _ in chosen}
     # a start this far behind its space's global objective is not polished: the polish gains
-    # 0.1 to 3 units (the paper's gains, 1e3 times the DE point's mean square, took 25 % of
-    # the improved-adrc polish's CPU and never won)
+    # 0.1 to 4.3 units (the paper's gains, 1e3 times the DE point's mean square, took 25 % of
+    # the improved-adrc polish's CPU and never won); nor is a rule start ``demoted`` behind a
+    # better one (tasks._polish_starts)
     gap = float(budget.get("polish_gap", math.inf))
     for k in range(n_st):
         todo = {}
-        for sp, starts, fg in chosen:
+        for sp, starts, _, _ in chosen:
             recs = records[sp.label]
             # the first stage's records are made by its tasks (unsimulable starts skip there)
             todo[sp.label] = list(range(len(starts)) if k == 0 else live_starts(recs, k, keep))
         done = {label: set() for label in todo}
         while any(todo.values()):
             jobs = []
-            for sp, starts, fg in chosen:
+            for sp, starts, fg, demoted in chosen:
                 recs = records[sp.label]
                 for i in todo[sp.label]:
                     name, x = starts[i]
                     jobs.append((sp, i, runner.submit(polish_start, ctx, sp, recs[i], name, x, k,
-                                                      iters_k[k], fg + gap)))
+                                                      iters_k[k], fg + gap,
+                                                      demoted.get(name) if k == 0 else None)))
                 done[sp.label].update(todo[sp.label])
                 todo[sp.label] = []
             for sp, i, fut in jobs:
@@ -282,7 +284,7 @@ def _polish_phase(ctx, stage_a, runner, *, budget, say):
                            and records[sp.label][j].get("stage") == k - 1]
                     todo[sp.label] += nxt[:1]
     iters = 0
-    for sp, _, _ in chosen:
+    for sp, _, _, _ in chosen:
         res = [start_result(r, sp.label, sp) for r in records[sp.label]]
         iters += sum(r.iterations for r in res)
         starts_rec += [r.to_dict() for r in res]

@@ -95,7 +95,8 @@ def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
     space is skipped), the first stage's problem, the screen's start where few points are
     feasible, and the global stage — ``n_race`` generations when racing (0: the whole one).
 
-    Returns ``{'lines', 'skipped', 'starts', 'record', 'x', 'f', 'iterations'}``."""
+    Returns ``{'lines', 'skipped', 'starts', 'record', 'x', 'f', 'iterations', 'state'}`` and,
+    after a whole global stage, ``'demoted'`` (:func:`_polish_starts`)."""
     from .solver import global_stage
     from .stages import _screen
 
@@ -124,22 +125,38 @@ def space_global(ctx: Context, sp, starts, budget: dict, n_race: int) -> dict:
                                       stop_after=n_race if n_race > 0 else None,
                                       progress=lines.append if n_race <= 0 else None)
     if n_race <= 0:
-        out["starts"] = _polish_starts(ctx, P1, starts, xg, budget)
+        out["starts"], out["demoted"] = _polish_starts(ctx, P1, starts, xg, fg, budget)
     return {**out, "record": rec, "x": xg, "f": fg, "iterations": rec["iterations"], "state": state}
 
 
-def _polish_starts(ctx: Context, P, starts, xg, budget: dict) -> list:
+def _polish_starts(ctx: Context, P, starts, xg, fg, budget: dict):
     """The named starts a space's polish gets after its whole global stage on ``P`` (best
-    point ``xg``, appended by the caller): ``starts`` and ``budget['pop_starts']`` distinct
-    points of the DE's final population for a simulated kind. On the analytic cost the DE's
-    points only, up to ``budget['analytic_pop_starts']`` of them: the rule starts are in that
-    population (the first one as its first individual), and the constrained polish
-    (LinearProblem.polish) from the DE's points reaches the best basin; the penalised one
-    keeps its rule starts."""
-    if not ctx.linear:
-        return list(starts) + _population_starts(P, xg, int(budget.get("pop_starts", 0)))
-    return (list(starts) if ctx.penalised else []) + _population_starts(
-        P, xg, int(budget.get("analytic_pop_starts", 0)))
+    point ``xg`` with objective ``fg``, appended by the caller), and ``{name: reason}`` of
+    those it records without polishing.
+
+    A simulated kind gets ``starts`` and ``budget['pop_starts']`` distinct points of the DE's
+    final population. Of its rule starts (the gains of a rule, the screen's point) within
+    ``polish_gap`` of ``fg`` only the best ``budget['rule_starts']`` by objective are polished:
+    they are the fallbacks for a DE point the polish cannot use, and a second one has not won
+    (the demo's ``adrc``: paper 7.63 → 6.21 against screen 6.75 → 3.41, for 19 s of a worker).
+    On the analytic cost the DE's points only, up to ``budget['analytic_pop_starts']`` of
+    them: the rule starts are in that population (the first one as its first individual), and
+    the constrained polish (LinearProblem.polish) from the DE's points reaches the best basin;
+    the penalised one keeps its rule starts."""
+    if ctx.linear:
+        return (list(starts) if ctx.penalised else []) + _population_starts(
+            P, xg, int(budget.get("analytic_pop_starts", 0))), {}
+    n_rule = budget.get("rule_starts")
+    demoted = {}
+    if n_rule is not None and len(starts) > int(n_rule):
+        gap = float(budget.get("polish_gap", math.inf))
+        with np.errstate(all="ignore"):
+            fs = [(P.objective(x), i) for i, (_, x) in enumerate(starts)]
+        near = sorted(t for t in fs if t[0] <= fg + gap)
+        for f, i in near[int(n_rule):]:
+            demoted[starts[i][0]] = (f"not polished: {int(n_rule)} better rule start(s) within "
+                                     f"polish_gap are (objective {f:.4g})")
+    return list(starts) + _population_starts(P, xg, int(budget.get("pop_starts", 0))), demoted
 
 
 def _population_starts(P, xg, n: int) -> list:
@@ -160,8 +177,8 @@ def space_de(ctx: Context, sp, starts, budget: dict, state=None) -> dict:
     """The rest of a space's global stage after the race: from the race's ``state`` (see
     :meth:`~fsmtune.tune.optimize.Problem.global_search`; ``None``: from the start with the
     same seed), to the same end as an uninterrupted run. Returns ``{'lines', 'record', 'x',
-    'f', 'iterations', 'starts'}`` (the polish's starts, :func:`_polish_starts`);
-    ``iterations`` counts the generations after the race."""
+    'f', 'iterations', 'starts', 'demoted'}`` (the polish's starts and those recorded without
+    polishing, :func:`_polish_starts`); ``iterations`` counts the generations after the race."""
     from .solver import global_stage
 
     lines = []
@@ -171,18 +188,19 @@ def space_de(ctx: Context, sp, starts, budget: dict, state=None) -> dict:
                                   resume=state)
     if state is not None:
         rec = {**rec, "race_generations": int(state["nit"])}
+    polish, demoted = _polish_starts(ctx, P, starts, xg, fg, budget)
     return {"lines": lines, "record": rec, "x": xg, "f": fg,
             "iterations": rec["iterations"] - (int(state["nit"]) if state is not None else 0),
-            "starts": _polish_starts(ctx, P, starts, xg, budget)}
+            "starts": polish, "demoted": demoted}
 
 
 def polish_start(ctx: Context, sp, rec: dict | None, name: str, x, k: int, maxiter: int,
-                 f_skip: float = math.inf) -> dict:
+                 f_skip: float = math.inf, skip: str | None = None) -> dict:
     """One start of space ``sp`` through smoothing stage ``k`` (:func:`~.solver._polish_run`).
 
     ``rec`` is the start's record after stage ``k − 1`` (``None`` at stage 0: it is made
     here, from the start ``name`` at unit point ``x``; a start whose objective there is above
-    ``f_skip`` is recorded but not polished). Returns ``{'lines', 'record'}``; the record
+    ``f_skip``, or given a ``skip`` reason, is recorded but not polished). Returns ``{'lines', 'record'}``; the record
     carries ``cost_end`` and ``feasible`` on the problem of its last stage."""
     from .solver import _polish_run, finish_record, start_record
 
@@ -195,6 +213,9 @@ def polish_start(ctx: Context, sp, rec: dict | None, name: str, x, k: int, maxit
         rec.update(f=rec["f_start"], status=f"not polished: start objective above {f_skip:.4g}")
         lines.append(f"[{label}] start {name}: not polished (objective {rec['f_start']:.4g}, "
                      f"far behind the global stage's)")
+    elif fresh and rec["ok"] and skip:
+        rec.update(f=rec["f_start"], status=skip)
+        lines.append(f"[{label}] start {name}: {skip}")
     elif rec["ok"]:
         _polish_run(P, rec, k, maxiter, n, label, lines.append)
     finish_record(problem(ctx, sp, rec.get("stage", 0)), rec)

@@ -57,11 +57,11 @@ BUDGETS = {
                     jit=True, variant_radius_ilc=0.98, variant_radius=0.999, screen_start=True,
                     polish_gap=5.0, race_generations=3, race_gap=10.0,
                     analytic_popsize=6, analytic_maxiter=15, analytic_pop_starts=2,
-                    pop_starts=0, **{"global": True}),
+                    pop_starts=0, rule_starts=1, **{"global": True}),
     "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=(15,), eps=(1.0,), per_space=1, keep=1,
                  polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False,
                  variant_radius_ilc=0.98, analytic_popsize=4, analytic_maxiter=4,
-                 analytic_pop_starts=0, pop_starts=0),
+                 analytic_pop_starts=0, pop_starts=0, rule_starts=1),
 }
 
 
