@@ -97,6 +97,8 @@ def test_linear_kind_with_hysteresis_searches_on_the_analytic_cost():
     starts = res.solver["starts"]
     sim_starts = [r for r in starts if r["space"] == "pid"]
     assert sim_starts and all(r["name"].startswith("analytic ") for r in sim_starts)
+    # only the best analytic end goes on to the simulated cost
+    assert len(sim_starts) == 1
     # the simulated polish starts where the analytic one ended and can only improve on it there
     assert all(r["objective_after"] <= r["objective_before"] for r in sim_starts)
     # the set delivered is a simulated polish's end, not an analytic one

@@ -140,7 +140,10 @@ def _with_analytic_stage(ctx, spaces, runner, *, budget, say, starts_fn):
     lin = dc_replace(ctx, token=uuid.uuid4().hex, hysteresis=None, linear=True, penalised=True)
     tag = " (analytic)"
     lspaces = [dc_replace(sp, label=sp.label + tag) for sp in spaces]
-    lbud = _analytic_budget(budget)
+    # only the best analytic end goes on to the simulated polish: the hysteresis moves the
+    # objective by ~0.5 % (the demo's PID: 3.07 -> 3.054, its second end 3.093 -> 3.064), far
+    # less than the gap between distinct ends, and each simulated polish costs 3-6 s of a worker
+    lbud = {**_analytic_budget(budget), "per_space": 1}
     stage_a, glob_rec, skipped, iters = _global_phase(lin, lspaces, runner, budget=lbud, say=say,
                                                       starts_fn=starts_fn)
     lcands, starts_rec, skipped_b, iters_b = _polish_phase(lin, stage_a, runner, budget=lbud,
