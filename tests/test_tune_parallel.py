@@ -103,3 +103,30 @@ def test_linear_kind_with_hysteresis_searches_on_the_analytic_cost():
     assert all(r["objective_after"] <= r["objective_before"] for r in sim_starts)
     # the set delivered is a simulated polish's end, not an analytic one
     assert res.solver["space"] == "pid" and res.solver["start"].startswith("analytic ")
+
+
+def test_lanes_run_a_lanes_lower_rank_first_whenever_it_was_submitted():
+    import threading
+    from concurrent.futures import ThreadPoolExecutor
+
+    from fsmtune.tune.tasks import Lanes
+
+    gate = threading.Event()
+    order = []
+
+    def job(name):
+        if name == "block":
+            gate.wait(5)
+        order.append(name)
+        return name
+
+    with ThreadPoolExecutor(max_workers=1) as inner:
+        lanes = Lanes(inner, 1)
+        first = lanes.lane(1, 0)
+        later = lanes.lane(1, 1)
+        block = first.submit(job, "block")  # holds the one slot
+        futs = [later.submit(job, "pid"), later.submit(job, "integrator"),
+                first.submit(job, "adrc acceptance")]  # submitted last, rank 0
+        gate.set()
+        assert block.result() == "block" and [f.result() for f in futs]
+    assert order == ["block", "adrc acceptance", "pid", "integrator"]

@@ -131,10 +131,13 @@ def _run_stages(frf, log, opts, stages: _Stages, prog, executor, scenarios, show
             lanes = Lanes(executor, _Workers(executor).slots())
             kw["executor"] = drivers
 
+        order = [*first, *([opts.kind] if fb_kind else []), *later]
+
         def submit(kinds, **more):
-            # the feedback kind and the delivered kind (the critical path) go first
+            # the feedback kind and the delivered kind (the critical path) go first; among the
+            # baselines, the one started first
             for k in kinds:
-                lane = lanes.lane(0 if k in (fb_kind, opts.kind) else 1)
+                lane = lanes.lane(0 if k in (fb_kind, opts.kind) else 1, order.index(k))
                 pending.update(submit_tunes(stages.loop, hyst, opts, kinds=[k],
                                             tune_executor=lane, **kw, **more))
         try:

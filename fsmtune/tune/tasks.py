@@ -264,9 +264,12 @@ class Runner:
 
 class Lanes:
     """An executor's tasks in priority order: at most ``slots`` of them submitted at a time,
-    the rest held here, the lowest lane first (FIFO within a lane). :meth:`lane` gives an
-    executor-like view with one priority, so the tunes on a unit's critical path (the feedback
-    kind, then its learning) go ahead of the baselines' tasks in a shared pool."""
+    the rest held here, the lowest lane first, then the lowest rank within a lane, then first
+    come. :meth:`lane` gives an executor-like view with one priority and rank, so the tunes on
+    a unit's critical path (the feedback kind, then its learning) go ahead of the baselines'
+    tasks in a shared pool, and among the baselines the tune started first (the longest, the
+    ``adrc``) goes on ahead of those started after it: its polish, pick and acceptance are one
+    chain, which the others' tasks would otherwise delay to the end of the run."""
 
     def __init__(self, executor, slots: int, reserve: bool = True):
         import threading
@@ -288,9 +291,10 @@ class Lanes:
             self._reserve = False
         self._dispatch()
 
-    def lane(self, priority: int) -> "_Lane":
-        """An object with ``submit(fn, *args) -> Future`` whose tasks have ``priority``."""
-        return _Lane(self, int(priority))
+    def lane(self, priority: int, rank: int = 0) -> "_Lane":
+        """An object with ``submit(fn, *args) -> Future`` whose tasks have ``priority`` (the
+        lane) and ``rank`` (the order within it)."""
+        return _Lane(self, (int(priority), int(rank)))
 
     def _submit(self, priority, fn, args):
         import heapq
@@ -299,7 +303,7 @@ class Lanes:
         fut = Future()
         with self._lock:
             self._count += 1
-            heapq.heappush(self._held, (priority, self._count, fn, args, fut))
+            heapq.heappush(self._held, (*priority, self._count, fn, args, fut))
         self._dispatch()
         return fut
 
@@ -313,7 +317,7 @@ class Lanes:
                 low = self._held[0][0] > 0
                 if low and self._reserve and self._running_low >= self.slots - 1:
                     return
-                _, _, fn, args, fut = heapq.heappop(self._held)
+                _, _, _, fn, args, fut = heapq.heappop(self._held)
                 self._running += 1
                 self._running_low += low
             try:
