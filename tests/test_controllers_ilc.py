@@ -74,6 +74,35 @@ def test_update_numpy_and_casadi_agree():
     np.testing.assert_allclose(got, ilc_update(NUMPY, ps, g, *vals, 2), rtol=1e-13, atol=1e-13)
 
 
+@pytest.mark.parametrize("forget", ["paper", "const", "none"])
+@pytest.mark.parametrize("q", [0.0, 2.0])
+def test_the_graphs_update_function_is_the_inline_update_bit_for_bit(forget, q):
+    # the unrolled ILC graph calls one Function per trial instead of building the update
+    # inline: the same operations, so the same numbers, with symbolic or numeric gains
+    import casadi as ca
+
+    from fsmtune.sim.graph import _update_function
+
+    n = 12
+    ps = _ps(forget, ilc_p=0.5, ilc_gamma=1e-4, ilc_lead=3.0, ilc_q_halfwidth=q, ilc_forget_phi=0.01)
+    mx = casadi_ops()
+    p = ca.MX.sym("p")
+    g = {**_derived(ps), "ilc_p": p}
+    from fsmtune.controllers.ilc import ilc_gains
+
+    g = ilc_gains(mx, ps, g)
+    cj, c1, e = (ca.MX.sym(s, n) for s in ("cj", "c1", "e"))
+    upd = _update_function(mx, ps, g, n)
+    assert upd.__name__ == "call"  # the Function, not the inline fallback
+    rng = np.random.default_rng(3)
+    vals = [rng.normal(size=n) for _ in range(3)]
+    for j in (1, 2, 5):
+        f_fn = ca.Function("a", [cj, c1, e, p], [upd(cj, c1, e, j)])
+        f_in = ca.Function("b", [cj, c1, e, p], [ilc_update(mx, ps, g, cj, c1, e, j)])
+        a, b = np.array(f_fn(*vals, 0.37)), np.array(f_in(*vals, 0.37))
+        assert np.array_equal(a, b)
+
+
 class ToyLoop:
     """A stable closed loop  x[t+1] = p·x[t] + b·(a[t] + r[t])  measured as  y[t] = x[t]
     (serial-like: the learned signal enters with the reference); e = r − y. The response of y to

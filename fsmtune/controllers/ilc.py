@@ -153,7 +153,7 @@ def _taps(g):
     return taps or [1.0]
 
 
-def ilc_update(ops, ps, g, c_j, c_1, e_j, j):
+def ilc_update(ops, ps, g, c_j, c_1, e_j, j, phi=None):
     """One trial update (eq. 29): ``c_{j+1}`` from ``c_j``, ``c_1``, the error ``e_j`` and ``j``.
 
     Parameters
@@ -167,11 +167,14 @@ def ilc_update(ops, ps, g, c_j, c_1, e_j, j):
         (index ``t`` = trial sample).
     j : int
         Trial number (1-based).
+    phi : optional
+        The forgetting weight instead of ``ilc_phi(ps, g, j)`` (a symbol of a graph that
+        makes the update once for every trial).
     """
     lead = int(float(g["ilc_lead"]))
     el = ops.circshift(e_j, lead)
     el1 = ops.circshift(e_j, lead - 1)
-    phi = ilc_phi(ps, g, j)
+    phi = ilc_phi(ps, g, j) if phi is None else phi
     w = (1.0 - phi) * c_j + phi * c_1 + g["ilc_p"] * el + (g["ilc_gamma"] / ps.ts_s) * (el - el1)
     taps = _taps(g)
     if len(taps) == 1 and float(taps[0]) == 1.0:

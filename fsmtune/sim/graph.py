@@ -326,6 +326,7 @@ def _trial_outputs(F, idx, sds, z0, p, opts, N, ps, gains, mx_ops) -> dict:
 
     T = _mapaccum(F, "trial", N, opts)
     g_num = ilc_gains(mx_ops, ps, ps.law.derive(mx_ops, ps, gains))
+    update = _update_function(mx_ops, ps, g_num, N)
     ndata = sds[idx[0]].data.shape[0]
     out = {}
     for i in idx:
@@ -344,9 +345,38 @@ def _trial_outputs(F, idx, sds, z0, p, opts, N, ps, gains, mx_ops) -> dict:
             cols.append(OUT[:, :L])
             if L == N:
                 e_seen = OUT[1, :]
-                c = ilc_update(mx_ops, ps, g_num, c, c1, e_seen.T, j)
+                c = update(c, c1, e_seen.T, j)
         out[i] = ca.horzcat(*cols)
     return out
+
+
+def _update_function(mx_ops, ps, g_num, N):
+    """``update(c_j, c_1, e_j, j)``: the kind's ``ilc_update`` as one call of a CasADi
+    ``Function`` made once, its learning gains and forgetting weight inputs. The unrolled graph
+    makes one update per trial and scenario (over a thousand per problem), and each update
+    built inline is some forty vector nodes, most of the build's time; the call computes the
+    same operations. Inline where a gain the update needs as a number is a symbol."""
+    import casadi as ca
+
+    from ..controllers.ilc import ilc_phi
+
+    def inline(c, c1, e, j):
+        return ilc_update(mx_ops, ps, g_num, c, c1, e, j)
+
+    names = ("ilc_p", "ilc_gamma")
+    # the lead and the Q-filter's taps shape the update (shifts, weights): numbers
+    fixed = {k: v for k, v in g_num.items() if k == "ilc_lead" or k.startswith("ilc_q_")}
+    if any(isinstance(v, (ca.MX, ca.SX)) for v in fixed.values()):
+        return inline
+    cj, c1, e = (ca.MX.sym(n, N) for n in ("c_j", "c_1", "e_j"))
+    phi, *gs = (ca.MX.sym(n) for n in ("phi", *names))
+    out = ilc_update(mx_ops, ps, {**fixed, **dict(zip(names, gs))}, cj, c1, e, 1, phi=phi)
+    fn = ca.Function("ilc_update", [cj, c1, e, phi, *gs], [out])
+
+    def call(c, c_1, e_j, j):
+        return fn(c, c_1, e_j, ilc_phi(ps, g_num, j), *(g_num[n] for n in names))
+
+    return call
 
 
 def _loop_function(p, results, outputs):
