@@ -57,6 +57,11 @@ def _plant_ss(plant, ts):
     return hit
 
 
+#: each loop's stability and response at a trial's DFT bins, by trial length and the loop's
+#: matrices (they determine both): the lifted ILC norm of any evaluator on that loop
+_ILC_RESPONSES: dict = {}
+
+
 def _ctrl_key(ctrl) -> bytes:
     """The linear part's matrices as one key (shapes included)."""
     return b"".join(np.asarray(m, dtype=float).tobytes() + bytes(str(np.shape(m)), "ascii")
@@ -147,7 +152,6 @@ class LinearChecks:
             self._Pd = sampled_frf(*plant.measured, plant.model, self.ts, self._w)
         self._variant_keys = [(pv, int(dv)) for pv, dv in variants]
         self._last_ctrl = None
-        self._ilc_responses = {}
         # values that depend only on the controller's linear part (the learning stage varies
         # gains that do not enter it: its loop's Ms and radii are the same at every point)
         self._by_ctrl = {}
@@ -289,22 +293,25 @@ class LinearChecks:
         :func:`~fsmtune.sim.analysis.ilc_norm_of_loop`, with the loop's stability and its
         response at the trial's DFT bins kept per loop. The learning stage varies only the
         learning gains, which do not enter the loop, so each loop's response is computed once
-        instead of at every evaluation (it was most of the learning objective's time)."""
+        instead of at every evaluation (it was most of the learning objective's time); the
+        responses are kept for the process (:data:`_ILC_RESPONSES`), so the ILC screen's
+        learning choices of one architecture share their loops' too."""
         from ..controllers.ilc import ilc_norm_from_response
 
         if A is None:
             A, B, C, D = self.closed_loop(pvec)
-        key = (int(n), A.tobytes(), B[:, 2].tobytes(), C[1].tobytes(), float(D[1, 2]))
-        G = self._ilc_responses.get(key)
+        key = (int(n), A.tobytes(), B.tobytes(), C[1].tobytes(), float(D[1, 2]))
+        G = _ILC_RESPONSES.get(key)
         if G is None:
             if not excitable_radius(A, B) < 1.0:
                 G = False
             else:
                 zk = np.exp(2j * np.pi * np.arange(int(n)) / int(n))
                 G = freq_response(A, B[:, 2], C[1], D[1, 2], zk)
-            if len(self._ilc_responses) >= 64:
-                self._ilc_responses.pop(next(iter(self._ilc_responses)))
-            self._ilc_responses[key] = G
+                G.setflags(write=False)
+            if len(_ILC_RESPONSES) >= 256:
+                _ILC_RESPONSES.pop(next(iter(_ILC_RESPONSES)))
+            _ILC_RESPONSES[key] = G
         if G is False:
             return math.inf
         return ilc_norm_from_response(self.ps, self.ilc_gains(pvec, ilc_gains), G)
