@@ -365,31 +365,20 @@ def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity,
     return (*first, records)
 
 
-def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep, variants=()):
+def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep, variants=(), runner=None):
     """Rank ILC spaces by the best lifted norm over a grid of ``P`` (``Γ``, ``φ`` at their lower
-    bounds); returns the ``keep`` best spaces with a norm < 1 and their grid starts."""
-    from .constraints import LinearChecks
+    bounds); returns the ``keep`` best spaces with a norm < 1 and their grid starts. With a
+    ``runner`` on an executor the spaces are screened in two halves on it (the workers are
+    idle then; the result does not depend on where a space is screened)."""
+    from .tasks import Runner, ilc_screen_task
 
-    ranked = []
-    for sp in spaces:
-        ps = ParamSet(sp.kind, ts, D, math.inf, dict(sp.fixed), dict(sp.options))
-        lc = LinearChecks(plant, ps, (), D, ts, trial_lens, variants)
-        A, B, C, Dm = lc.closed_loop(np.zeros(0))
-        best = (math.inf, None)
-        for pval in np.logspace(-3, math.log10(2.0), 12):
-            g = {"ilc_p": pval, "ilc_gamma": 1e-8, "ilc_forget_phi": sp.fixed.get("ilc_forget_phi", 1e-4) or 1e-4}
-            nrm = max(lc.ilc_norm(np.zeros(0), n, A, B, C, Dm, g) for n in trial_lens)
-            if nrm < 0.98 and variants:
-                # the learning must also converge on every robustness variant
-                vn = max(lc.variant_ilc_norms(np.zeros(0), g), default=0.0)
-                if not vn < 0.999:
-                    continue
-            # prefer the largest gain that converges monotonically: fastest learning
-            if nrm < 0.98 and (best[1] is None or nrm <= best[0] + 1e-3):
-                best = (nrm, g)
-        if best[1] is not None:
-            x = sp.to_unit({k: v for k, v in best[1].items() if k in sp.names})
-            ranked.append((best[0], sp, x))
+    runner = runner or Runner()
+    spaces = list(spaces)
+    parts = ([spaces] if getattr(runner, "executor", None) is None and isinstance(runner, Runner)
+             else [spaces[:(len(spaces) + 1) // 2], spaces[(len(spaces) + 1) // 2:]])
+    futs = [runner.submit(ilc_screen_task, plant, part, ts, D, tuple(trial_lens), tuple(variants))
+            for part in parts if part]
+    ranked = [t for fut in futs for t in fut.result()]
     ranked.sort(key=lambda t: t[0])
     n_ok = len(ranked)
     # one entry per (architecture, lead, Q-filter): the forgetting variants screen alike
@@ -498,7 +487,8 @@ def _learning_stage(run: _Run, ps):
         fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
         lspaces = ilc_spaces(run.controller, dict(fb_ps.gains), fb_opts, D, trial_len=run.n_trial)
         rk, n_ok = _ilc_screen(run.plant, lspaces, run.ts, D, [run.n_trial], run.max_sensitivity,
-                               bud["ilc_spaces"], _lin_variants(run.plant, D) if run.robust else ())
+                               bud["ilc_spaces"], _lin_variants(run.plant, D) if run.robust else (),
+                               runner=run.runner)
         run.say(f"ILC screen on feedback {fb_opts.get('eso_model')}/{fb_opts.get('eso_disc')}: {n_ok} of "
                 f"{len(lspaces)} learning choices converge monotonically"
                 + (f" (best norm {rk[0][0]:.3g}, {rk[0][1].label})" if rk else ""))

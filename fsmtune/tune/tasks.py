@@ -222,6 +222,36 @@ def polish_start(ctx: Context, sp, rec: dict | None, name: str, x, k: int, maxit
     return {"lines": lines, "record": rec}
 
 
+def ilc_screen_task(plant, spaces, ts, D, trial_lens, variants) -> list:
+    """The ILC screen of ``spaces`` (:func:`fsmtune.tune.stages._ilc_screen`): for each space
+    whose learning converges monotonically at a point of the grid of ``P``, ``(norm, space,
+    unit point)`` of the largest such gain, in the order of ``spaces``."""
+    from ..controllers.base import ParamSet
+    from .constraints import LinearChecks
+
+    out = []
+    for sp in spaces:
+        ps = ParamSet(sp.kind, ts, D, math.inf, dict(sp.fixed), dict(sp.options))
+        lc = LinearChecks(plant, ps, (), D, ts, trial_lens, variants)
+        A, B, C, Dm = lc.closed_loop(np.zeros(0))
+        best = (math.inf, None)
+        for pval in np.logspace(-3, math.log10(2.0), 12):
+            g = {"ilc_p": pval, "ilc_gamma": 1e-8,
+                 "ilc_forget_phi": sp.fixed.get("ilc_forget_phi", 1e-4) or 1e-4}
+            nrm = max(lc.ilc_norm(np.zeros(0), n, A, B, C, Dm, g) for n in trial_lens)
+            if nrm < 0.98 and variants:
+                # the learning must also converge on every robustness variant
+                vn = max(lc.variant_ilc_norms(np.zeros(0), g), default=0.0)
+                if not vn < 0.999:
+                    continue
+            # prefer the largest gain that converges monotonically: fastest learning
+            if nrm < 0.98 and (best[1] is None or nrm <= best[0] + 1e-3):
+                best = (nrm, g)
+        if best[1] is not None:
+            out.append((best[0], sp, sp.to_unit({k: v for k, v in best[1].items() if k in sp.names})))
+    return out
+
+
 def simulate_task(plant, ps, scenarios, hysteresis, seed):
     """``simulate(plant, ps, scenarios, hysteresis, seed=seed, analysis=False)`` (a task of the
     exact pick and of the acceptance test)."""
