@@ -367,18 +367,22 @@ def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity,
 
 def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep, variants=(), runner=None):
     """Rank ILC spaces by the best lifted norm over a grid of ``P`` (``Γ``, ``φ`` at their lower
-    bounds); returns the ``keep`` best spaces with a norm < 1 and their grid starts. With a
-    ``runner`` on an executor the spaces are screened in two halves on it (the workers are
-    idle then; the result does not depend on where a space is screened)."""
+    bounds); returns the ``keep`` best spaces with a norm < 1 and their grid starts. On a
+    tune's own pool (a ``Runner`` with an executor) the spaces are screened in two halves on
+    it, whose workers are idle then; on a pool shared with other tunes (a unit's lanes) a
+    half could wait behind a baseline's long polish, so the screen stays here. Where a space
+    is screened does not change the result."""
     from .tasks import Runner, ilc_screen_task
 
-    runner = runner or Runner()
     spaces = list(spaces)
-    parts = ([spaces] if getattr(runner, "executor", None) is None and isinstance(runner, Runner)
-             else [spaces[:(len(spaces) + 1) // 2], spaces[(len(spaces) + 1) // 2:]])
-    futs = [runner.submit(ilc_screen_task, plant, part, ts, D, tuple(trial_lens), tuple(variants))
-            for part in parts if part]
-    ranked = [t for fut in futs for t in fut.result()]
+    args = (plant, ts, D, tuple(trial_lens), tuple(variants))
+    if isinstance(runner, Runner) and runner.executor is not None:
+        half = (len(spaces) + 1) // 2
+        futs = [runner.submit(ilc_screen_task, args[0], part, *args[1:])
+                for part in (spaces[:half], spaces[half:]) if part]
+        ranked = [t for fut in futs for t in fut.result()]
+    else:
+        ranked = ilc_screen_task(args[0], spaces, *args[1:])
     ranked.sort(key=lambda t: t[0])
     n_ok = len(ranked)
     # one entry per (architecture, lead, Q-filter): the forgetting variants screen alike
