@@ -42,7 +42,7 @@ from .steady import analytic_applies, h2_squared, steady_state_terms  # noqa: F4
 
 __all__ = ["LoopAnalysis", "analyse_loop", "sensitivity_peak", "closed_loop_ss",
            "assemble_closed_loop", "excitable_radius", "freq_response", "freq_grid", "peak_gain",
-           "ilc_norm", "ilc_norm_of_loop", "ilc_impulse", "h2_squared", "steady_state_terms",
+           "ilc_norm", "ilc_norm_of_loop", "ilc_loop_response", "ilc_impulse", "h2_squared", "steady_state_terms",
            "analytic_applies"]
 
 
@@ -250,10 +250,28 @@ def ilc_norm_of_loop(A, B, C, D, ps: ParamSet, g, n: int) -> float:
     """
     from ..controllers.ilc import ilc_norm_from_response
 
+    G = ilc_loop_response(A, B, C, D, n)
+    return math.inf if G is None else ilc_norm_from_response(ps, g, G)
+
+
+def ilc_loop_response(A, B, C, D, n: int):
+    """The map from the learned value ``c`` (input 2) to ``y_seen`` (output 1) of the closed
+    loop at the DFT bins of a trial — the ``G_k`` of
+    :func:`~fsmtune.controllers.ilc.ilc_norm_from_response` — or ``None`` when the loop is
+    unstable. It does not depend on the learning gains: the tuner keeps it per loop.
+
+    Parameters
+    ----------
+    A, B, C, D : numpy.ndarray
+        The closed loop of :func:`closed_loop_ss` (inputs ``[w, r, c]``, outputs
+        ``[y_true, y_seen, u]``).
+    n : int
+        Trial length (samples).
+    """
     if not excitable_radius(A, B) < 1.0:
-        return math.inf
+        return None
     zk = np.exp(2j * np.pi * np.arange(int(n)) / int(n))
-    return ilc_norm_from_response(ps, g, freq_response(A, B[:, 2], C[1], D[1, 2], zk))
+    return freq_response(A, B[:, 2], C[1], D[1, 2], zk)
 
 
 def ilc_norm(plant, ps: ParamSet, scenario, trial_len=None) -> float:

@@ -227,8 +227,7 @@ class LinearProblem(Problem):
             if not math.isfinite(f):
                 return math.inf, None
             # chain rule through p = 10^(lo + x·(hi − lo)) (the controller's tangents per x_k)
-            span = np.array([math.log10(v.hi) - math.log10(v.lo) for v in self.space.variables])
-            dpdx = pv * math.log(10.0) * span
+            dpdx = self.space.unit_tangents(pv)
             dctrl = [tuple(m * s for m in mats) for mats, s in zip(self._ctrl_jacobian(pv), dpdx)]
             grad = np.zeros(len(pv))
             for j, ((lc, i, _), (_, vjp), ge, gd) in enumerate(zip(loops, tapes, g_e, g_du)):
@@ -315,8 +314,7 @@ class LinearProblem(Problem):
             X, Y = np.concatenate([X] * len(plants)), np.concatenate([Y] * len(plants))
             # ∂|S|/∂(dC_y) = Re(conj(S)·S²·P·z^−D·dC_y)/|S|, with the margin's −1/t
             w = np.conj(S) * S * S * Pz / (-np.abs(S) * t)
-            span = np.array([math.log10(v.hi) - math.log10(v.lo) for v in self.space.variables])
-            dpdx = pv * math.log(10.0) * span
+            dpdx = self.space.unit_tangents(pv)
             for k, (mats, s) in enumerate(zip(self._ctrl_jacobian(pv), dpdx)):
                 dA, dB, dC, dD = (m * s for m in mats)
                 dCy = np.sum(Y * (X @ dA.T + dB[:, 1]), axis=1) + X @ dC[0] + dD[0, 1]
@@ -332,9 +330,9 @@ class LinearProblem(Problem):
     def polish(self, x0, maxiter: int = 60):
         """SLSQP from ``x0`` on the unit cube: ``log J`` plus the robust penalty (exact
         gradient, :meth:`_cost_grad`) under the constraints :meth:`margins` (Jacobian
-        :meth:`margins_jac`). ``Ms`` is a maximum over frequency: as one penalised number it has a kink
-        wherever two peaks of ``|S|`` are equal — where its optimum usually lies — and
-        L-BFGS-B stalls there; one constraint per grid frequency is smooth, and SLSQP follows
+        :meth:`margins_jac`). ``Ms`` is a maximum over frequency: as one penalised number it
+        has a kink wherever two peaks of ``|S|`` are equal — where its optimum usually lies —
+        and L-BFGS-B stalls there; one constraint per grid frequency is smooth, and SLSQP follows
         the curved boundary (docs/tuning.md#global-stage-and-polish). The grid can miss the top
         of a sharp peak: where the refined ``Ms`` at the end is above the target, a second run
         bounds the grid by the target scaled down by that excess (at least

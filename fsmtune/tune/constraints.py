@@ -28,7 +28,7 @@ import numpy as np
 from ..controllers import base
 from ..controllers.base import ParamSet, linear_part_function, linear_part_matrices
 from ..controllers.ilc import ilc_gains, learning_arch
-from ..sim.analysis import excitable_radius, freq_grid, freq_response
+from ..sim.analysis import excitable_radius, freq_grid, freq_response, ilc_loop_response
 from ..sim.discretise import plant_ss
 from ..sim.linear_loop import ClosedLoopStack
 from ..sim.lti import _hautus_radius, _peak_gain, modal_response
@@ -290,8 +290,8 @@ class LinearChecks:
 
     def ilc_norm(self, pvec, n, A=None, B=None, C=None, D=None, ilc_gains=None) -> float:
         """Lifted ILC norm on a trial of ``n`` samples (``inf`` when the loop is unstable):
-        :func:`~fsmtune.sim.analysis.ilc_norm_of_loop`, with the loop's stability and its
-        response at the trial's DFT bins kept per loop. The learning stage varies only the
+        :func:`~fsmtune.sim.analysis.ilc_norm_of_loop`, with the loop's
+        :func:`~fsmtune.sim.analysis.ilc_loop_response` kept per loop. The learning stage varies only the
         learning gains, which do not enter the loop, so each loop's response is computed once
         instead of at every evaluation (it was most of the learning objective's time); the
         responses are kept for the process (:data:`_ILC_RESPONSES`), so the ILC screen's
@@ -301,20 +301,16 @@ class LinearChecks:
         if A is None:
             A, B, C, D = self.closed_loop(pvec)
         key = (int(n), A.tobytes(), B.tobytes(), C[1].tobytes(), float(D[1, 2]))
-        G = _ILC_RESPONSES.get(key)
-        if G is None:
-            if not excitable_radius(A, B) < 1.0:
-                G = False
-            else:
-                zk = np.exp(2j * np.pi * np.arange(int(n)) / int(n))
-                G = freq_response(A, B[:, 2], C[1], D[1, 2], zk)
+        if key not in _ILC_RESPONSES:
+            G = ilc_loop_response(A, B, C, D, n)
+            if G is not None:
                 G.setflags(write=False)
             if len(_ILC_RESPONSES) >= 256:
                 _ILC_RESPONSES.pop(next(iter(_ILC_RESPONSES)))
             _ILC_RESPONSES[key] = G
-        if G is False:
-            return math.inf
-        return ilc_norm_from_response(self.ps, self.ilc_gains(pvec, ilc_gains), G)
+        G = _ILC_RESPONSES[key]
+        return math.inf if G is None else ilc_norm_from_response(
+            self.ps, self.ilc_gains(pvec, ilc_gains), G)
 
     def __call__(self, pvec, ilc_gains=None) -> CheckValues:
         """All constraint values at ``pvec`` (free gains in :attr:`free` order)."""

@@ -280,8 +280,7 @@ class Problem:
         if not (math.isfinite(J) and J > 0 and math.isfinite(f0) and np.all(np.isfinite(g))):
             return BAD, np.zeros_like(x)
         # chain rule through p = 10^(lo + x·(hi − lo))
-        span = np.array([math.log10(v.hi) - math.log10(v.lo) for v in self.space.variables])
-        dpdx = pv * math.log(10.0) * span
+        dpdx = self.space.unit_tangents(pv)
         f = f0 + _PENALTY * viol
         grad = g * dpdx
         if viol > 0:

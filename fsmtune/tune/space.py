@@ -188,6 +188,12 @@ class Space:
         """Gain values (in :attr:`names` order) of a unit-cube point."""
         return np.array([v.from_unit(xi) for v, xi in zip(self.variables, np.asarray(x, dtype=float))])
 
+    def unit_tangents(self, pv) -> np.ndarray:
+        """``∂p_k/∂x_k`` at the gains ``pv``: ``p = ±10^(lo + x·(hi − lo))`` in log space, so
+        ``p·ln 10·(log hi − log lo)`` (the chain rule of every gradient in the unit cube)."""
+        span = np.array([math.log10(v.hi) - math.log10(v.lo) for v in self.variables])
+        return np.asarray(pv, dtype=float) * math.log(10.0) * span
+
     def gains(self, x) -> dict:
         """All gains (fixed and free) of a unit-cube point."""
         return {**dict(self.fixed), **dict(zip(self.names, self.from_unit(x)))}

@@ -197,7 +197,7 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
     gap = float(budget.get("race_gap", math.inf))
     full = {}
     if racing:
-        # the spaces still in the race get their whole DE, all at once
+        # the spaces still in the race get the rest of their DE, all at once
         keep = [(sp, res) for sp, res in first if not res["f"] > f_race + gap]
         full = dict(zip([sp.label for sp, _ in keep],
                         [runner.submit(space_de, ctx, sp, res["starts"], budget, res["state"])
@@ -239,7 +239,7 @@ def _polish_phase(ctx, stage_a, runner, *, budget, say):
     chosen = []
     for rank, (fg, sp, starts, demoted) in enumerate(stage_a):
         # a space whose global objective is far behind the best one's (log J units: a gap of 5
-        # is a factor 150 in mean square) is not polished; the polish gains 0.1 to 3 units
+        # is a factor 150 in mean square) is not polished; the polish gains 0.1 to 4.3 units
         far = fg > f_best + budget.get("polish_gap", math.inf)
         if rank >= budget.get("polish_spaces", len(stage_a)) or fg >= BAD or far:
             skipped.append({"space": sp.label, "reason": f"not polished: global objective {fg:.4g} "

@@ -200,8 +200,9 @@ def polish_start(ctx: Context, sp, rec: dict | None, name: str, x, k: int, maxit
 
     ``rec`` is the start's record after stage ``k − 1`` (``None`` at stage 0: it is made
     here, from the start ``name`` at unit point ``x``; a start whose objective there is above
-    ``f_skip``, or given a ``skip`` reason, is recorded but not polished). Returns ``{'lines', 'record'}``; the record
-    carries ``cost_end`` and ``feasible`` on the problem of its last stage."""
+    ``f_skip``, or given a ``skip`` reason, is recorded but not polished). Returns
+    ``{'lines', 'record'}``; the record carries ``cost_end`` and ``feasible`` on the problem of
+    its last stage."""
     from .solver import _polish_run, finish_record, start_record
 
     lines = []
