@@ -259,3 +259,32 @@ def test_only_the_best_rule_start_within_the_gap_is_polished(monkeypatch):
     by = {r["name"]: r for r in recs}
     assert by["paper"]["iterations"] == 0 and "better rule start" in by["paper"]["status"]
     assert by["screen"]["objective_after"] == 3.4 and by["global"]["objective_after"] == 2.5
+
+
+def test_polish_stops_a_line_search_below_the_ftol_step():
+    # the end sits on the kink of a linear penalty, as a tuned loop's does on its Ms bound:
+    # |x − (0.3, 0.7)|² + 5·max(0, x1 + x2 − 0.8), where L-BFGS-B's line searches stall
+    from scipy.optimize import minimize
+
+    from fsmtune.tune.optimize import lbfgsb
+
+    calls = []
+
+    def fg(x):
+        calls.append(np.array(x))
+        over = x[0] + x[1] - 0.8
+        f = (x[0] - 0.3) ** 2 + (x[1] - 0.7) ** 2 + 5.0 * max(over, 0.0)
+        g = 2.0 * (x - np.array([0.3, 0.7])) + (5.0 if over > 0 else 0.0)
+        return f, g
+
+    x0 = np.array([0.9, 0.9])
+    ref = minimize(fg, x0, jac=True, method="L-BFGS-B", bounds=[(0, 1)] * 2,
+                   options={"maxiter": 60, "ftol": 1e-9, "gtol": 1e-7, "maxls": 30})
+    n_ref = len(calls)
+    calls.clear()
+    res = lbfgsb(fg, x0, 60)
+    assert res.success
+    assert abs(res.x.sum() - 0.8) < 1e-6
+    np.testing.assert_allclose(res.x, ref.x, atol=1e-6)
+    assert res.fun <= ref.fun + 1e-8 * max(abs(ref.fun), 1.0)
+    assert len(calls) == res.nfev < 0.9 * n_ref

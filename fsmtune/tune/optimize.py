@@ -49,7 +49,13 @@ RATE_WEIGHT = 1e-4
 #: ILC norm target used inside the optimiser (acceptance is < 1)
 ILC_NORM_MAX = 0.98
 _PENALTY = 1e3
+#: relative reduction of the objective at which the polish has converged (L-BFGS-B's ``ftol``)
+_FTOL = 1e-9
 _ROBUST = 20.0
+
+
+class _Stalled(Exception):
+    """The polish's line search is down to steps that cannot pass the ``ftol`` test."""
 
 
 class Problem:
@@ -373,11 +379,51 @@ class Problem:
         return np.asarray(res.x), float(res.fun), res
 
     def polish(self, x0, maxiter: int = 60):
-        """L-BFGS-B from ``x0`` on the unit cube. Returns ``(x, f, result)``."""
-        from scipy.optimize import minimize
-
-        with np.errstate(all="ignore"):
-            res = minimize(self.objective_grad, np.clip(np.asarray(x0, dtype=float), 0, 1), jac=True,
-                           method="L-BFGS-B", bounds=[(0.0, 1.0)] * self.space.dim,
-                           options={"maxiter": maxiter, "ftol": 1e-9, "gtol": 1e-7, "maxls": 30})
+        """L-BFGS-B from ``x0`` on the unit cube (:func:`lbfgsb`). Returns ``(x, f, result)``."""
+        res = lbfgsb(self.objective_grad, x0, maxiter)
         return np.asarray(res.x), float(res.fun), res
+
+
+def lbfgsb(fg, x0, maxiter: int, ftol: float = _FTOL):
+    """L-BFGS-B on the unit cube from ``x0`` for ``fg(x) -> (f, ∂f/∂x)``; a SciPy
+    ``OptimizeResult``.
+
+    A line search that has shrunk its trial step to where even a successful step would pass
+    the ``ftol`` test (``|Δx|·|g| ≤ ftol·max(|f|, 1)`` at the last iterate) ends the run at
+    that iterate: at an optimum on the kink of the constraint penalty the gradient is no
+    descent direction, and L-BFGS-B would spend up to ``maxls`` more evaluations on steps
+    down to rounding (docs/tuning.md#polish)."""
+    from scipy.optimize import OptimizeResult, minimize
+
+    x0 = np.clip(np.asarray(x0, dtype=float), 0, 1)
+    seen = {}
+    it = {"x": x0, "n": 0, "calls": 0}
+
+    def fg_short(x):
+        xk = it["x"]
+        if xk.tobytes() in seen and not np.array_equal(x, xk):
+            fk, gk = seen[xk.tobytes()]
+            if np.linalg.norm(x - xk) * np.linalg.norm(gk) <= ftol * max(abs(fk), 1.0):
+                raise _Stalled
+        it["calls"] += 1
+        f, g = fg(x)
+        seen[np.asarray(x, dtype=float).tobytes()] = (f, g)
+        return f, g
+
+    def step(intermediate_result):
+        it["x"] = np.array(intermediate_result.x, dtype=float)
+        it["n"] += 1
+        key = it["x"].tobytes()
+        for k in [k for k in seen if k != key]:
+            del seen[k]
+
+    with np.errstate(all="ignore"):
+        try:
+            return minimize(fg_short, x0, jac=True, method="L-BFGS-B", callback=step,
+                            bounds=[(0.0, 1.0)] * x0.size,
+                            options={"maxiter": maxiter, "ftol": ftol, "gtol": 1e-7, "maxls": 30})
+        except _Stalled:
+            x = it["x"]
+            return OptimizeResult(x=x, fun=seen[x.tobytes()][0], nit=it["n"], nfev=it["calls"],
+                                  njev=it["calls"], success=True,
+                                  message="CONVERGENCE: STEP TOO SHORT TO PASS THE FTOL TEST")
