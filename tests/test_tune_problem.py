@@ -1,5 +1,6 @@
 """The tuner's cost problem: smoothing stages sharing one graph, the compile cache, the
 robustness-margin penalty."""
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -288,3 +289,31 @@ def test_polish_stops_a_line_search_below_the_ftol_step():
     np.testing.assert_allclose(res.x, ref.x, atol=1e-6)
     assert res.fun <= ref.fun + 1e-8 * max(abs(ref.fun), 1.0)
     assert len(calls) == res.nfev < 0.9 * n_ref
+
+
+def test_compiled_cost_is_the_same_on_one_thread_or_two(tmp_path, monkeypatch, capfd):
+    # the scenarios of a group run as an OpenMP map in the compiled cost: the same bits on any
+    # number of threads, and CasADi's note that its own evaluator runs the map serially is
+    # not printed
+    from fsmtune.sim import compile as cc
+
+    if cc._compiler() is None:
+        pytest.skip("no C compiler")
+    monkeypatch.setenv("FSMTUNE_CACHE_DIR", str(tmp_path))
+    sp = _space()
+    x = sp.to_unit(EDGE)
+    P = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
+    assert "WITH_OPENMP" not in capfd.readouterr().err
+    omp = cc._openmp_runtime()
+    if not omp:
+        pytest.skip("no OpenMP runtime")
+    out = {}
+    try:
+        for n in (1, 2):
+            omp.omp_set_num_threads(n)
+            out[n] = (P.cost(x), P.objective_grad(x)[1])
+    finally:
+        omp.omp_set_num_threads(max(1, min(cc.OMP_THREADS_MAX, os.cpu_count() or 1)))
+    assert out[1][0] == out[2][0]
+    np.testing.assert_array_equal(out[1][1], out[2][1])
+    assert "WITH_OPENMP" not in capfd.readouterr().err

@@ -23,21 +23,87 @@ functions are returned uncompiled (CasADi's virtual machine: correct, several ti
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import shutil
 import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["compiled", "cached", "recipe_key", "cache_dir", "CC_FLAGS"]
+__all__ = ["compiled", "cached", "recipe_key", "cache_dir", "openmp_notes_hidden", "CC_FLAGS"]
 
 #: compiler flags of the cached libraries (part of the cache key). ``-O1``: the generated loops
 #: run as fast as with ``-O2`` (a 1.3 MB improved-adrc cost: 7.5 ms per cost and 42 ms per cost
-#: and gradient either way) and compile in two thirds of the time (1.9 s instead of 2.9 s)
-CC_FLAGS = ("-O1", "-shared", "-fPIC")
+#: and gradient either way) and compile in two thirds of the time (1.9 s instead of 2.9 s).
+#: ``-fopenmp``: the runs of a scenario group (an OpenMP map, :mod:`fsmtune.sim.graph`) are
+#: evaluated in parallel threads; a compiler without OpenMP builds the same code serially
+CC_FLAGS = ("-O1", "-shared", "-fPIC", "-fopenmp")
+#: threads of the parallel loops unless ``OMP_NUM_THREADS`` says otherwise: a scenario group
+#: has a few runs, and a batch runs one tuner per core
+OMP_THREADS_MAX = 2
 
 _TMP = None
+_OMP = None
+
+
+def _openmp_runtime():
+    """Load the OpenMP runtime once, globally, before the first library that may use it.
+
+    Loaded by a library alone, it would be unloaded with it while its idle threads still run
+    (a crash at exit). Its threads sleep when idle (``OMP_WAIT_POLICY=passive`` unless set):
+    spinning would take the core from the other worker of a tune."""
+    global _OMP
+    if _OMP is None:
+        import ctypes
+
+        os.environ.setdefault("OMP_WAIT_POLICY", "passive")
+        _OMP = False
+        for name in ("libgomp.so.1", "libgomp.dylib", "libomp.dylib"):
+            try:
+                _OMP = ctypes.CDLL(name, mode=ctypes.RTLD_GLOBAL)
+                break
+            except OSError:
+                continue
+        if _OMP and "OMP_NUM_THREADS" not in os.environ:
+            _OMP.omp_set_num_threads(max(1, min(OMP_THREADS_MAX, os.cpu_count() or 1)))
+    return _OMP
+
+
+class _DropOpenMPNotes:
+    """A ``sys.stderr`` that passes everything but CasADi's lines about its own build lacking
+    OpenMP (the generated C is what runs the OpenMP maps, compiled with it)."""
+
+    def __init__(self, out):
+        self._out, self._line = out, ""
+
+    def write(self, s):
+        self._line += s
+        while "\n" in self._line:
+            line, self._line = self._line.split("\n", 1)
+            if "WITH_OPENMP" not in line:
+                self._out.write(line + "\n")
+        return len(s)
+
+    def flush(self):
+        if self._line and "WITH_OPENMP" not in self._line:
+            self._out.write(self._line)
+        self._line = ""
+        self._out.flush()
+
+
+@contextlib.contextmanager
+def openmp_notes_hidden():
+    """Within: CasADi's warning that its evaluator runs an OpenMP map serially is dropped
+    (printed at every construction of one, and of its derivatives); other output passes."""
+    real = sys.stderr
+    sys.stderr = _DropOpenMPNotes(real)
+    try:
+        yield
+    finally:
+        sys.stderr.flush()
+        sys.stderr = real
 
 
 def _private_dir() -> Path:
@@ -157,6 +223,7 @@ def cached(recipe: str, names):
         return None
     if lib.parent != d or not lib.is_file():
         return None
+    _openmp_runtime()
     try:
         return [ca.external(n, str(lib)) for n in names]
     except RuntimeError:  # a library without these functions: build again
@@ -205,8 +272,11 @@ def compiled(functions, name: str = "fsmtune_fn", recipe: str | None = None):
                 cg.add(f)
             cg.generate(str(work) + os.sep)
             tmp = work / f"{name}.so"
-            res = subprocess.run([cc, *CC_FLAGS, str(work / f"{name}.c"), "-o", str(tmp), "-lm"],
-                                 capture_output=True, text=True)
+            for flags in (CC_FLAGS, tuple(f for f in CC_FLAGS if f != "-fopenmp")):
+                res = subprocess.run([cc, *flags, str(work / f"{name}.c"), "-o", str(tmp), "-lm"],
+                                     capture_output=True, text=True)
+                if res.returncode == 0:
+                    break
             if res.returncode != 0:
                 return functions
             os.replace(tmp, lib)
@@ -214,6 +284,7 @@ def compiled(functions, name: str = "fsmtune_fn", recipe: str | None = None):
             shutil.rmtree(work, ignore_errors=True)
     if recipe is not None:
         _write_atomic(d / f"recipe-{recipe}.txt", lib.name)
+    _openmp_runtime()
     return [ca.external(f.name(), str(lib)) for f in functions]
 
 

@@ -305,10 +305,19 @@ def _horizon_outputs(F, idx, sds, z0, p, opts) -> dict:
     over the group's scenarios ``idx``. Returns ``{scenario index: output matrix}``."""
     import casadi as ca
 
+    from .compile import openmp_notes_hidden
+
     sd0 = sds[idx[0]]
     H = _mapaccum(F, "horizon", sd0.n, opts)  # z accumulated; dk, c, p mapped
     S = len(idx)
-    Hm = H.map(S) if S > 1 else H
+    Hm = H
+    if S > 1 and opts:
+        # compiled: the generated C runs the group's scenarios in parallel threads (the same
+        # arithmetic per run, so the same bits); CasADi's own evaluator runs them serially
+        with openmp_notes_hidden():
+            Hm = H.map(S, "openmp")
+    elif S > 1:
+        Hm = H.map(S)
     Z0 = ca.DM(np.tile(z0[:, None], (1, S)))
     Dall = ca.DM(np.hstack([sds[i].data for i in idx]))
     _, OUT = Hm(Z0, Dall, 0, p)

@@ -151,7 +151,7 @@ class Problem:
         compiled to C once (:func:`fsmtune.sim.compile.compiled`, cached on disk)."""
         import casadi as ca
 
-        from ..sim.compile import cached, compiled, recipe_key
+        from ..sim.compile import cached, compiled, openmp_notes_hidden, recipe_key
         from ..sim.graph import build_closed_loop
 
         space = self.space
@@ -203,8 +203,10 @@ class Problem:
                 # docs/tuning.md#global-stage-and-polish)
                 R = R + ca.fmax(r, 0) ** 2
         f = ca.log(J) + _ROBUST * R
+        with openmp_notes_hidden():  # the reverse of the scenarios' OpenMP maps
+            grad = ca.gradient(f, p)
         fns = [ca.Function("J", [p, *ein], [J, f]),
-               ca.Function("JG", [p, *ein], [J, f, ca.gradient(f, p)]),
+               ca.Function("JG", [p, *ein], [J, f, grad]),
                ca.Function("ms", [p, *ein], [ca.vertcat(*ms_nom)])]
         self._J, self._JG, self._ms = (compiled(fns, "fsmtune_cost", recipe=recipe)
                                        if jit and not self.ilc else fns)
