@@ -14,16 +14,19 @@ from concurrent.futures import Executor
 __all__ = ["local_pool", "is_lost_worker"]
 
 
-def _worker_init():
+def _worker_init(threads=1):
     # one BLAS thread per worker: the pool is the parallelism (2 workers on 2 cores must not
     # run 4 BLAS threads). Effective because the workers are spawned: numpy is imported after.
-    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    for v in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(v, "1")
+    # the compiled costs' OpenMP maps (docs/tuning.md#compiled-cost-and-the-cache)
+    os.environ.setdefault("OMP_NUM_THREADS", str(int(threads)))
 
 
-def local_pool(workers: int):
+def local_pool(workers: int, threads: int = 1):
     """A factory of the local process pool of ``fsmtune run --workers N``: ``workers`` spawned
-    processes with one BLAS thread each. Give the factory (not a pool) to :func:`run_batch` so
+    processes with one BLAS thread each and ``threads`` OpenMP threads for the compiled costs
+    (unless ``OMP_NUM_THREADS`` is set). Give the factory (not a pool) to :func:`run_batch` so
     that a pool broken by a dying worker is replaced; call it for a pool
     (``with local_pool(2)() as ex: run_unit(..., executor=ex)``)."""
     import functools
@@ -32,7 +35,7 @@ def local_pool(workers: int):
 
     return functools.partial(ProcessPoolExecutor, max_workers=int(workers),
                              mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_worker_init)
+                             initializer=functools.partial(_worker_init, int(threads)))
 
 
 def is_lost_worker(exc) -> bool:

@@ -106,7 +106,9 @@ def run(args) -> int:
     if n > 1:
         from ..batch import local_pool
 
-        with local_pool(n)() as pool:
+        # one tune: its last task (the best space's polish) leaves a core to the other
+        # worker's threads; a run's or a batch's pool keeps every worker busy, one thread each
+        with local_pool(n, threads=2)() as pool:
             result = tune(plant, args.controller, scs, hyst, executor=pool, **kw)
     else:
         result = tune(plant, args.controller, scs, hyst, **kw)
