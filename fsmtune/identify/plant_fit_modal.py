@@ -286,6 +286,7 @@ class _Fit:
 
     def __init__(self, prob, x, rss, converged, nit):
         self.prob, self.x, self.rss, self.converged, self.nit = prob, x, rss, converged, nit
+        self.refits = {}  # (dropped modes, feed-through) -> :func:`_without`'s refit
 
     @property
     def modes(self):
@@ -589,12 +590,17 @@ def _flags(fit, cov, w, only=None):
     N = k * wn * wn / (s * s + 2 * z * wn * s + wn * wn)
     peak = np.max(np.abs(N), axis=0)
     gmax = float(np.max(np.abs(N.sum(axis=1) + d)))
+    # the pair's sum at each mode's own peak is a lower bound of its maximum: only pairs small
+    # at both peaks are summed over the band
+    at = np.argmax(np.abs(N), axis=0)
+    Np = N[at]  # Np[a, j]: mode j at the peak of mode a
     for i in range(k.size):
         for j in range(i + 1, k.size):
             if only is not None and only not in (i, j):
                 continue
             small = min(peak[i], peak[j])
-            if np.max(np.abs(N[:, i] + N[:, j])) < 0.25 * small:
+            if (abs(Np[i, i] + Np[i, j]) < 0.25 * small and abs(Np[j, i] + Np[j, j]) < 0.25 * small
+                    and np.max(np.abs(N[:, i] + N[:, j])) < 0.25 * small):
                 # larger than the whole model: surely an artefact; else the BIC decides
                 why = "cancels another mode" if small > gmax else "nearly cancels another mode"
                 for m in (i, j):
@@ -613,15 +619,21 @@ def _cancelling(prob, x, w):
 
 
 def _without(fit, drop, delay_max_s, feedthrough=None):
-    """Refit of ``fit`` without the modes ``drop`` (and with/without ``d``)."""
+    """Refit of ``fit`` without the modes ``drop`` (and with/without ``d``); kept with ``fit``,
+    as backward elimination often tries the mode the checks tried."""
     prob = fit.prob
     ft = prob.feedthrough if feedthrough is None else feedthrough
+    key = (frozenset(drop), ft)
+    if key in fit.refits:
+        return fit.refits[key]
     keep = [m for i, m in enumerate(fit.modes) if i not in drop]
     if not keep:
         return None
     p2 = prob if ft == prob.feedthrough else ModalProblem(prob.w, np.exp(prob.logH), prob.wt,
                                                           prob.fit_delay, ft)
-    return _solve(p2, p2.pack(fit.tau, keep, fit.d), delay_max_s, _ITER_STEP * 2, ftol=1e-8)
+    new = _solve(p2, p2.pack(fit.tau, keep, fit.d), delay_max_s, _ITER_STEP * 2, ftol=1e-8)
+    fit.refits[key] = new
+    return new
 
 
 def _hard(reason):
