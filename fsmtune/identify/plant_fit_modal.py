@@ -212,10 +212,15 @@ class ModalProblem:
         dk, dw, dz = Jt[o:o + 3 * m].reshape(3, m, n)
         np.multiply(Q, -iG, out=dk)
         U = dk * (-k)[:, None]
-        np.multiply(U, Q, out=dz)  # P
-        np.subtract(dz, U, out=dw)
+        np.multiply(U, Q, out=dw)  # P
+        # j·c·P on the float views: (−c·Im P, c·Re P), no complex factor array
+        c = (2.0 * pt.z / pt.wn)[:, None] * self.w
+        Pv, zv = dw.view(float), dz.view(float)
+        np.multiply(Pv[:, 1::2], c, out=zv[:, 0::2])
+        np.negative(zv[:, 0::2], out=zv[:, 0::2])
+        np.multiply(Pv[:, 0::2], c, out=zv[:, 1::2])
+        dw -= U
         dw *= 2.0
-        dz *= 1j * ((2.0 * pt.z / pt.wn)[:, None] * self.w)
         dw += dz
         if self.feedthrough:
             np.negative(iG, out=Jt[p - 1])
