@@ -39,6 +39,8 @@ def run(args) -> int:
     if n == 1:
         res = run_demo(args.out, opts, progress=True)
     else:
+        # the pool keeps every core busy: no OpenMP threads here either (docs/tuning.md)
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
         with local_pool(n)() as pool:
             res = run_demo(args.out, opts, progress=True, executor=pool)
     extra = [f"  and {res['files']['fit_plot']}"] if "fit_plot" in res["files"] else []

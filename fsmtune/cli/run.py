@@ -20,6 +20,7 @@ This module only parses the arguments, calls the library and prints.
 from __future__ import annotations
 
 import contextlib
+import os
 import sys
 from pathlib import Path
 
@@ -200,6 +201,8 @@ def _executor(args, batch: bool):
         finally:
             client.close()
     elif args.workers > 1:
+        # the pool keeps every core busy: no OpenMP threads here either (docs/tuning.md)
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
         factory = local_pool(args.workers)
         if batch:
             yield factory
