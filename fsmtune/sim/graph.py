@@ -204,7 +204,7 @@ def _compiled_mapaccum(F, name, n, digest):
 
 
 def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, eps=None,
-                      jit=False, seed=0, outputs="eu"):
+                      jit=False, seed=0, outputs="eu", parallel=False):
     """The closed loop over ``scenarios`` as one CasADi function of the free gains.
 
     Parameters
@@ -233,6 +233,10 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
         seconds once; evaluation is then several times faster.
     seed : int
         Run seed combined with each scenario's seed for the noise.
+    parallel : bool
+        The caller generates C for the function (:func:`fsmtune.sim.compile.compiled`): the
+        scenarios of a group are an OpenMP map, whose generated loop runs them in parallel
+        threads (CasADi's own evaluator runs it serially).
     outputs : {'eu', 'all'}
         ``'all'`` additionally returns, per scenario, the whole output matrix
         (:data:`OUTPUTS` rows then the controller state) as extra outputs after the ``u_i``.
@@ -273,7 +277,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
                            free, len(z0), sd0.data.shape[0], eps_input=eps_input)
         opts = _jit_opts() if jit else {}
         if not ilc:
-            results.update(_horizon_outputs(F, idx, sds, z0, p, opts))
+            results.update(_horizon_outputs(F, idx, sds, z0, p, opts, parallel))
         else:
             gains = {**const_g, **{nm: p[j] for j, nm in enumerate(free)}}
             results.update(_trial_outputs(F, idx, sds, z0, p, opts, key[5], ps, gains, mx_ops))
@@ -299,10 +303,11 @@ def _group_scenarios(ps, scs, sds, ilc) -> dict:
     return groups
 
 
-def _horizon_outputs(F, idx, sds, z0, p, opts) -> dict:
+def _horizon_outputs(F, idx, sds, z0, p, opts, parallel=False) -> dict:
     """The horizon path of a group without learning: the step ``F`` rolled over the horizon with
     ``mapaccum`` (the state accumulated; data, correction and gains mapped), one call mapped
-    over the group's scenarios ``idx``. Returns ``{scenario index: output matrix}``."""
+    over the group's scenarios ``idx`` (an OpenMP map when ``parallel`` or compiled). Returns
+    ``{scenario index: output matrix}``."""
     import casadi as ca
 
     from .compile import openmp_notes_hidden
@@ -311,8 +316,8 @@ def _horizon_outputs(F, idx, sds, z0, p, opts) -> dict:
     H = _mapaccum(F, "horizon", sd0.n, opts)  # z accumulated; dk, c, p mapped
     S = len(idx)
     Hm = H
-    if S > 1 and opts:
-        # compiled: the generated C runs the group's scenarios in parallel threads (the same
+    if S > 1 and (opts or parallel):
+        # generated as C: its loop runs the group's scenarios in parallel threads (the same
         # arithmetic per run, so the same bits); CasADi's own evaluator runs them serially
         with openmp_notes_hidden():
             Hm = H.map(S, "openmp")

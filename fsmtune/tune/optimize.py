@@ -173,10 +173,12 @@ class Problem:
         # one C file that is megabytes that gcc takes minutes over, so there only the trial
         # function is compiled (into the disk cache) and the unrolled graph runs in CasADi's VM
         jit_parts = jit and self.ilc
+        whole = jit and not self.ilc  # the cost is generated as C
         cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
-                               eps=eps_arg, jit=jit_parts, seed=seed)
+                               eps=eps_arg, jit=jit_parts, seed=seed, parallel=whole)
         loops_v = [build_closed_loop(pv, self.ps, scv, hysteresis, free=space.names, eps=eps_arg,
-                                     jit=jit_parts, seed=seed) for _, pv, scv in cost_variants]
+                                     jit=jit_parts, seed=seed, parallel=whole)
+                   for _, pv, scv in cost_variants]
         self.closed_loop = cl
         self._variant_loops = loops_v
         p = ca.MX.sym("p", space.dim)
