@@ -166,3 +166,22 @@ def test_bad_hysteresis_json_names_the_file(tmp_path):
     f.write_text('{"schema": ')
     with pytest.raises(InputError, match=r"h.json, row 1"):
         load_hysteresis(f)
+
+
+def test_the_fit_does_not_depend_on_the_blas_threads(tmp_path):
+    # the simulator's model is divided by its mean slope: a threaded BLAS dot sums in an order
+    # that depends on its thread count, and one bit of the slope moved the demo's tuned gains
+    import os
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    out = {}
+    for n in ("1", "2"):
+        env = {**os.environ, "OMP_NUM_THREADS": n, "OPENBLAS_NUM_THREADS": n,
+               "PYTHONPATH": str(root)}
+        f = tmp_path / f"h{n}.json"
+        subprocess.run([sys.executable, "-m", "fsmtune", "hysteresis", str(EXAMPLE), "--out", str(f)],
+                       env=env, check=True, capture_output=True)
+        out[n] = json.loads(f.read_text())
+    assert out["1"] == out["2"]

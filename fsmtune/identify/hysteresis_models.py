@@ -492,4 +492,8 @@ def mean_slope(u, v) -> float:
     (units of ``v`` per unit of ``u``)."""
     u = np.asarray(u, dtype=float) - np.mean(u)
     v = np.asarray(v, dtype=float) - np.mean(v)
-    return float(u @ v / (u @ u))
+    # numpy's own sums, not BLAS dots: a threaded dot sums in an order that depends on the
+    # number of BLAS threads, and the simulator's model is divided by this slope, so the last
+    # bit would move every tune with the hysteresis in the loop (OMP_NUM_THREADS=1 changed the
+    # demo's tuned gains)
+    return float(np.sum(u * v) / np.sum(u * u))
