@@ -87,18 +87,23 @@ def test_compiled_horizon_is_cached_by_structure():
     np.testing.assert_allclose(np.asarray(zs).ravel(), 0.5 ** np.arange(1, 6))
 
 
-def test_recipe_cache_loads_the_same_cost_without_building(tmp_path, monkeypatch):
-    # a compiled cost is recorded under its recipe; the same recipe in a fresh problem loads
-    # the library without building a graph, and another recipe (another scenario) does not
-    import shutil
-
+def _compiled_setup(tmp_path, monkeypatch):
+    """(space, unit point of EDGE) for a compiled problem in a fresh cache; skips without gcc."""
     from fsmtune.sim import compile as cc
 
     if cc._compiler() is None:
         pytest.skip("no C compiler")
     monkeypatch.setenv("FSMTUNE_CACHE_DIR", str(tmp_path))
     sp = _space()
-    x = sp.to_unit(EDGE)
+    return sp, sp.to_unit(EDGE)
+
+
+def test_recipe_cache_loads_the_same_cost_without_building(tmp_path, monkeypatch):
+    # a compiled cost is recorded under its recipe; the same recipe in a fresh problem loads
+    # the library without building a graph, and another recipe (another scenario) does not
+    import shutil
+
+    sp, x = _compiled_setup(tmp_path, monkeypatch)
     first = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
     assert first.closed_loop is not None  # built
     again = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
@@ -295,13 +300,9 @@ def test_compiled_cost_is_the_same_on_one_thread_or_two(tmp_path, monkeypatch, c
     # the scenarios of a group run as an OpenMP map in the compiled cost: the same bits on any
     # number of threads, and CasADi's note that its own evaluator runs the map serially is
     # not printed
+    sp, x = _compiled_setup(tmp_path, monkeypatch)
     from fsmtune.sim import compile as cc
 
-    if cc._compiler() is None:
-        pytest.skip("no C compiler")
-    monkeypatch.setenv("FSMTUNE_CACHE_DIR", str(tmp_path))
-    sp = _space()
-    x = sp.to_unit(EDGE)
     P = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
     assert "WITH_OPENMP" not in capfd.readouterr().err
     omp = cc._openmp_runtime()
