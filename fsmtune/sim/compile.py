@@ -86,6 +86,9 @@ class _DropOpenMPNotes:
                 self._out.write(line + "\n")
         return len(s)
 
+    def __getattr__(self, name):  # fileno, isatty, encoding, …: the real stream's
+        return getattr(self._out, name)
+
     def flush(self):
         if self._line and "WITH_OPENMP" not in self._line:
             self._out.write(self._line)
