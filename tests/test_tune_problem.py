@@ -1,6 +1,5 @@
 """The tuner's cost problem: smoothing stages sharing one graph, the compile cache, the
 robustness-margin penalty."""
-import os
 from dataclasses import replace
 
 import numpy as np
@@ -309,12 +308,13 @@ def test_compiled_cost_is_the_same_on_one_thread_or_two(tmp_path, monkeypatch, c
     if not omp:
         pytest.skip("no OpenMP runtime")
     out = {}
+    before = omp.omp_get_max_threads()
     try:
         for n in (1, 2):
             omp.omp_set_num_threads(n)
             out[n] = (P.cost(x), P.objective_grad(x)[1])
     finally:
-        omp.omp_set_num_threads(max(1, min(cc.OMP_THREADS_MAX, os.cpu_count() or 1)))
+        omp.omp_set_num_threads(before)
     assert out[1][0] == out[2][0]
     np.testing.assert_array_equal(out[1][1], out[2][1])
     assert "WITH_OPENMP" not in capfd.readouterr().err

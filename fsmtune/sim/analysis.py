@@ -42,8 +42,8 @@ from .steady import analytic_applies, h2_squared, steady_state_terms  # noqa: F4
 
 __all__ = ["LoopAnalysis", "analyse_loop", "sensitivity_peak", "closed_loop_ss",
            "assemble_closed_loop", "excitable_radius", "freq_response", "freq_grid", "peak_gain",
-           "ilc_norm", "ilc_norm_of_loop", "ilc_loop_response", "ilc_impulse", "h2_squared", "steady_state_terms",
-           "analytic_applies"]
+           "ilc_norm", "ilc_norm_of_loop", "ilc_loop_response", "ilc_impulse", "h2_squared",
+           "steady_state_terms", "analytic_applies"]
 
 
 @dataclass(frozen=True)

@@ -306,7 +306,7 @@ def _group_scenarios(ps, scs, sds, ilc) -> dict:
 def _horizon_outputs(F, idx, sds, z0, p, opts, parallel=False) -> dict:
     """The horizon path of a group without learning: the step ``F`` rolled over the horizon with
     ``mapaccum`` (the state accumulated; data, correction and gains mapped), one call mapped
-    over the group's scenarios ``idx`` (an OpenMP map when ``parallel`` or compiled). Returns
+    over the group's scenarios ``idx`` (an OpenMP map when ``parallel``). Returns
     ``{scenario index: output matrix}``."""
     import casadi as ca
 
@@ -316,9 +316,9 @@ def _horizon_outputs(F, idx, sds, z0, p, opts, parallel=False) -> dict:
     H = _mapaccum(F, "horizon", sd0.n, opts)  # z accumulated; dk, c, p mapped
     S = len(idx)
     Hm = H
-    if S > 1 and (opts or parallel):
+    if S > 1 and parallel:
         # generated as C: its loop runs the group's scenarios in parallel threads (the same
-        # arithmetic per run, so the same bits); CasADi's own evaluator runs them serially
+        # arithmetic per run, so the same bits); CasADi's own evaluator would run them serially
         with openmp_notes_hidden():
             Hm = H.map(S, "openmp")
     elif S > 1:
