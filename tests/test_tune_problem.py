@@ -120,6 +120,56 @@ def test_recipe_cache_loads_the_same_cost_without_building(tmp_path, monkeypatch
     shutil.rmtree(tmp_path / "compiled", ignore_errors=True)
 
 
+def test_gradient_is_built_on_first_use_into_a_library_of_its_own(tmp_path, monkeypatch):
+    # a space the race stops never polishes: its problem must not build the gradient; the
+    # first gradient is compiled under its own recipe, and a fresh problem loads cost and
+    # gradient without building a graph, with the same bits as the one that built them
+    sp, x = _compiled_setup(tmp_path, monkeypatch)
+    libs = lambda: set((tmp_path / "compiled").glob("*.so"))  # noqa: E731
+    first = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
+    assert first._jg is None and len(libs()) == 1
+    f1, g1 = first.objective_grad(x)
+    assert len(libs()) == 2
+    again = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
+    f2, g2 = again.objective_grad(x)
+    assert again.closed_loop is None and len(libs()) == 2
+    assert f2 == f1
+    np.testing.assert_array_equal(g2, g1)
+    # a later stage's problem shares the first stage's gradient
+    P2 = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=0.1, jit=True, shared=again)
+    assert P2._JG is again._JG
+
+
+def _hold(recipe, cache, out, t_hold):
+    import os
+    import time
+
+    os.environ["FSMTUNE_CACHE_DIR"] = cache
+    from fsmtune.sim.compile import building
+
+    with building(recipe):
+        t0 = time.monotonic()
+        time.sleep(t_hold)
+        t1 = time.monotonic()
+    with open(out, "w") as fh:
+        fh.write(f"{t0} {t1}")
+
+
+def test_one_process_at_a_time_builds_a_recipe(tmp_path):
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    procs = [ctx.Process(target=_hold, args=("r0", str(tmp_path), str(tmp_path / f"t{i}"), 1.5))
+             for i in range(2)]
+    for pr in procs:
+        pr.start()
+    for pr in procs:
+        pr.join(60)
+    (a0, a1), (b0, b1) = sorted(tuple(map(float, (tmp_path / f"t{i}").read_text().split()))
+                                for i in range(2))
+    assert a1 <= b0  # the second held the lock only after the first let it go
+
+
 def test_recipe_key_is_exact_and_canonical():
     from fsmtune.sim.compile import recipe_key
 

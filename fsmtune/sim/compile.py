@@ -7,15 +7,18 @@ system C compiler into a shared library and loads it with ``casadi.external``: o
 instead of one per JIT-compiled sub-function, and faster calls.
 
 The library is kept in a cache folder, keyed by the SHA-256 of the serialised functions (their
-whole expression graphs, constants included), the CasADi version and the compiler flags, so a
+whole expression graphs, constants included) or of their recipe (below), the CasADi version and
+the compiler flags, so a
 structurally identical problem — the next run, another process, another worker of a batch on the
 same machine — loads it instead of compiling. Writes are atomic (temporary file, then rename), so
-concurrent processes at worst compile the same library twice and never load a partial one.
+no process loads a partial library.
 
 Building and serialising a problem's graph costs about a second, so a second index, keyed by the
 problem's *recipe* (:func:`recipe_key`: the SHA-256 of everything the graph is made from — the
 plant, controller set, scenarios, hysteresis model, free gains and options — and of fsmtune's own
 source), names the library of that recipe; :func:`cached` loads it without building anything.
+A process that builds a recipe holds the recipe's lock (:func:`building`), so the workers of a
+tune that need the same functions at once build them once: the others wait and load.
 
 Folder: ``$FSMTUNE_CACHE_DIR``, else ``$XDG_CACHE_HOME/fsmtune``, else ``~/.cache/fsmtune``;
 when that cannot be written, a private temporary folder removed at exit. Without a C compiler the
@@ -32,7 +35,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["compiled", "cached", "recipe_key", "cache_dir", "openmp_notes_hidden", "CC_FLAGS"]
+__all__ = ["compiled", "cached", "building", "recipe_key", "cache_dir", "openmp_notes_hidden",
+           "CC_FLAGS"]
 
 #: compiler flags of the cached libraries (part of the cache key). ``-O1``: the generated loops
 #: run as fast as with ``-O2`` (a 1.3 MB improved-adrc cost: 7.5 ms per cost and 42 ms per cost
@@ -233,6 +237,31 @@ def cached(recipe: str, names):
         return None
 
 
+@contextlib.contextmanager
+def building(recipe: str):
+    """Within: this process holds the lock of ``recipe`` in the cache folder (an advisory
+    ``flock``, released by the system when the process ends however it ends). Check
+    :func:`cached` inside it, and build and :func:`compiled` only on a miss: a process that
+    waited finds the library its peer compiled. Without ``fcntl`` (Windows) no lock: at worst
+    two processes compile the same library."""
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    try:
+        fh = open(cache_dir() / f"recipe-{recipe}.lock", "a")
+    except OSError:
+        yield
+        return
+    with fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def compiled(functions, name: str = "fsmtune_fn", recipe: str | None = None):
     """``functions`` (a list of ``casadi.Function``) compiled to one shared library, cached.
 
@@ -263,7 +292,8 @@ def compiled(functions, name: str = "fsmtune_fn", recipe: str | None = None):
     h.update(f"casadi {ca.__version__} {cc} {' '.join(CC_FLAGS)}".encode())
     for f in functions:
         h.update(f.name().encode())
-        h.update(f.serialize().encode())
+        # a recipe names its graph already; serialising a cost's graph takes 0.2-0.4 s
+        h.update((f"recipe {recipe}" if recipe is not None else f.serialize()).encode())
     key = h.hexdigest()[:32]
     d = cache_dir()
     lib = d / f"{name}-{key}.so"

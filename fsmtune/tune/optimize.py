@@ -127,16 +127,17 @@ class Problem:
         eps_arg = None if eps is None else "input"
         self.cost_variants = tuple(name for name, _, _ in cost_variants)
         self.variant_radius_max = float(variant_radius_max)
+        self._shared, self._jg = None, None
         if shared is not None and (shared.eps is None) == (eps is None):
             self.closed_loop, self._variant_loops = shared.closed_loop, shared._variant_loops
-            self._J, self._JG, self._ms = shared._J, shared._JG, shared._ms
+            self._J, self._ms, self._shared = shared._J, shared._ms, shared
         else:
             self._build_cost(plant, hysteresis, cost_variants, eps_arg, seed, rate_weight,
                              ratio_max, jit)
         self._eps_in = () if eps is None else (float(eps),)
         # a first call (loads the compiled library)
         with np.errstate(all="ignore"):
-            self._JG(self._p0(), *self._eps_in)
+            self._J(self._p0(), *self._eps_in)
         self.build_s = time.perf_counter() - t0
         trial_lens = sorted({trial_length(self.ps, sc) for sc in self.scenarios}) if self.ilc else ()
         D = self.scenarios[0].delay_frames if self.scenarios else delay_frames
@@ -146,32 +147,48 @@ class Problem:
 
     def _build_cost(self, plant, hysteresis, cost_variants, eps_arg, seed, rate_weight, ratio_max,
                     jit):
-        """The cost ``J``, the objective ``f = log J + ρ_r·R``, its gradient and the nominal mean
-        squares as CasADi functions of the free gains (and the smoothing width, when smooth),
-        compiled to C once (:func:`fsmtune.sim.compile.compiled`, cached on disk)."""
-        import casadi as ca
-
-        from ..sim.compile import cached, compiled, openmp_notes_hidden, recipe_key
-        from ..sim.graph import build_closed_loop
+        """The cost ``J`` with the objective ``f = log J + ρ_r·R``, and the nominal mean squares,
+        as CasADi functions of the free gains (and the smoothing width, when smooth), compiled
+        to C once (:func:`fsmtune.sim.compile.compiled`, cached on disk). Their gradient
+        (:attr:`_JG`) is built when first needed: a space that the race stops, or whose
+        polish is skipped, never needs it (docs/tuning.md#compiled-cost-and-the-cache)."""
+        from ..sim.compile import building, cached, compiled, recipe_key
 
         space = self.space
-        recipe = None
-        if jit and not self.ilc:
-            try:
-                recipe = recipe_key("tuning-cost", plant, hysteresis, self.ps, space.names,
-                                    self.scenarios, tuple(cost_variants), eps_arg, seed,
-                                    float(rate_weight), float(ratio_max))
-            except TypeError:  # a part without a canonical form: build as usual
-                recipe = None
-            fns = cached(recipe, ("J", "JG", "ms")) if recipe else None
-            if fns is not None:
-                # the graph of this very recipe was compiled before: nothing to build
-                self.closed_loop, self._variant_loops = None, []
-                self._J, self._JG, self._ms = fns
-                return
+        self._graph, self._recipe = None, None
+        self._graph_args = (plant, hysteresis, tuple(cost_variants), eps_arg, seed,
+                            float(rate_weight), float(ratio_max), jit)
         # a learning loop unrolls its trials (tens of trial functions per scenario): generated as
         # one C file that is megabytes that gcc takes minutes over, so there only the trial
         # function is compiled (into the disk cache) and the unrolled graph runs in CasADi's VM
+        if not (jit and not self.ilc):
+            self._J, self._ms = self._cost_functions()
+            return
+        try:
+            self._recipe = recipe_key("tuning-cost", plant, hysteresis, self.ps, space.names,
+                                      self.scenarios, tuple(cost_variants), eps_arg, seed,
+                                      float(rate_weight), float(ratio_max))
+        except TypeError:  # a part without a canonical form: build as usual
+            self._J, self._ms = compiled(self._cost_functions(), "fsmtune_cost")
+            return
+        with building(self._recipe):
+            fns = cached(self._recipe, ("J", "ms"))
+            if fns is not None:
+                # the graph of this very recipe was compiled before: nothing to build
+                self.closed_loop, self._variant_loops = None, []
+                self._J, self._ms = fns
+                return
+            self._J, self._ms = compiled(self._cost_functions(), "fsmtune_cost", recipe=self._recipe)
+
+    def _cost_graph(self):
+        """Build the closed loops of the cost (nominal and robustness variants) and return
+        ``(p, eps inputs, J, f, nominal mean squares)`` as CasADi expressions."""
+        import casadi as ca
+
+        from ..sim.graph import build_closed_loop
+
+        plant, hysteresis, cost_variants, eps_arg, seed, rate_weight, ratio_max, jit = self._graph_args
+        space = self.space
         jit_parts = jit and self.ilc
         whole = jit and not self.ilc  # the cost is generated as C
         cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
@@ -205,13 +222,58 @@ class Problem:
                 # docs/tuning.md#global-stage-and-polish)
                 R = R + ca.fmax(r, 0) ** 2
         f = ca.log(J) + _ROBUST * R
-        with openmp_notes_hidden():  # the reverse of the scenarios' OpenMP maps
-            grad = ca.gradient(f, p)
-        fns = [ca.Function("J", [p, *ein], [J, f]),
-               ca.Function("JG", [p, *ein], [J, f, grad]),
-               ca.Function("ms", [p, *ein], [ca.vertcat(*ms_nom)])]
-        self._J, self._JG, self._ms = (compiled(fns, "fsmtune_cost", recipe=recipe)
-                                       if jit and not self.ilc else fns)
+        self._graph = (p, ein, J, f)
+        return p, ein, J, f, ms_nom
+
+    def _cost_functions(self):
+        """``[J, ms]`` as (uncompiled) CasADi functions, from a new graph."""
+        import casadi as ca
+
+        p, ein, J, f, ms_nom = self._cost_graph()
+        return [ca.Function("J", [p, *ein], [J, f]),
+                ca.Function("ms", [p, *ein], [ca.vertcat(*ms_nom)])]
+
+    @property
+    def _JG(self):
+        """``(J, f, ∂f/∂p)`` as a function of the gains (and width): compiled into a library of
+        its own under the cost's recipe, loaded from the cache or built on first use."""
+        if self._shared is not None:
+            return self._shared._JG
+        if self._jg is None:
+            self._jg = self._gradient_function()
+        return self._jg
+
+    def prepare_gradient(self) -> float:
+        """Build (or load) the gradient now; returns the seconds it took (a worker does this
+        while another runs the space's global stage, so the polish finds it compiled)."""
+        t0 = time.perf_counter()
+        self._JG  # noqa: B018 (the property builds it)
+        return time.perf_counter() - t0
+
+    def _gradient_function(self):
+        import casadi as ca
+
+        from ..sim.compile import building, cached, compiled, openmp_notes_hidden, recipe_key
+
+        def build():
+            if self._graph is None:  # the cost came from the cache: its graph again
+                self._cost_graph()
+            p, ein, J, f = self._graph
+            with openmp_notes_hidden():  # the reverse of the scenarios' OpenMP maps
+                grad = ca.gradient(f, p)
+            return ca.Function("JG", [p, *ein], [J, f, grad])
+
+        jit = self._graph_args[-1]
+        if not (jit and not self.ilc):
+            return build()
+        if self._recipe is None:
+            return compiled([build()], "fsmtune_grad")[0]
+        recipe = recipe_key("tuning-cost-gradient", self._recipe)
+        with building(recipe):
+            fns = cached(recipe, ("JG",))
+            if fns is not None:
+                return fns[0]
+            return compiled([build()], "fsmtune_grad", recipe=recipe)[0]
 
     def _p0(self) -> np.ndarray:
         """The set's values of the free gains (the law's default, else 0, for one it lacks)."""

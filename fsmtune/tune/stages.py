@@ -172,7 +172,7 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
     energies and the random generator's state), so a space that stays in the race ends
     exactly where an unraced run would. A space stopped in the race is
     farther behind than ``polish_gap`` and would not be polished anyway."""
-    from .tasks import space_de, space_global
+    from .tasks import compiled_whole, space_de, space_global, space_gradient
 
     glob_rec, skipped = [], []
     iters = 0
@@ -181,6 +181,11 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
     racing = budget.get("global", True) and len(spaces) > 1 and 0 < n_race < maxiter
     futs = [runner.submit(space_global, ctx, sp, starts_fn(sp), budget, n_race if racing else 0)
             for sp in spaces]
+    # the gradient of a space that will be polished is compiled by another worker during its
+    # global stage (a pool only: in this process it would be built whether polished or not)
+    prefetch = runner.executor is not None and budget.get("global", True)
+    grads = ([runner.submit(space_gradient, ctx, spaces[0])]
+             if prefetch and len(spaces) == 1 and compiled_whole(ctx, spaces[0]) else [])
     first = []
     for sp, fut in zip(spaces, futs):
         res = fut.result()
@@ -199,9 +204,10 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
     if racing:
         # the spaces still in the race get the rest of their DE, all at once
         keep = [(sp, res) for sp, res in first if not res["f"] > f_race + gap]
-        full = dict(zip([sp.label for sp, _ in keep],
-                        [runner.submit(space_de, ctx, sp, res["starts"], budget, res["state"])
-                         for sp, res in keep]))
+        for sp, res in keep:
+            full[sp.label] = runner.submit(space_de, ctx, sp, res["starts"], budget, res["state"])
+            if prefetch and compiled_whole(ctx, sp):
+                grads.append(runner.submit(space_gradient, ctx, sp))
     stage_a = []
     for sp, res in first:
         if racing and sp.label not in full:
@@ -220,6 +226,8 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
             rec, xg, fg = res["record"], res["x"], res["f"]
         glob_rec.append(rec)
         stage_a.append((fg, sp, res["starts"] + [("global", xg)], res.get("demoted", {})))
+    for fut in grads:
+        fut.result()
     return stage_a, glob_rec, skipped, iters
 
 

@@ -173,6 +173,24 @@ def _population_starts(P, xg, n: int) -> list:
     return out
 
 
+def compiled_whole(ctx: Context, sp) -> bool:
+    """Space ``sp``'s cost is compiled as a whole into the disk cache (a simulated loop without
+    learning; :class:`~fsmtune.tune.optimize.Problem`): what one process builds, another loads."""
+    from ..controllers.base import ParamSet
+    from ..controllers.ilc import learning_arch
+
+    if ctx.linear or not ctx.jit:
+        return False
+    ps = ParamSet(sp.kind, ctx.ts, ctx.D, ctx.u_max, dict(sp.fixed), dict(sp.options))
+    return learning_arch(ps) is None
+
+
+def space_gradient(ctx: Context, sp) -> float:
+    """Build (or load) the gradient of space ``sp``'s cost into the disk cache, while another
+    worker runs its global stage, so that its polish finds it compiled; the seconds it took."""
+    return problem(ctx, sp, 0).prepare_gradient()
+
+
 def space_de(ctx: Context, sp, starts, budget: dict, state=None) -> dict:
     """The rest of a space's global stage after the race: from the race's ``state`` (see
     :meth:`~fsmtune.tune.optimize.Problem.global_search`; ``None``: from the start with the
