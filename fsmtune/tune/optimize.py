@@ -105,8 +105,9 @@ class Problem:
         with one extra frame of delay), an aperiodic error no learning can remove.
     """
 
-    #: the global stage's initial population and the screen: SciPy's scrambled Sobol points
-    #: (False), or :func:`~fsmtune.tune.space.quasi_random` (True: no ``scipy.stats`` import)
+    #: the global stage's initial population and the screen: scrambled Sobol points, those of
+    #: SciPy's ``init='sobol'`` (False; :mod:`fsmtune.tune.sobol`), or
+    #: :func:`~fsmtune.tune.space.quasi_random` (True)
     quasi = False
 
     def __init__(self, plant, space: Space, scenarios, *, ts_s, delay_frames, u_max=math.inf,
@@ -402,15 +403,27 @@ class Problem:
         from scipy.optimize._differentialevolution import DifferentialEvolutionSolver
 
         bounds = [(0.0, 1.0)] * self.space.dim
-        init = (quasi_random(max(5, popsize * self.space.dim), self.space.dim, seed)
-                if self.quasi else "sobol")
         rng = np.random.default_rng(seed)
+        if self.quasi:
+            init = quasi_random(max(5, popsize * self.space.dim), self.space.dim, seed)
+        else:
+            # SciPy's init='sobol' population (a power of two), made without scipy.stats
+            from .sobol import de_sobol_population
+
+            n_s = int(2 ** math.ceil(math.log2(max(5, popsize * self.space.dim))))
+            init = de_sobol_population(n_s, self.space.dim, rng)
         stop = maxiter if stop_after is None else min(int(stop_after), maxiter)
         with np.errstate(all="ignore"):
             de = DifferentialEvolutionSolver(
                 self.objective, bounds, strategy="best1bin", maxiter=maxiter, popsize=popsize,
                 tol=1e-3, mutation=(0.5, 1.0), recombination=0.7, rng=rng, polish=False,
                 init=init, x0=x0, updating="immediate")
+            if not self.quasi:
+                # the points themselves (SciPy maps an init array through x → (x − ½) + ½,
+                # which can move one by an ulp), and x0 over the first as SciPy puts it
+                de.population = np.array(init, dtype=float)
+                if x0 is not None:
+                    de.population[0] = de._unscale_parameters(np.asarray(x0))
             nit, done = 0, False
             if resume is not None:
                 de.population = np.array(resume["population"], dtype=float)

@@ -56,9 +56,9 @@ def _screen(plant, space, ts, D, max_sensitivity, variants, trial_lens=(), n=64,
     if quasi:
         pts = quasi_random(n, space.dim, seed)
     else:
-        from scipy.stats import qmc
+        from .sobol import sobol_points
 
-        pts = qmc.Sobol(space.dim, scramble=True, seed=seed).random(n)
+        pts = sobol_points(n, space.dim, seed)
     best, best_v, n_ok = None, math.inf, 0
     for x in pts:
         pv = space.from_unit(x)
