@@ -172,7 +172,7 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
     energies and the random generator's state), so a space that stays in the race ends
     exactly where an unraced run would. A space stopped in the race is
     farther behind than ``polish_gap`` and would not be polished anyway."""
-    from .tasks import compiled_whole, space_de, space_global, space_gradient
+    from .tasks import compiled_whole, idle_slots, space_de, space_global, space_gradient
 
     glob_rec, skipped = [], []
     iters = 0
@@ -181,11 +181,13 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
     racing = budget.get("global", True) and len(spaces) > 1 and 0 < n_race < maxiter
     futs = [runner.submit(space_global, ctx, sp, starts_fn(sp), budget, n_race if racing else 0)
             for sp in spaces]
-    # the gradient of a space that will be polished is compiled by another worker during its
-    # global stage (a pool only: in this process it would be built whether polished or not)
-    prefetch = runner.executor is not None and budget.get("global", True)
+    # the gradient of a space that goes on to its polish is compiled by a worker the global
+    # stages leave idle (the best spaces of the race first); elsewhere the polish builds it
+    # (docs/tuning.md#compiled-cost-and-the-cache)
+    prefetch = budget.get("global", True)
     grads = ([runner.submit(space_gradient, ctx, spaces[0])]
-             if prefetch and len(spaces) == 1 and compiled_whole(ctx, spaces[0]) else [])
+             if prefetch and len(spaces) == 1 and idle_slots(runner, 1) > 0
+             and compiled_whole(ctx, spaces[0]) else [])
     first = []
     for sp, fut in zip(spaces, futs):
         res = fut.result()
@@ -206,7 +208,9 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
         keep = [(sp, res) for sp, res in first if not res["f"] > f_race + gap]
         for sp, res in keep:
             full[sp.label] = runner.submit(space_de, ctx, sp, res["starts"], budget, res["state"])
-            if prefetch and compiled_whole(ctx, sp):
+        n_idle = idle_slots(runner, len(keep)) if prefetch else 0
+        for sp, _ in sorted(keep, key=lambda t: t[1]["f"])[:n_idle]:
+            if compiled_whole(ctx, sp):
                 grads.append(runner.submit(space_gradient, ctx, sp))
     stage_a = []
     for sp, res in first:

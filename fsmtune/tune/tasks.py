@@ -185,6 +185,19 @@ def compiled_whole(ctx: Context, sp) -> bool:
     return learning_arch(ps) is None
 
 
+def idle_slots(runner, busy: int) -> int:
+    """How many of ``runner``'s workers are left idle by ``busy`` tasks of this tune: its own
+    process pool's size, or a shared pool's slots, less ``busy`` (0 in this process, or for an
+    executor whose size is not known)."""
+    ex = getattr(runner, "executor", None)
+    if ex is None:
+        return 0
+    n = getattr(ex, "_max_workers", None)
+    if n is None and isinstance(ex, _Lane):
+        n = ex._lanes.slots
+    return max(0, int(n or 0) - int(busy))
+
+
 def space_gradient(ctx: Context, sp) -> float:
     """Build (or load) the gradient of space ``sp``'s cost into the disk cache, while another
     worker runs its global stage, so that its polish finds it compiled; the seconds it took."""
