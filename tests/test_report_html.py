@@ -156,3 +156,26 @@ def test_a_baseline_that_beats_the_delivered_set_is_named_in_the_banner():
     assert "status warn" in html
     runs[1].sim = worse
     assert "status ok" in _section_status(NS(status="ok", runs=runs, reason=None))
+
+
+class _Failing:
+    """An executor whose every task fails, as on a lost worker."""
+
+    def submit(self, fn, *args, **kw):
+        from concurrent.futures import Future
+
+        fut = Future()
+        fut.set_exception(RuntimeError("worker lost"))
+        return fut
+
+
+def test_figures_drawn_on_a_pool_are_the_ones_drawn_here(data):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as ex:
+        pooled = build_figures(data, executor=ex)
+    assert list(pooled) == list(data.figures)  # the same figures, in the same order
+    assert pooled == data.figures  # and the same PNG bytes
+    # a task that fails on the pool is drawn here
+    assert build_figures(data, executor=_Failing()) == data.figures

@@ -19,7 +19,7 @@ __all__ = ["build_report"]
 
 
 def build_report(unit: str, stages: _Stages, options: RunOptions, *, status="ok", reason=None,
-                 commands=(), files=(), prog=None, started=None) -> ReportResult:
+                 commands=(), files=(), prog=None, started=None, executor=None) -> ReportResult:
     """Stage 7: the report of whatever the unit got to (figures with ``options.figures``).
 
     ``stages`` holds the results so far (the composition's record); ``files`` are the unit's
@@ -48,6 +48,8 @@ def build_report(unit: str, stages: _Stages, options: RunOptions, *, status="ok"
         The unit's progress reporter (internal: :func:`compute_unit` makes it): its step times
         (s) are shown on the page, and drawing the figures is one more step; ``None``: silent,
         no step times.
+    executor : concurrent.futures.Executor, optional
+        The unit's pool: the figures are drawn on it in parallel (:func:`build_figures`).
     started : float, optional
         ``time.perf_counter()`` (s) at the start of the unit; the page's ``total`` time runs
         from it until the figures are drawn. ``None``: no total.
@@ -73,7 +75,7 @@ def build_report(unit: str, stages: _Stages, options: RunOptions, *, status="ok"
     figs = {}
     if options.figures:
         with prog.step("report", "draw the report's figures"):
-            figs = build_figures(data)
+            figs = build_figures(data, executor=executor)
     names = sorted([*files, *(f"figures/{n}.png" for n in figs)]) + ["report.html", "summary.json"]
     if started is not None:
         prog.timings["total"] = time.perf_counter() - started

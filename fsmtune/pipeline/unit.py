@@ -238,7 +238,7 @@ def compute_unit(frf_path, hysteresis_log=None, options: RunOptions | None = Non
                                   commands_prefix)
     report = build_report(frf_path.stem, stages, opts, status=summary["status"],
                           reason=summary["reason"], commands=commands, files=tuple(writes),
-                          prog=prog, started=t_start)
+                          prog=prog, started=t_start, executor=executor)
     writes.update(report.files())
     prog.release()
     summary["files"] = sorted(writes) + ["report.html", "summary.json"]

@@ -30,7 +30,7 @@ from .html_sections import (_e, _section_comparison, _section_files, _section_fi
 __all__ = ["outperformed_by", "ControllerRun", "ReportData", "build_figures", "render_report", "PAPER_TABLE1"]
 
 
-def build_figures(data: ReportData, dpi: int = 90) -> dict:
+def build_figures(data: ReportData, dpi: int = 90, executor=None) -> dict:
     """Draw the report's figures for ``data``; returns ``{name: PNG bytes}``.
 
     Names: ``bode``, ``hysteresis``, ``responses``, ``ilc``, ``sensitivity`` (each only when
@@ -42,6 +42,10 @@ def build_figures(data: ReportData, dpi: int = 90) -> dict:
         What the report shows (the fit, the hysteresis log and fit, the runs, the scenarios).
     dpi : int
         Resolution of every PNG (dots per inch; default 90).
+    executor : concurrent.futures.Executor, optional
+        Draws all figures but the last on it, in parallel, while this process draws the last
+        (a unit's pool is idle by then); the same PNGs as drawn here. A figure whose task
+        fails there (a lost worker) is drawn here.
 
     Returns
     -------
@@ -50,27 +54,41 @@ def build_figures(data: ReportData, dpi: int = 90) -> dict:
     """
     from . import figures as F
 
-    figs = {}
+    jobs = []
     unit_out = (data.fit.plant.output_unit if data.fit is not None else "") or "µrad"
     if data.frf is not None and data.fit is not None:
-        figs["bode"] = F.bode_figure(data.frf, data.fit, dpi=dpi)
+        jobs.append(("bode", F.bode_figure, (data.frf, data.fit)))
     if data.ts is not None and data.hysteresis is not None:
-        figs["hysteresis"] = F.hysteresis_figure(data.ts, data.hysteresis, dpi=dpi)
+        jobs.append(("hysteresis", F.hysteresis_figure, (data.ts, data.hysteresis)))
     with_sim = [(r.label, r.sim) for r in data.runs if r.sim is not None]
     if with_sim:
         windows = {sc.name: sc.metric_start_s for sc in data.scenarios}
-        figs["responses"] = F.responses_figure(with_sim, unit_out, windows, dpi=dpi)
+        jobs.append(("responses", F.responses_figure, (with_sim, unit_out, windows)))
     # ILC runs with a learning curve to show (a run diverged from its first trial has none)
     ilc = [(lab, s) for lab, s in with_sim
            if any(x.trial_rmse and sum(math.isfinite(v) for v in x.trial_rmse) >= 2
                   for x in s.scenarios)]
     if ilc:
-        figs["ilc"] = F.ilc_trials_figure(ilc, unit_out, dpi=dpi)
+        jobs.append(("ilc", F.ilc_trials_figure, (ilc, unit_out)))
     loops = [(r.label, r.loop) for r in data.runs if r.loop is not None]
     if loops:
-        figs["sensitivity"] = F.sensitivity_figure(loops, scenario_freqs_hz(data.scenarios),
-                                                   data.max_sensitivity, dpi=dpi)
-    return figs
+        jobs.append(("sensitivity", F.sensitivity_figure,
+                     (loops, scenario_freqs_hz(data.scenarios), data.max_sensitivity)))
+    futs = {}
+    if executor is not None and len(jobs) > 1:
+        for name, fn, args in jobs[:-1]:
+            try:
+                futs[name] = executor.submit(fn, *args, dpi=dpi)
+            except Exception:  # noqa: BLE001 - a closed or broken pool: drawn here below
+                break
+    figs = {}
+    for name, fn, args in reversed(jobs):  # the last one here first, while the others draw
+        fut = futs.get(name)
+        try:
+            figs[name] = fut.result() if fut is not None else fn(*args, dpi=dpi)
+        except Exception:  # noqa: BLE001 - the task failed there: drawn here (raises if it must)
+            figs[name] = fn(*args, dpi=dpi)
+    return {name: figs[name] for name, _, _ in jobs}
 
 
 _CSS = """
