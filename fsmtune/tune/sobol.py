@@ -102,15 +102,17 @@ def _draw(n: int, v: np.ndarray, shift: np.ndarray) -> np.ndarray:
 
 def sobol_points(n: int, dim: int, seed: int) -> np.ndarray:
     """``qmc.Sobol(dim, scramble=True, seed=seed).random(n)``: ``n`` scrambled Sobol points of
-    ``[0, 1)^dim`` (the screen's)."""
+    ``[0, 1)^dim`` (the screen's), ``dim`` the dimension and ``seed`` that of the scramble's
+    random draws (``numpy.random.default_rng(seed)``)."""
     v, shift = _scrambled(dim, np.random.default_rng(seed))
     return _draw(n, v, shift)
 
 
 def de_sobol_population(n: int, dim: int, rng: np.random.Generator) -> np.ndarray:
     """The initial population of SciPy's ``differential_evolution(init='sobol', rng=rng)`` of
-    ``n`` (a power of two) members: the points of a generator spawned from ``rng``'s seed
-    sequence, as SciPy spawns it (``rng``'s own stream is not drawn from)."""
+    ``n`` (a power of two) members in ``dim`` dimensions: the points of a generator spawned
+    from ``rng``'s seed sequence, as SciPy spawns it (``rng``'s own stream is not drawn
+    from)."""
     bg = rng.bit_generator
     child = np.random.Generator(type(bg)(bg.seed_seq.spawn(1)[0]))
     v, shift = _scrambled(dim, child)
