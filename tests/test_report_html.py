@@ -169,12 +169,28 @@ class _Failing:
         return fut
 
 
+class _Recording:
+    """A pool that keeps the futures of the tasks given to it."""
+
+    def __init__(self, ex):
+        self.ex, self.futs = ex, []
+
+    def submit(self, fn, *args, **kw):
+        fut = self.ex.submit(fn, *args, **kw)
+        self.futs.append((fn.__name__, fut))
+        return fut
+
+
 def test_figures_drawn_on_a_pool_are_the_ones_drawn_here(data):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as ex:
-        pooled = build_figures(data, executor=ex)
+        rec = _Recording(ex)
+        pooled = build_figures(data, executor=rec)
+    # every figure but the last was drawn there, without an error
+    assert [n for n, _ in rec.futs] == [f"{n}_figure" for n in list(data.figures)[:-1]]
+    assert all(f.exception() is None for _, f in rec.futs)
     assert list(pooled) == list(data.figures)  # the same figures, in the same order
     assert pooled == data.figures  # and the same PNG bytes
     # a task that fails on the pool is drawn here

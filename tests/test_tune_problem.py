@@ -122,8 +122,13 @@ def test_recipe_cache_loads_the_same_cost_without_building(tmp_path, monkeypatch
 
 def test_gradient_is_built_on_first_use_into_a_library_of_its_own(tmp_path, monkeypatch):
     # a space the race stops never polishes: its problem must not build the gradient; the
-    # first gradient is compiled under its own recipe, and a fresh problem loads cost and
-    # gradient without building a graph, with the same bits as the one that built them
+    # first gradient is compiled under its own recipe, a fresh problem loads cost and gradient
+    # without building a graph, and the gradient is the same bits as one compiled with the
+    # cost in one library (as before), whether its graph was at hand or built again
+    import casadi as ca
+
+    from fsmtune.sim.compile import compiled
+
     sp, x = _compiled_setup(tmp_path, monkeypatch)
     libs = lambda: set((tmp_path / "compiled").glob("*.so"))  # noqa: E731
     first = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
@@ -135,6 +140,27 @@ def test_gradient_is_built_on_first_use_into_a_library_of_its_own(tmp_path, monk
     assert again.closed_loop is None and len(libs()) == 2
     assert f2 == f1
     np.testing.assert_array_equal(g2, g1)
+    # the cost and its gradient compiled together, from a graph of their own
+    p, ein, J, f, ms = first._cost_graph()
+    one = compiled([ca.Function("J", [p, *ein], [J, f]),
+                    ca.Function("JG", [p, *ein], [J, f, ca.gradient(f, p)]),
+                    ca.Function("ms", [p, *ein], [ca.vertcat(*ms)])], "together")
+    pv = sp.from_unit(x)
+    together = [np.asarray(v, dtype=float) for v in one[1](pv, 1.0)]
+    lazy = [np.asarray(v, dtype=float) for v in again._JG(pv, 1.0)]
+    for a, b in zip(lazy, together):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(np.asarray(one[0](pv, 1.0)[1], dtype=float),
+                                  np.asarray(again._J(pv, 1.0)[1], dtype=float))
+    # a gradient whose library is gone: built again from a graph built again (the cost came
+    # from the cache), the same bits
+    for idx in (tmp_path / "compiled").glob("recipe-*.txt"):
+        if "fsmtune_grad" in idx.read_text():
+            idx.unlink()
+    third = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=1.0, jit=True)
+    assert third.closed_loop is None
+    np.testing.assert_array_equal(third.objective_grad(x)[1], g1)
+    assert third.closed_loop is not None  # the graph was built for the gradient
     # a later stage's problem shares the first stage's gradient
     P2 = Problem(PAPER_PLANT, sp, _short(), ts_s=1e-3, delay_frames=1, eps=0.1, jit=True, shared=again)
     assert P2._JG is again._JG

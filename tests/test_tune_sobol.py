@@ -31,3 +31,21 @@ def test_points_fill_the_cube_evenly():
     x = sobol_points(64, 6, 5)
     assert x.min() >= 0 and x.max() < 1
     np.testing.assert_array_equal((x < 0.5).sum(axis=0), 32)
+
+
+def test_without_scipys_table_the_points_are_still_scipys(monkeypatch):
+    # another SciPy's file layout: scipy.stats.qmc makes the same points
+    from scipy.optimize._differentialevolution import DifferentialEvolutionSolver
+
+    from fsmtune.tune import sobol
+
+    def missing():
+        raise OSError("no table")
+
+    monkeypatch.setattr(sobol, "_table", missing)
+    qmc = pytest.importorskip("scipy.stats").qmc
+    np.testing.assert_array_equal(sobol_points(64, 4, 2), qmc.Sobol(4, scramble=True, seed=2).random(64))
+    de = DifferentialEvolutionSolver(lambda x: float(np.sum(x)), [(0.0, 1.0)] * 4, popsize=6,
+                                     init="sobol", rng=np.random.default_rng(3), polish=False)
+    np.testing.assert_array_equal(de_sobol_population(len(de.population), 4, np.random.default_rng(3)),
+                                  de.population)

@@ -84,10 +84,13 @@ def build_figures(data: ReportData, dpi: int = 90, executor=None) -> dict:
     figs = {}
     for name, fn, args in reversed(jobs):  # the last one here first, while the others draw
         fut = futs.get(name)
-        try:
-            figs[name] = fut.result() if fut is not None else fn(*args, dpi=dpi)
-        except Exception:  # noqa: BLE001 - the task failed there: drawn here (raises if it must)
-            figs[name] = fn(*args, dpi=dpi)
+        if fut is not None:
+            try:
+                figs[name] = fut.result()
+                continue
+            except Exception:  # noqa: BLE001 - the task failed there: drawn here (raises if it must)
+                pass
+        figs[name] = fn(*args, dpi=dpi)
     return {name: figs[name] for name, _, _ in jobs}
 
 

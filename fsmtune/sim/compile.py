@@ -242,24 +242,25 @@ def building(recipe: str):
     """Within: this process holds the lock of ``recipe`` in the cache folder (an advisory
     ``flock``, released by the system when the process ends however it ends). Check
     :func:`cached` inside it, and build and :func:`compiled` only on a miss: a process that
-    waited finds the library its peer compiled. Without ``fcntl`` (Windows) no lock: at worst
-    two processes compile the same library."""
+    waited finds the library its peer compiled. Where there is no lock — no ``fcntl``
+    (Windows), a folder whose file system refuses ``flock`` (some network file systems) — at
+    worst two processes compile the same library."""
+    fh = None
     try:
         import fcntl
-    except ImportError:
-        yield
-        return
-    try:
+
         fh = open(cache_dir() / f"recipe-{recipe}.lock", "a")
-    except OSError:
-        yield
-        return
-    with fh:
         fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
+    except (ImportError, OSError):
+        if fh is not None:
+            fh.close()
+        fh = None
+    try:
+        yield
+    finally:
+        if fh is not None:
             fcntl.flock(fh, fcntl.LOCK_UN)
+            fh.close()
 
 
 def compiled(functions, name: str = "fsmtune_fn", recipe: str | None = None):
@@ -273,8 +274,9 @@ def compiled(functions, name: str = "fsmtune_fn", recipe: str | None = None):
     name : str
         Stem of the generated C file (informative).
     recipe : str, optional
-        :func:`recipe_key` of what the functions were built from: the library is recorded
-        under it for :func:`cached`.
+        :func:`recipe_key` of what the functions were built from: the library is named by it
+        (instead of by the serialised functions, so the recipe must determine them) and
+        recorded under it for :func:`cached`.
 
     Returns
     -------

@@ -192,14 +192,15 @@ def _mapaccum(F, name, n, opts):
 
 def _compiled_mapaccum(F, name, n, digest):
     """The rolled ``F`` as an external function of a cached library, or ``None``."""
-    from .compile import cached, compiled, recipe_key
+    from .compile import building, cached, compiled, recipe_key
 
     recipe = recipe_key("mapaccum-adj1", digest, name, int(n))
-    got = cached(recipe, (name,))
-    if got is not None:
-        return got[0]
-    T = F.mapaccum(name, n, [0], [0])
-    out = compiled([T, T.reverse(1)], f"fsmtune_{name}", recipe=recipe)
+    with building(recipe):
+        got = cached(recipe, (name,))
+        if got is not None:
+            return got[0]
+        T = F.mapaccum(name, n, [0], [0])
+        out = compiled([T, T.reverse(1)], f"fsmtune_{name}", recipe=recipe)
     return out[0] if out[0] is not T else None
 
 

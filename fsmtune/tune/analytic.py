@@ -92,8 +92,8 @@ class LinearProblem(Problem):
         penalised objective with L-BFGS-B, as :class:`Problem` does.
     """
 
-    #: a tune of seconds: no 0.7 s ``scipy.stats`` import for the Sobol points (the constrained
-    #: polish from the DE's points is what finds the basin, docs/tuning.md#screen)
+    #: the Kronecker points (the constrained polish from the DE's points is what finds the
+    #: basin, docs/tuning.md#screen)
     quasi = True
 
     def __init__(self, plant, space, scenarios, *, ts_s, delay_frames, max_sensitivity=2.0,

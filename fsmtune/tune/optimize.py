@@ -152,7 +152,7 @@ class Problem:
         as CasADi functions of the free gains (and the smoothing width, when smooth), compiled
         to C once (:func:`fsmtune.sim.compile.compiled`, cached on disk). Their gradient
         (:attr:`_JG`) is built when first needed: a space that the race stops, or whose
-        polish is skipped, never needs it (docs/tuning.md#compiled-cost-and-the-cache)."""
+        polish is skipped, does not build it (docs/tuning.md#compiled-cost-and-the-cache)."""
         from ..sim.compile import building, cached, compiled, recipe_key
 
         space = self.space
@@ -260,6 +260,7 @@ class Problem:
             if self._graph is None:  # the cost came from the cache: its graph again
                 self._cost_graph()
             p, ein, J, f = self._graph
+            self._graph = None  # not needed again: the memo of problems keeps this one
             with openmp_notes_hidden():  # the reverse of the scenarios' OpenMP maps
                 grad = ca.gradient(f, p)
             return ca.Function("JG", [p, *ein], [J, f, grad])

@@ -5,7 +5,8 @@ points (Joe and Kuo's direction numbers, a left linear matrix scramble and a dig
 drawn in Gray-code order): the construction of SciPy's ``scipy.stats.qmc.Sobol``, from the
 same random draws and the same direction-number table, so the same points bit for bit. Importing
 ``scipy.stats`` for them costs 0.5-0.8 s in every worker of a tune, before its first task; the
-table is read here from SciPy's own data file (a few milliseconds).
+table is read here from SciPy's own data file (a few milliseconds); where a SciPy lays its
+files out otherwise, ``scipy.stats.qmc`` makes them.
 
 Reference: S. Joe and F. Y. Kuo, "Remark on algorithm 659: implementing Sobol's quasirandom
 sequence generator", ACM TOMS 29(1), 2003; P. Bratley and B. L. Fox, "Algorithm 659", ACM TOMS
@@ -100,10 +101,22 @@ def _draw(n: int, v: np.ndarray, shift: np.ndarray) -> np.ndarray:
     return out
 
 
+def _scipy_table_missing() -> bool:
+    try:
+        _table()
+        return False
+    except (OSError, KeyError, TypeError, StopIteration):  # another SciPy layout
+        return True
+
+
 def sobol_points(n: int, dim: int, seed: int) -> np.ndarray:
     """``qmc.Sobol(dim, scramble=True, seed=seed).random(n)``: ``n`` scrambled Sobol points of
     ``[0, 1)^dim`` (the screen's), ``dim`` the dimension and ``seed`` that of the scramble's
     random draws (``numpy.random.default_rng(seed)``)."""
+    if _scipy_table_missing():
+        from scipy.stats import qmc
+
+        return qmc.Sobol(dim, scramble=True, seed=seed).random(n)
     v, shift = _scrambled(dim, np.random.default_rng(seed))
     return _draw(n, v, shift)
 
@@ -113,7 +126,12 @@ def de_sobol_population(n: int, dim: int, rng: np.random.Generator) -> np.ndarra
     ``n`` (a power of two) members in ``dim`` dimensions: the points of a generator spawned
     from ``rng``'s seed sequence, as SciPy spawns it (``rng``'s own stream is not drawn
     from)."""
+    if _scipy_table_missing():
+        from scipy.stats import qmc
+
+        return qmc.Sobol(dim, scramble=True, seed=rng).random(n)  # (spawns as below)
     bg = rng.bit_generator
-    child = np.random.Generator(type(bg)(bg.seed_seq.spawn(1)[0]))
+    ss = getattr(bg, "seed_seq", None) or bg._seed_seq  # (public from NumPy 1.25)
+    child = np.random.Generator(type(bg)(ss.spawn(1)[0]))
     v, shift = _scrambled(dim, child)
     return _draw(n, v, shift)

@@ -114,9 +114,8 @@ def quasi_random(n: int, dim: int, seed: int) -> np.ndarray:
     sequence ``frac(u + i·α)``, ``α_j = φ_d^-(j+1)`` with ``φ_d`` the root of
     ``x^(d+1) = x + 1``, shifted by a ``u`` drawn from ``seed`` (a Cranley–Patterson rotation).
 
-    Low discrepancy in any dimension and for any ``n``, for the screen and the global stage's
-    initial population; written here because ``scipy.stats.qmc`` costs 0.7 s of import in
-    every process that tunes."""
+    Low discrepancy in any dimension and for any ``n``: the screen's and the global stage's
+    initial population of the linear kinds on the analytic cost (docs/tuning.md#screen)."""
     phi = 2.0
     for _ in range(60):  # the fixed point of x = (1 + x)^(1/(d+1)), a contraction
         phi = (1.0 + phi) ** (1.0 / (dim + 1))

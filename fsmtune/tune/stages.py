@@ -183,11 +183,11 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
             for sp in spaces]
     # the gradient of a space that goes on to its polish is compiled by a worker the global
     # stages leave idle (the best spaces of the race first); elsewhere the polish builds it
-    # (docs/tuning.md#compiled-cost-and-the-cache)
+    # (docs/tuning.md#compiled-cost-and-the-cache). {space label: future}
     prefetch = budget.get("global", True)
-    grads = ([runner.submit(space_gradient, ctx, spaces[0])]
+    grads = ({spaces[0].label: runner.submit(space_gradient, ctx, spaces[0])}
              if prefetch and len(spaces) == 1 and idle_slots(runner, 1) > 0
-             and compiled_whole(ctx, spaces[0]) else [])
+             and compiled_whole(ctx, spaces[0]) else {})
     first = []
     for sp, fut in zip(spaces, futs):
         res = fut.result()
@@ -209,9 +209,10 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
         for sp, res in keep:
             full[sp.label] = runner.submit(space_de, ctx, sp, res["starts"], budget, res["state"])
         n_idle = idle_slots(runner, len(keep)) if prefetch else 0
-        for sp, _ in sorted(keep, key=lambda t: t[1]["f"])[:n_idle]:
-            if compiled_whole(ctx, sp):
-                grads.append(runner.submit(space_gradient, ctx, sp))
+        near = float(budget.get("polish_gap", math.inf))  # farther behind: not polished
+        for sp, res in sorted(keep, key=lambda t: t[1]["f"])[:n_idle]:
+            if not res["f"] > f_race + near and compiled_whole(ctx, sp):
+                grads[sp.label] = runner.submit(space_gradient, ctx, sp)
     stage_a = []
     for sp, res in first:
         if racing and sp.label not in full:
@@ -230,8 +231,14 @@ def _global_phase(ctx, spaces, runner, *, budget, say, starts_fn):
             rec, xg, fg = res["record"], res["x"], res["f"]
         glob_rec.append(rec)
         stage_a.append((fg, sp, res["starts"] + [("global", xg)], res.get("demoted", {})))
-    for fut in grads:
-        fut.result()
+    polished = {sp.label for _, sp, _, _ in stage_a}
+    for label, fut in grads.items():
+        if label not in polished:
+            continue  # skipped by its screen: not waited for
+        try:
+            fut.result()
+        except Exception:  # noqa: BLE001 - a lost worker, a failed build: the polish builds it
+            pass
     return stage_a, glob_rec, skipped, iters
 
 

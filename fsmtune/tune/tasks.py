@@ -3,7 +3,8 @@
 A tune's spaces are independent until their global objectives are compared, and the starts of
 a space are independent within a smoothing stage. :func:`space_global` (the screen, the first
 stage's problem and the global stage of one space), :func:`space_de` (a space's full global
-stage after the race) and :func:`polish_start` (one start through one smoothing stage) are
+stage after the race), :func:`space_gradient` (a space's gradient, built ahead of its
+polish) and :func:`polish_start` (one start through one smoothing stage) are
 module-level functions of picklable arguments: the tuner submits them to an executor
 (``concurrent.futures`` process pool, ``dask.distributed``'s ``Client.get_executor()``) or runs
 them in its own process, and gets the same numbers either way (docs/tuning.md#parallel-work).
@@ -17,6 +18,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -179,22 +181,27 @@ def compiled_whole(ctx: Context, sp) -> bool:
     from ..controllers.base import ParamSet
     from ..controllers.ilc import learning_arch
 
+    from ..sim import compile as cc
+
     if ctx.linear or not ctx.jit:
         return False
+    if cc._TMP is not None and cc.cache_dir() == Path(cc._TMP):
+        return False  # a private folder per process: what one builds, no other loads
     ps = ParamSet(sp.kind, ctx.ts, ctx.D, ctx.u_max, dict(sp.fixed), dict(sp.options))
     return learning_arch(ps) is None
 
 
 def idle_slots(runner, busy: int) -> int:
-    """How many of ``runner``'s workers are left idle by ``busy`` tasks of this tune: its own
-    process pool's size, or a shared pool's slots, less ``busy`` (0 in this process, or for an
-    executor whose size is not known)."""
+    """How many of ``runner``'s workers have nothing to do: the size of the tune's own process
+    pool less its ``busy`` tasks; on a pool shared through :class:`Lanes`, its slots that no
+    task runs in or waits for (any tune's); 0 in this process, or on an executor whose size is
+    not known (Dask)."""
     ex = getattr(runner, "executor", None)
     if ex is None:
         return 0
+    if isinstance(ex, _Lane):
+        return ex.free_slots()
     n = getattr(ex, "_max_workers", None)
-    if n is None and isinstance(ex, _Lane):
-        n = ex._lanes.slots
     return max(0, int(n or 0) - int(busy))
 
 
@@ -408,6 +415,15 @@ class Lanes:
 class _Lane:
     def __init__(self, lanes, priority):
         self._lanes, self._priority = lanes, priority
+
+    def free_slots(self) -> int:
+        """Slots of the shared pool that a task of this lane would start in now."""
+        ln = self._lanes
+        with ln._lock:
+            free = ln.slots - ln._running - len(ln._held)
+            if self._priority[0] > 0 and ln._reserve:
+                free = min(free, ln.slots - 1 - ln._running_low)
+        return max(0, free)
 
     def submit(self, fn, *args):
         return self._lanes._submit(self._priority, fn, args)
