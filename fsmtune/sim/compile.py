@@ -35,8 +35,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-__all__ = ["compiled", "cached", "building", "recipe_key", "cache_dir", "openmp_notes_hidden",
-           "CC_FLAGS"]
+__all__ = ["compiled", "cached", "building", "cached_or_compiled", "recipe_key", "cache_dir",
+           "cache_is_private", "openmp_notes_hidden", "CC_FLAGS"]
 
 #: compiler flags of the cached libraries (part of the cache key). ``-O1``: the generated loops
 #: run as fast as with ``-O2`` (a 1.3 MB improved-adrc cost: 7.5 ms per cost and 42 ms per cost
@@ -140,6 +140,12 @@ def cache_dir() -> Path:
         return d
     except OSError:
         return _private_dir()
+
+
+def cache_is_private() -> bool:
+    """The cache folder is this process's own temporary one (:func:`cache_dir` found no
+    writable shared folder): what it compiles, no other process loads."""
+    return _TMP is not None and cache_dir() == Path(_TMP)
 
 
 def _compiler():
@@ -261,6 +267,19 @@ def building(recipe: str):
         if fh is not None:
             fcntl.flock(fh, fcntl.LOCK_UN)
             fh.close()
+
+
+def cached_or_compiled(recipe: str, names, build, name: str):
+    """``(functions, loaded)``: the functions ``names`` of ``recipe``'s library, loaded from the
+    cache (``loaded`` true), else what ``build`` returns when called — a list of
+    ``casadi.Function``, the first ones named ``names`` — :func:`compiled` under ``name`` and
+    the recipe. The lookup and the build
+    hold the recipe's lock (:func:`building`), so concurrent processes build it once."""
+    with building(recipe):
+        fns = cached(recipe, names)
+        if fns is not None:
+            return fns, True
+        return compiled(build(), name, recipe=recipe), False
 
 
 def compiled(functions, name: str = "fsmtune_fn", recipe: str | None = None):

@@ -192,16 +192,17 @@ def _mapaccum(F, name, n, opts):
 
 def _compiled_mapaccum(F, name, n, digest):
     """The rolled ``F`` as an external function of a cached library, or ``None``."""
-    from .compile import building, cached, compiled, recipe_key
+    from .compile import cached_or_compiled, recipe_key
 
-    recipe = recipe_key("mapaccum-adj1", digest, name, int(n))
-    with building(recipe):
-        got = cached(recipe, (name,))
-        if got is not None:
-            return got[0]
-        T = F.mapaccum(name, n, [0], [0])
-        out = compiled([T, T.reverse(1)], f"fsmtune_{name}", recipe=recipe)
-    return out[0] if out[0] is not T else None
+    built = []
+
+    def build():
+        built.append(F.mapaccum(name, n, [0], [0]))
+        return [built[0], built[0].reverse(1)]
+
+    out, _ = cached_or_compiled(recipe_key("mapaccum-adj1", digest, name, int(n)), (name,), build,
+                                f"fsmtune_{name}")
+    return None if built and out[0] is built[0] else out[0]  # (the same one: not compiled)
 
 
 def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, eps=None,

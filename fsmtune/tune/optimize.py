@@ -153,7 +153,7 @@ class Problem:
         to C once (:func:`fsmtune.sim.compile.compiled`, cached on disk). Their gradient
         (:attr:`_JG`) is built when first needed: a space that the race stops, or whose
         polish is skipped, does not build it (docs/tuning.md#compiled-cost-and-the-cache)."""
-        from ..sim.compile import building, cached, compiled, recipe_key
+        from ..sim.compile import cached_or_compiled, compiled, recipe_key
 
         space = self.space
         self._graph, self._recipe = None, None
@@ -162,7 +162,8 @@ class Problem:
         # a learning loop unrolls its trials (tens of trial functions per scenario): generated as
         # one C file that is megabytes that gcc takes minutes over, so there only the trial
         # function is compiled (into the disk cache) and the unrolled graph runs in CasADi's VM
-        if not (jit and not self.ilc):
+        self._whole = jit and not self.ilc  # the cost (and its gradient) generated as C
+        if not self._whole:
             self._J, self._ms = self._cost_functions()
             return
         try:
@@ -172,14 +173,10 @@ class Problem:
         except TypeError:  # a part without a canonical form: build as usual
             self._J, self._ms = compiled(self._cost_functions(), "fsmtune_cost")
             return
-        with building(self._recipe):
-            fns = cached(self._recipe, ("J", "ms"))
-            if fns is not None:
-                # the graph of this very recipe was compiled before: nothing to build
-                self.closed_loop, self._variant_loops = None, []
-                self._J, self._ms = fns
-                return
-            self._J, self._ms = compiled(self._cost_functions(), "fsmtune_cost", recipe=self._recipe)
+        (self._J, self._ms), loaded = cached_or_compiled(self._recipe, ("J", "ms"),
+                                                         self._cost_functions, "fsmtune_cost")
+        if loaded:  # the graph of this very recipe was compiled before: nothing was built
+            self.closed_loop, self._variant_loops = None, []
 
     def _cost_graph(self):
         """Build the closed loops of the cost (nominal and robustness variants) and return
@@ -191,11 +188,10 @@ class Problem:
         plant, hysteresis, cost_variants, eps_arg, seed, rate_weight, ratio_max, jit = self._graph_args
         space = self.space
         jit_parts = jit and self.ilc
-        whole = jit and not self.ilc  # the cost is generated as C
         cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
-                               eps=eps_arg, jit=jit_parts, seed=seed, parallel=whole)
+                               eps=eps_arg, jit=jit_parts, seed=seed, parallel=self._whole)
         loops_v = [build_closed_loop(pv, self.ps, scv, hysteresis, free=space.names, eps=eps_arg,
-                                     jit=jit_parts, seed=seed, parallel=whole)
+                                     jit=jit_parts, seed=seed, parallel=self._whole)
                    for _, pv, scv in cost_variants]
         self.closed_loop = cl
         self._variant_loops = loops_v
@@ -254,7 +250,7 @@ class Problem:
     def _gradient_function(self):
         import casadi as ca
 
-        from ..sim.compile import building, cached, compiled, openmp_notes_hidden, recipe_key
+        from ..sim.compile import cached_or_compiled, compiled, openmp_notes_hidden, recipe_key
 
         def build():
             if self._graph is None:  # the cost came from the cache: its graph again
@@ -265,17 +261,13 @@ class Problem:
                 grad = ca.gradient(f, p)
             return ca.Function("JG", [p, *ein], [J, f, grad])
 
-        jit = self._graph_args[-1]
-        if not (jit and not self.ilc):
+        if not self._whole:
             return build()
         if self._recipe is None:
             return compiled([build()], "fsmtune_grad")[0]
-        recipe = recipe_key("tuning-cost-gradient", self._recipe)
-        with building(recipe):
-            fns = cached(recipe, ("JG",))
-            if fns is not None:
-                return fns[0]
-            return compiled([build()], "fsmtune_grad", recipe=recipe)[0]
+        fns, _ = cached_or_compiled(recipe_key("tuning-cost-gradient", self._recipe), ("JG",),
+                                    lambda: [build()], "fsmtune_grad")
+        return fns[0]
 
     def _p0(self) -> np.ndarray:
         """The set's values of the free gains (the law's default, else 0, for one it lacks)."""

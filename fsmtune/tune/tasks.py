@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -185,8 +184,8 @@ def compiled_whole(ctx: Context, sp) -> bool:
 
     if ctx.linear or not ctx.jit:
         return False
-    if cc._TMP is not None and cc.cache_dir() == Path(cc._TMP):
-        return False  # a private folder per process: what one builds, no other loads
+    if cc.cache_is_private():
+        return False
     ps = ParamSet(sp.kind, ctx.ts, ctx.D, ctx.u_max, dict(sp.fixed), dict(sp.options))
     return learning_arch(ps) is None
 
