@@ -146,12 +146,14 @@ def test_gradient_is_built_on_first_use_into_a_library_of_its_own(tmp_path, monk
                     ca.Function("JG", [p, *ein], [J, f, ca.gradient(f, p)]),
                     ca.Function("ms", [p, *ein], [ca.vertcat(*ms)])], "together")
     pv = sp.from_unit(x)
-    together = [np.asarray(v, dtype=float) for v in one[1](pv, 1.0)]
-    lazy = [np.asarray(v, dtype=float) for v in again._JG(pv, 1.0)]
+    inputs = again._eps_in  # the width, then the scenario data
+    assert inputs[0] == 1.0 and len(inputs) == len(ein) > 1
+    together = [np.asarray(v, dtype=float) for v in one[1](pv, *inputs)]
+    lazy = [np.asarray(v, dtype=float) for v in again._JG(pv, *inputs)]
     for a, b in zip(lazy, together):
         np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(np.asarray(one[0](pv, 1.0)[1], dtype=float),
-                                  np.asarray(again._J(pv, 1.0)[1], dtype=float))
+    np.testing.assert_array_equal(np.asarray(one[0](pv, *inputs)[1], dtype=float),
+                                  np.asarray(again._J(pv, *inputs)[1], dtype=float))
     # a gradient whose library is gone: built again from a graph built again (the cost came
     # from the cache), the same bits
     for idx in (tmp_path / "compiled").glob("recipe-*.txt"):

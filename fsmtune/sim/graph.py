@@ -6,9 +6,10 @@
 evaluates it with ``map`` over its scenarios (:func:`_horizon_outputs`); a learning group rolls
 it over one trial and unrolls the trials in an MX graph with the kind's ``ilc_update`` between
 them as a vector operation (:func:`_trial_outputs`). The scenario data are embedded as ``DM``
-constants once, so a call converts nothing; the rolled functions are optionally compiled with
-gcc into the on-disk cache (docs/model.md#the-sampled-loop,
-docs/tuning.md#compiled-cost-and-the-cache).
+constants once, so a call converts nothing, or, for a loop whose function is generated as C,
+made inputs of the function (``data_pool``: gcc then has no data table to read); the rolled
+functions are optionally compiled with gcc into the on-disk cache
+(docs/model.md#the-sampled-loop, docs/tuning.md#compiled-cost-and-the-cache).
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ from ..controllers.ilc import ilc_gains, ilc_update, learning_arch
 from .oracle import trial_plan
 from .loop import DIVERGENCE_FACTOR, OUTPUTS, init_state, scenario_data, step, trial_length
 
-__all__ = ["ClosedLoop", "build_closed_loop"]
+__all__ = ["ClosedLoop", "build_closed_loop", "loop_data"]
 
 
 @dataclass(frozen=True)
@@ -42,7 +43,9 @@ class ClosedLoop:
         ``function(p) -> (e_0, …, e_{S−1}, u_0, …, u_{S−1})``: ``p`` is the column vector of the
         free gains in the order of :attr:`free`; ``e_i`` (1×n_i) the true error of scenario ``i``
         at every sample (``r − x`` or ``−(x + w)``, no noise), ``u_i`` the saturated command.
-        Everything else (the other gains, plant, scenario data, noise) is a numeric constant.
+        Everything else (the other gains, plant, scenario data, noise) is a numeric constant;
+        built with a ``data_pool``, the scenario data are inputs after ``p`` instead
+        (:attr:`data`).
     free : tuple of str
         Names of the free gains.
     p0 : numpy.ndarray
@@ -56,6 +59,9 @@ class ClosedLoop:
         Signal scale of each scenario (for divergence checks: |e| > DIVERGENCE_FACTOR·scale).
     trial_len : list of int
         ILC trial length per scenario (0 without ILC).
+    data : tuple of (casadi.MX, numpy.ndarray)
+        The data inputs of :attr:`function` after ``p`` (symbol and value), in order; empty
+        when the data are constants.
 
     Examples
     --------
@@ -68,7 +74,7 @@ class ClosedLoop:
         # numeric: cl.evaluate(np.array([0.34, 0.05])) -> dict of numpy arrays
     """
 
-    def __init__(self, function, free, p0, scenarios, masks, scales, trial_len, n_out):
+    def __init__(self, function, free, p0, scenarios, masks, scales, trial_len, n_out, data=()):
         import casadi as ca
 
         self.function = function
@@ -80,10 +86,12 @@ class ClosedLoop:
         self.scales = list(scales)
         self.trial_len = list(trial_len)
         self._n = n_out
+        self.data = tuple(data)
 
-    def __call__(self, p):
-        """``(e_list, u_list)`` for a symbolic or numeric gain vector ``p``."""
-        res = self.function(p)
+    def __call__(self, p, data=None):
+        """``(e_list, u_list)`` for a symbolic or numeric gain vector ``p``; ``data``: the data
+        inputs (default their values; their symbols keep them inputs of a larger graph)."""
+        res = self.function(p, *(v for _, v in self.data) if data is None else data)
         if not isinstance(res, (list, tuple)):
             res = [res]
         S = len(self.scenarios)
@@ -206,7 +214,7 @@ def _compiled_mapaccum(F, name, n, digest):
 
 
 def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, eps=None,
-                      jit=False, seed=0, outputs="eu", parallel=False):
+                      jit=False, seed=0, outputs="eu", parallel=False, data_pool=None):
     """The closed loop over ``scenarios`` as one CasADi function of the free gains.
 
     Parameters
@@ -242,6 +250,11 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     outputs : {'eu', 'all'}
         ``'all'`` additionally returns, per scenario, the whole output matrix
         (:data:`OUTPUTS` rows then the controller state) as extra outputs after the ``u_i``.
+    data_pool : dict, optional
+        Make the data of each group without learning an input of the function
+        (:attr:`ClosedLoop.data`) instead of a constant, registered in this dict
+        (:func:`loop_data`); loops built with one pool share a symbol for identical data.
+        Learning groups keep their data constant.
 
     Returns
     -------
@@ -265,12 +278,14 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     arch = learning_arch(ps)
     ilc = arch is not None
     sds = [scenario_data(plant, sc, seed) for sc in scs]
+    groups = _group_scenarios(ps, scs, sds, ilc)
+    data = _register_data(data_pool, groups, sds) if data_pool is not None else {}
     nc = law.state_size(ps)
     n_out = len(OUTPUTS) + nc
     p = ca.MX.sym("p", len(free) + (1 if eps_input else 0))
     results = {}
     mx_ops = base.casadi_ops(eps=p[len(free)] if eps_input else eps)
-    for key, idx in _group_scenarios(ps, scs, sds, ilc).items():
+    for key, idx in groups.items():
         sd0 = sds[idx[0]]
         sc0 = sd0.scenario
         D = sc0.delay_frames
@@ -279,13 +294,57 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
                            free, len(z0), sd0.data.shape[0], eps_input=eps_input)
         opts = _jit_opts() if jit else {}
         if not ilc:
-            results.update(_horizon_outputs(F, idx, sds, z0, p, opts, parallel))
+            results.update(_horizon_outputs(F, idx, sds, z0, p, opts, parallel,
+                                            data[key][0] if key in data else None))
         else:
             gains = {**const_g, **{nm: p[j] for j, nm in enumerate(free)}}
             results.update(_trial_outputs(F, idx, sds, z0, p, opts, key[5], ps, gains, mx_ops))
-    fun = _loop_function(p, [results[i] for i in range(len(scs))], outputs)
+    inputs = list(dict((id(v[0]), v) for v in data.values()).values())  # in order, once each
+    fun = _loop_function(p, [results[i] for i in range(len(scs))], outputs,
+                         [sym for sym, _ in inputs])
     return ClosedLoop(fun, free, p0, scs, [sd.mask for sd in sds], [sd.scale for sd in sds],
-                      [trial_length(ps, sc) if ilc else 0 for sc in scs], n_out)
+                      [trial_length(ps, sc) if ilc else 0 for sc in scs], n_out, inputs)
+
+
+def loop_data(plant, ps, scenarios, seed, pool) -> list:
+    """Register in ``pool`` the data that :func:`build_closed_loop` with ``data_pool=pool``
+    makes inputs, without building anything (the values a cost loaded from the cache is
+    called with); returns the loop's ``(symbol, value)`` inputs in order.
+
+    Parameters
+    ----------
+    plant, ps, scenarios, seed
+        As for :func:`build_closed_loop`.
+    pool : dict
+        The pool (``{(shape, digest): (casadi.MX, numpy.ndarray)}``), filled in place.
+    """
+    from .scenarios import get_scenarios
+
+    scs = get_scenarios(scenarios)
+    ilc = learning_arch(ps) is not None
+    sds = [scenario_data(plant, sc, seed) for sc in scs]
+    data = _register_data(pool, _group_scenarios(ps, scs, sds, ilc), sds)
+    return list(dict((id(v[0]), v) for v in data.values()).values())
+
+
+def _register_data(pool, groups, sds) -> dict:
+    """``{group key: (symbol, value)}`` for the groups without learning (``key[5] == 0``): each
+    group's data side by side (the order of its ``map``), under one symbol per distinct value
+    in ``pool``."""
+    import hashlib
+
+    import casadi as ca
+
+    out = {}
+    for key, idx in groups.items():
+        if key[5]:
+            continue
+        arr = np.ascontiguousarray(np.hstack([sds[i].data for i in idx]), dtype=float)
+        k = (arr.shape, hashlib.sha256(arr.tobytes()).hexdigest())
+        if k not in pool:
+            pool[k] = (ca.MX.sym(f"data_{len(pool)}", *arr.shape), arr)
+        out[key] = pool[k]
+    return out
 
 
 def _group_scenarios(ps, scs, sds, ilc) -> dict:
@@ -305,10 +364,11 @@ def _group_scenarios(ps, scs, sds, ilc) -> dict:
     return groups
 
 
-def _horizon_outputs(F, idx, sds, z0, p, opts, parallel=False) -> dict:
+def _horizon_outputs(F, idx, sds, z0, p, opts, parallel=False, data=None) -> dict:
     """The horizon path of a group without learning: the step ``F`` rolled over the horizon with
     ``mapaccum`` (the state accumulated; data, correction and gains mapped), one call mapped
-    over the group's scenarios ``idx`` (an OpenMP map when ``parallel``). Returns
+    over the group's scenarios ``idx`` (an OpenMP map when ``parallel``); ``data``: the
+    symbol of the group's data (default: their values as a constant). Returns
     ``{scenario index: output matrix}``."""
     import casadi as ca
 
@@ -326,7 +386,7 @@ def _horizon_outputs(F, idx, sds, z0, p, opts, parallel=False) -> dict:
     elif S > 1:
         Hm = H.map(S)
     Z0 = ca.DM(np.tile(z0[:, None], (1, S)))
-    Dall = ca.DM(np.hstack([sds[i].data for i in idx]))
+    Dall = ca.DM(np.hstack([sds[i].data for i in idx])) if data is None else data
     _, OUT = Hm(Z0, Dall, 0, p)
     return {i: OUT[:, s * sd0.n:(s + 1) * sd0.n] for s, i in enumerate(idx)}
 
@@ -395,8 +455,8 @@ def _update_function(mx_ops, ps, g_num, N):
     return call
 
 
-def _loop_function(p, results, outputs):
-    """``casadi.Function('closed_loop', [p], e_0.., u_0.. [, out_0..])`` from the output
+def _loop_function(p, results, outputs, data=()):
+    """``casadi.Function('closed_loop', [p, *data], e_0.., u_0.. [, out_0..])`` from the output
     matrix of each scenario (rows :data:`OUTPUTS`, then the controller state)."""
     import casadi as ca
 
@@ -406,4 +466,5 @@ def _loop_function(p, results, outputs):
     if outputs == "all":
         outs += [results[i] for i in range(S)]
         names += [f"out_{i}" for i in range(S)]
-    return ca.Function("closed_loop", [p], outs, ["p"], names)
+    return ca.Function("closed_loop", [p, *data], outs,
+                       ["p", *(f"data_{i}" for i in range(len(data)))], names)

@@ -132,10 +132,12 @@ class Problem:
         if shared is not None and (shared.eps is None) == (eps is None):
             self.closed_loop, self._variant_loops = shared.closed_loop, shared._variant_loops
             self._J, self._ms, self._shared = shared._J, shared._ms, shared
+            self._data_in = shared._data_in
         else:
             self._build_cost(plant, hysteresis, cost_variants, eps_arg, seed, rate_weight,
                              ratio_max, jit)
-        self._eps_in = () if eps is None else (float(eps),)
+        # the inputs after the gains: the smoothing width, the scenario data
+        self._eps_in = (() if eps is None else (float(eps),)) + self._data_in
         # a first call (loads the compiled library)
         with np.errstate(all="ignore"):
             self._J(self._p0(), *self._eps_in)
@@ -163,6 +165,9 @@ class Problem:
         # one C file that is megabytes that gcc takes minutes over, so there only the trial
         # function is compiled (into the disk cache) and the unrolled graph runs in CasADi's VM
         self._whole = jit and not self.ilc  # the cost (and its gradient) generated as C
+        # generated as C, the scenario data are inputs (gcc reads no table of them); their
+        # values, from the scenarios alone, also serve a cost loaded from the cache
+        self._data_in = self._cost_data() if self._whole else ()
         if not self._whole:
             self._J, self._ms = self._cost_functions()
             return
@@ -178,9 +183,25 @@ class Problem:
         if loaded:  # the graph of this very recipe was compiled before: nothing was built
             self.closed_loop, self._variant_loops = None, []
 
+    def _loops(self):
+        """``(plant, scenarios)`` of the cost's closed loops: nominal, then the variants."""
+        plant, _, cost_variants = self._graph_args[:3]
+        return [(plant, self.scenarios)] + [(pv, scv) for _, pv, scv in cost_variants]
+
+    def _cost_data(self) -> tuple:
+        """The values of the cost's data inputs, in the order of :meth:`_cost_graph`'s."""
+        import casadi as ca
+
+        from ..sim.graph import loop_data
+
+        pool = {}
+        for pl, scs in self._loops():
+            loop_data(pl, self.ps, scs, self._graph_args[4], pool)
+        return tuple(ca.DM(v) for _, v in pool.values())
+
     def _cost_graph(self):
         """Build the closed loops of the cost (nominal and robustness variants) and return
-        ``(p, eps inputs, J, f, nominal mean squares)`` as CasADi expressions."""
+        ``(p, eps and data inputs, J, f, nominal mean squares)`` as CasADi expressions."""
         import casadi as ca
 
         from ..sim.graph import build_closed_loop
@@ -188,17 +209,18 @@ class Problem:
         plant, hysteresis, cost_variants, eps_arg, seed, rate_weight, ratio_max, jit = self._graph_args
         space = self.space
         jit_parts = jit and self.ilc
-        cl = build_closed_loop(plant, self.ps, self.scenarios, hysteresis, free=space.names,
-                               eps=eps_arg, jit=jit_parts, seed=seed, parallel=self._whole)
-        loops_v = [build_closed_loop(pv, self.ps, scv, hysteresis, free=space.names, eps=eps_arg,
-                                     jit=jit_parts, seed=seed, parallel=self._whole)
-                   for _, pv, scv in cost_variants]
+        pool = {} if self._whole else None
+        cl, *loops_v = [build_closed_loop(pl, self.ps, scs, hysteresis, free=space.names,
+                                          eps=eps_arg, jit=jit_parts, seed=seed,
+                                          parallel=self._whole, data_pool=pool)
+                        for pl, scs in self._loops()]
         self.closed_loop = cl
         self._variant_loops = loops_v
         p = ca.MX.sym("p", space.dim)
-        ein = [] if eps_arg is None else [ca.MX.sym("eps")]
-        pe = ca.vertcat(p, *ein)
-        e, u = cl(pe)
+        width = [] if eps_arg is None else [ca.MX.sym("eps")]
+        pe = ca.vertcat(p, *width)
+        ein = width + [sym for sym, _ in (pool or {}).values()]  # the inputs after p
+        e, u = cl(pe, [sym for sym, _ in cl.data])
         terms = []
         for w, ei, ui, m in zip(cl.weights, e, u, cl.masks):
             ms = ca.dot(w, ei * ei)
@@ -211,7 +233,7 @@ class Problem:
         R = 0 * J
         thr = math.log(0.8 * ratio_max ** 2)
         for clv in loops_v:
-            ev, _ = clv(pe)
+            ev, _ = clv(pe, [sym for sym, _ in clv.data])
             for w, ei, mn in zip(clv.weights, ev, ms_nom):
                 r = ca.log(ca.dot(w, ei * ei) + 1e-12) - ca.log(mn + 1e-12) - thr
                 # fmax(NaN, 0) is 0: a variant that diverges to NaN costs nothing here (its
