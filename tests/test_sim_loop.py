@@ -119,30 +119,42 @@ def test_numpy_and_casadi_agree_integrator():
         assert np.max(np.abs(out_ca - run.out)) < 1e-9
 
 
-def test_data_as_inputs_give_the_same_loop_and_one_symbol_for_the_same_data():
+def test_a_pool_shares_data_inputs_and_steps_with_the_same_bits():
     # a cost generated as C takes the scenario data as inputs instead of a constant table: the
     # same bits, identical data under one symbol across loops (the robustness variants of a
-    # cost), and loop_data gives the values in the order of the inputs without a build
-    from fsmtune.sim import loop_data
+    # cost), and loop_data gives the values in the order of the inputs without a build; a
+    # variant that differs only in the plant's coefficients shares the step
+    from fsmtune.sim import GraphPool, loop_data
 
     scs = paper_table1()[1:3]
     ps = integrator(0.9)
     ref = build_closed_loop(PAPER_PLANT, ps, scs, free=("g",)).function(np.array([0.5]))
-    pool = {}
-    nominal = build_closed_loop(PAPER_PLANT, ps, scs, free=("g",), data_pool=pool)
-    variant = build_closed_loop(PAPER_PLANT.scaled(k=1.3), ps, scs, free=("g",), data_pool=pool)
-    other = build_closed_loop(PAPER_PLANT, ps, scs, free=("g",), seed=4, data_pool=pool)
-    assert len(pool) == 2 and len(nominal.data) == 1
+    pool = GraphPool()
+    nominal = build_closed_loop(PAPER_PLANT, ps, scs, free=("g",), pool=pool)
+    variant = build_closed_loop(PAPER_PLANT.scaled(k=1.3), ps, scs, free=("g",), pool=pool)
+    other = build_closed_loop(PAPER_PLANT, ps, scs, free=("g",), seed=4, pool=pool)
+    assert len(pool.data) == 2 and len(nominal.data) == 1
     assert variant.data[0][0] is nominal.data[0][0] and other.data[0][0] is not nominal.data[0][0]
     assert nominal.function.n_in() == 2
     got = nominal.function(np.array([0.5]), nominal.data[0][1])
     for a, b in zip(got, ref):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    again = {}
+    # the gain variant runs the nominal loop's step with its own coefficients; one more
+    # frame of delay is another state, another step
+    assert len(pool._steps) == 1
+    late = tuple(dataclasses.replace(sc, delay_frames=sc.delay_frames + 1) for sc in scs)
+    build_closed_loop(PAPER_PLANT, ps, late, free=("g",), pool=pool)
+    assert len(pool._steps) == 2
+    alone = build_closed_loop(PAPER_PLANT.scaled(k=1.3), ps, scs, free=("g",)).function(np.array([0.5]))
+    shared = variant.function(np.array([0.5]), variant.data[0][1])
+    for a, b in zip(shared, alone):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert not np.array_equal(np.asarray(shared[0]), np.asarray(got[0]))
+    again = GraphPool()
     for pl, seed in ((PAPER_PLANT, 0), (PAPER_PLANT.scaled(k=1.3), 0), (PAPER_PLANT, 4)):
         loop_data(pl, ps, scs, seed, again)
-    assert list(again) == list(pool)
-    for (_, va), (_, vb) in zip(again.values(), pool.values()):
+    assert list(again.data) == list(pool.data)
+    for (_, va), (_, vb) in zip(again.data.values(), pool.data.values()):
         np.testing.assert_array_equal(va, vb)
 
 

@@ -14,7 +14,7 @@ CasADi and matplotlib are imported only when a function needs them.
 from .analysis import (LoopAnalysis, analyse_loop, closed_loop_ss, excitable_radius, ilc_norm,
                        sensitivity_peak)
 from .discretise import PlantDiscretisation, discretise_plant, plant_ss
-from .graph import ClosedLoop, build_closed_loop, loop_data
+from .graph import ClosedLoop, GraphPool, build_closed_loop, loop_data
 from .oracle import RawRun, run_numpy
 from .scenarios import Scenario, Sine, get_scenarios, load_scenarios, paper_sim, paper_table1
 from .simulate import SIM_SCHEMA, ScenarioResult, SimResult, simulate
@@ -22,7 +22,7 @@ from .loop import DIVERGENCE_FACTOR, OUTPUTS, ScenarioData, scenario_data, step
 
 __all__ = ["LoopAnalysis", "analyse_loop", "closed_loop_ss", "excitable_radius", "ilc_norm",
            "sensitivity_peak", "PlantDiscretisation", "discretise_plant", "plant_ss", "ClosedLoop",
-           "build_closed_loop", "loop_data", "RawRun", "run_numpy", "Scenario", "Sine", "get_scenarios",
+           "GraphPool", "build_closed_loop", "loop_data", "RawRun", "run_numpy", "Scenario", "Sine", "get_scenarios",
            "load_scenarios", "paper_sim", "paper_table1", "SIM_SCHEMA", "ScenarioResult",
            "SimResult", "simulate", "DIVERGENCE_FACTOR", "OUTPUTS", "ScenarioData",
            "scenario_data", "step"]

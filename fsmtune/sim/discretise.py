@@ -56,6 +56,24 @@ class PlantDiscretisation:
             return 0
         return self.m + 1
 
+    @functools.cached_property
+    def terms(self) -> dict:
+        """Where the coefficients act in the loop's plant step: ``{name: [index, …]}`` over
+        ``Ad`` (row, column), ``G0``, ``G1`` (row), ``Phi`` (row, sub-step) and
+        ``feedthrough`` (``()``), in the order the step uses them. A zero coefficient is left
+        out (a single mode keeps all of ``Ad``), so a CasADi graph holds only what acts."""
+        nx, M, Ad, G1, Phi = self.nx, self.substeps, self.Ad, self.G1, self.Phi
+        return {"Ad": [(r, c) for r in range(nx) for c in range(nx) if nx == 2 or Ad[r, c] != 0.0],
+                "G0": list(range(nx)),
+                "G1": [r for r in range(nx) if self.n_vbuf and G1[r] != 0.0],
+                "Phi": [(r, j) for r in range(nx) for j in range(M) if Phi[r, j] != 0.0],
+                "feedthrough": [()] if self.feedthrough else []}
+
+    @functools.cached_property
+    def term_sets(self) -> dict:
+        """:attr:`terms` as sets (the per-sample loop asks whether a term acts)."""
+        return {k: frozenset(v) for k, v in self.terms.items()}
+
 
 def _expm_int(A, B, h):
     """``(e^{A·h}, ∫_0^h e^{A·s} ds·B)`` via the augmented matrix exponential (exact ZOH)."""

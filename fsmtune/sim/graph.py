@@ -7,8 +7,10 @@ evaluates it with ``map`` over its scenarios (:func:`_horizon_outputs`); a learn
 it over one trial and unrolls the trials in an MX graph with the kind's ``ilc_update`` between
 them as a vector operation (:func:`_trial_outputs`). The scenario data are embedded as ``DM``
 constants once, so a call converts nothing, or, for a loop whose function is generated as C,
-made inputs of the function (``data_pool``: gcc then has no data table to read); the rolled
-functions are optionally compiled with gcc into the on-disk cache
+made inputs of the function (a :class:`GraphPool`: gcc then has no data table to read). Loops
+built with one pool (a cost's nominal loop and its robustness variants) also share their step
+functions where only the plant's coefficients differ: those are then an input of the step.
+The rolled functions are optionally compiled with gcc into the on-disk cache
 (docs/model.md#the-sampled-loop, docs/tuning.md#compiled-cost-and-the-cache).
 """
 from __future__ import annotations
@@ -23,7 +25,7 @@ from ..controllers.ilc import ilc_gains, ilc_update, learning_arch
 from .oracle import trial_plan
 from .loop import DIVERGENCE_FACTOR, OUTPUTS, init_state, scenario_data, step, trial_length
 
-__all__ = ["ClosedLoop", "build_closed_loop", "loop_data"]
+__all__ = ["ClosedLoop", "GraphPool", "build_closed_loop", "loop_data"]
 
 
 @dataclass(frozen=True)
@@ -44,8 +46,8 @@ class ClosedLoop:
         free gains in the order of :attr:`free`; ``e_i`` (1×n_i) the true error of scenario ``i``
         at every sample (``r − x`` or ``−(x + w)``, no noise), ``u_i`` the saturated command.
         Everything else (the other gains, plant, scenario data, noise) is a numeric constant;
-        built with a ``data_pool``, the scenario data are inputs after ``p`` instead
-        (:attr:`data`).
+        built with a :class:`GraphPool` that makes data inputs, the scenario data are inputs
+        after ``p`` instead (:attr:`data`).
     free : tuple of str
         Names of the free gains.
     p0 : numpy.ndarray
@@ -147,9 +149,58 @@ def _jit_opts(flags=("-O1",)) -> dict:
                             "cleanup": False, "directory": _jit_dir() + "/"}}
 
 
+class GraphPool:
+    """What closed loops built together share (:func:`build_closed_loop`'s ``pool``).
+
+    The loops of one pool must have the same controller set, free gains, smoothing and
+    hysteresis model (a cost's nominal loop and its robustness variants); they may differ in the
+    plant and the scenarios. Groups of scenarios whose steps differ only in the plant's
+    coefficients (a gain variant) share one step function, rolled once, with the coefficients
+    as its input. With ``data_inputs`` the data of the groups without learning are inputs of
+    the loops' functions too, identical data under one symbol (:attr:`data`).
+    """
+
+    def __init__(self, data_inputs: bool = True):
+        self.data_inputs = bool(data_inputs)
+        #: ``{(shape, digest): (casadi.MX, numpy.ndarray)}``, in the order of registration
+        self.data = {}
+        self._steps = {}
+        self._rolled = {}
+
+
+class _Coef:
+    """The plant's coefficients as entries of a symbol (see :func:`step`'s ``coef``)."""
+
+    def __init__(self, disc, m):
+        nx, M = disc.nx, disc.substeps
+        self.Ad = np.zeros((nx, nx), dtype=object)
+        self.G0 = np.zeros(nx, dtype=object)
+        self.G1 = np.zeros(nx, dtype=object)
+        self.Phi = np.zeros((nx, M), dtype=object)
+        self.feedthrough = 0.0
+        i = 0
+        for name, at in disc.terms.items():
+            for ix in at:
+                if name == "feedthrough":
+                    self.feedthrough = m[i]
+                else:
+                    getattr(self, name)[ix] = m[i]
+                i += 1
+
+
+def _coef_values(disc) -> np.ndarray:
+    """The coefficients of ``disc`` in the order of :class:`_Coef`'s symbol."""
+    vals = []
+    for name, at in disc.terms.items():
+        a = getattr(disc, name)
+        vals += [float(a) if name == "feedthrough" else float(a[ix]) for ix in at]
+    return np.array(vals, dtype=float)
+
+
 def _step_function(law, ps, plant_g, disc, topology, D, arch, hysteresis, ops, free, nz, ndata,
-                   name="loop_step", eps_input=False):
-    """SX Function ``(z, dk, c, p) -> (z_next, out)`` of one period."""
+                   name="loop_step", eps_input=False, coef_input=False):
+    """SX Function ``(z, dk, c, p) -> (z_next, out)`` of one period; with ``coef_input`` a fifth
+    input ``m``, the plant's coefficients (:func:`_coef_values`), instead of their numbers."""
     import casadi as ca
 
     z = ca.SX.sym("z", nz)
@@ -164,9 +215,13 @@ def _step_function(law, ps, plant_g, disc, topology, D, arch, hysteresis, ops, f
     g = law.derive(ops, ps, gains)
     zl = [z[i] for i in range(nz)]
     dl = [dk[i] for i in range(ndata)]
-    zn, out = step(ops, law, ps, g, disc, topology, D, zl, dl, c, arch, hysteresis)
-    return ca.Function(name, [z, dk, c, p], [ca.vertcat(*zn), ca.vertcat(*out)],
-                       ["z", "dk", "c", "p"], ["z_next", "out"])
+    m = ca.SX.sym("m", sum(map(len, disc.terms.values()))) if coef_input else None
+    zn, out = step(ops, law, ps, g, disc, topology, D, zl, dl, c, arch, hysteresis,
+                   coef=None if m is None else _Coef(disc, [m[i] for i in range(m.numel())]))
+    ins, names = [z, dk, c, p], ["z", "dk", "c", "p"]
+    if m is not None:
+        ins, names = ins + [m], names + ["m"]
+    return ca.Function(name, ins, [ca.vertcat(*zn), ca.vertcat(*out)], names, ["z_next", "out"])
 
 
 #: compiled horizon/trial functions by (step function, length, options): a JIT compile is
@@ -214,7 +269,7 @@ def _compiled_mapaccum(F, name, n, digest):
 
 
 def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, eps=None,
-                      jit=False, seed=0, outputs="eu", parallel=False, data_pool=None):
+                      jit=False, seed=0, outputs="eu", parallel=False, pool=None):
     """The closed loop over ``scenarios`` as one CasADi function of the free gains.
 
     Parameters
@@ -250,11 +305,11 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     outputs : {'eu', 'all'}
         ``'all'`` additionally returns, per scenario, the whole output matrix
         (:data:`OUTPUTS` rows then the controller state) as extra outputs after the ``u_i``.
-    data_pool : dict, optional
-        Make the data of each group without learning an input of the function
-        (:attr:`ClosedLoop.data`) instead of a constant, registered in this dict
-        (:func:`loop_data`); loops built with one pool share a symbol for identical data.
-        Learning groups keep their data constant.
+    pool : GraphPool, optional
+        Share step functions with the other loops of the pool; with its ``data_inputs`` the
+        data of each group without learning are an input of the function
+        (:attr:`ClosedLoop.data`, :func:`loop_data`) instead of a constant. Learning groups
+        keep their data constant.
 
     Returns
     -------
@@ -268,6 +323,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     eps_input = isinstance(eps, str)
     if eps_input and eps != "input":
         raise ValueError(f"eps must be a number, None or 'input', not {eps!r}")
+    ops_given = ops is not None
     if ops is None:
         ops = base.casadi_ops(eps=None if eps_input else eps)
     free = tuple(free)
@@ -279,7 +335,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
     ilc = arch is not None
     sds = [scenario_data(plant, sc, seed) for sc in scs]
     groups = _group_scenarios(ps, scs, sds, ilc)
-    data = _register_data(data_pool, groups, sds) if data_pool is not None else {}
+    data = _register_data(pool, groups, sds) if pool is not None and pool.data_inputs else {}
     nc = law.state_size(ps)
     n_out = len(OUTPUTS) + nc
     p = ca.MX.sym("p", len(free) + (1 if eps_input else 0))
@@ -290,15 +346,32 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
         sc0 = sd0.scenario
         D = sc0.delay_frames
         z0 = init_state(law, ps, sd0.disc, D, hysteresis)
-        F = _step_function(law, ps, const_g, sd0.disc, sc0.topology, D, arch, hysteresis, ops,
-                           free, len(z0), sd0.data.shape[0], eps_input=eps_input)
         opts = _jit_opts() if jit else {}
+
+        def make(coef_input, sd0=sd0, sc0=sc0, D=D, z0=z0):
+            return _step_function(law, ps, const_g, sd0.disc, sc0.topology, D, arch, hysteresis,
+                                  ops, free, len(z0), sd0.data.shape[0], eps_input=eps_input,
+                                  coef_input=coef_input)
+
+        if pool is None:
+            F, coef = make(False), None
+        else:
+            # everything the step depends on but the plant's coefficients (the loops of a pool
+            # share the controller set, free gains, smoothing and hysteresis model)
+            skey = (id(ps), id(hysteresis), free, eps_input, None if ops_given else eps,
+                    id(ops) if ops_given else None, key[:6], sc0.topology, arch, len(z0),
+                    sd0.data.shape[0], sd0.disc.m, sd0.disc.C.tobytes(),
+                    tuple((k, tuple(v)) for k, v in sd0.disc.terms.items()))
+            if skey not in pool._steps:
+                pool._steps[skey] = make(True)
+            F, coef = pool._steps[skey], ca.DM(_coef_values(sd0.disc))
         if not ilc:
             results.update(_horizon_outputs(F, idx, sds, z0, p, opts, parallel,
-                                            data[key][0] if key in data else None))
+                                            data[key][0] if key in data else None, coef, pool))
         else:
             gains = {**const_g, **{nm: p[j] for j, nm in enumerate(free)}}
-            results.update(_trial_outputs(F, idx, sds, z0, p, opts, key[5], ps, gains, mx_ops))
+            results.update(_trial_outputs(F, idx, sds, z0, p, opts, key[5], ps, gains, mx_ops,
+                                          coef, pool))
     inputs = list(dict((id(v[0]), v) for v in data.values()).values())  # in order, once each
     fun = _loop_function(p, [results[i] for i in range(len(scs))], outputs,
                          [sym for sym, _ in inputs])
@@ -307,16 +380,16 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
 
 
 def loop_data(plant, ps, scenarios, seed, pool) -> list:
-    """Register in ``pool`` the data that :func:`build_closed_loop` with ``data_pool=pool``
-    makes inputs, without building anything (the values a cost loaded from the cache is
-    called with); returns the loop's ``(symbol, value)`` inputs in order.
+    """Register in ``pool`` the data that :func:`build_closed_loop` with ``pool=pool`` makes
+    inputs, without building anything (the values a cost loaded from the cache is called
+    with); returns the loop's ``(symbol, value)`` inputs in order.
 
     Parameters
     ----------
     plant, ps, scenarios, seed
         As for :func:`build_closed_loop`.
-    pool : dict
-        The pool (``{(shape, digest): (casadi.MX, numpy.ndarray)}``), filled in place.
+    pool : GraphPool
+        The pool (its :attr:`GraphPool.data`), filled in place.
     """
     from .scenarios import get_scenarios
 
@@ -341,9 +414,9 @@ def _register_data(pool, groups, sds) -> dict:
             continue
         arr = np.ascontiguousarray(np.hstack([sds[i].data for i in idx]), dtype=float)
         k = (arr.shape, hashlib.sha256(arr.tobytes()).hexdigest())
-        if k not in pool:
-            pool[k] = (ca.MX.sym(f"data_{len(pool)}", *arr.shape), arr)
-        out[key] = pool[k]
+        if k not in pool.data:
+            pool.data[k] = (ca.MX.sym(f"data_{len(pool.data)}", *arr.shape), arr)
+        out[key] = pool.data[k]
     return out
 
 
@@ -364,43 +437,60 @@ def _group_scenarios(ps, scs, sds, ilc) -> dict:
     return groups
 
 
-def _horizon_outputs(F, idx, sds, z0, p, opts, parallel=False, data=None) -> dict:
+def _rolled(pool, key, build):
+    """``build()`` once per ``key`` in ``pool`` (without a pool, every time)."""
+    if pool is None:
+        return build()
+    if key not in pool._rolled:
+        pool._rolled[key] = build()
+    return pool._rolled[key]
+
+
+def _horizon_outputs(F, idx, sds, z0, p, opts, parallel=False, data=None, coef=None,
+                     pool=None) -> dict:
     """The horizon path of a group without learning: the step ``F`` rolled over the horizon with
     ``mapaccum`` (the state accumulated; data, correction and gains mapped), one call mapped
     over the group's scenarios ``idx`` (an OpenMP map when ``parallel``); ``data``: the
-    symbol of the group's data (default: their values as a constant). Returns
-    ``{scenario index: output matrix}``."""
+    symbol of the group's data (default: their values as a constant); ``coef``: the plant's
+    coefficients when ``F`` takes them; ``pool``: where the rolled functions are shared.
+    Returns ``{scenario index: output matrix}``."""
     import casadi as ca
 
     from .compile import openmp_notes_hidden
 
     sd0 = sds[idx[0]]
-    H = _mapaccum(F, "horizon", sd0.n, opts)  # z accumulated; dk, c, p mapped
     S = len(idx)
+    # z accumulated; dk, c, p (and the coefficients) mapped
+    H = _rolled(pool, (id(F), "horizon", sd0.n, bool(opts)),
+                lambda: _mapaccum(F, "horizon", sd0.n, opts))
     Hm = H
     if S > 1 and parallel:
         # generated as C: its loop runs the group's scenarios in parallel threads (the same
         # arithmetic per run, so the same bits); CasADi's own evaluator would run them serially
-        with openmp_notes_hidden():
-            Hm = H.map(S, "openmp")
+        def par():
+            with openmp_notes_hidden():
+                return H.map(S, "openmp")
+
+        Hm = _rolled(pool, (id(H), "openmp", S), par)
     elif S > 1:
-        Hm = H.map(S)
+        Hm = _rolled(pool, (id(H), "serial", S), lambda: H.map(S))
     Z0 = ca.DM(np.tile(z0[:, None], (1, S)))
     Dall = ca.DM(np.hstack([sds[i].data for i in idx])) if data is None else data
-    _, OUT = Hm(Z0, Dall, 0, p)
+    _, OUT = Hm(Z0, Dall, 0, p, *(() if coef is None else (coef,)))
     return {i: OUT[:, s * sd0.n:(s + 1) * sd0.n] for s, i in enumerate(idx)}
 
 
-def _trial_outputs(F, idx, sds, z0, p, opts, N, ps, gains, mx_ops) -> dict:
+def _trial_outputs(F, idx, sds, z0, p, opts, N, ps, gains, mx_ops, coef=None, pool=None) -> dict:
     """The unrolled-ILC path of a learning group: the step ``F`` rolled over one trial of ``N``
     samples, the trials of each scenario of ``idx`` chained in an MX graph with the kind's
     ``ilc_update`` between them (a vector operation on the correction, from the error the
     controller saw; a last partial trial is padded, run and cut, without an update). ``gains``
-    are the gains (the free ones entries of ``p``), ``mx_ops`` the MX math. Returns
-    ``{scenario index: output matrix}``."""
+    are the gains (the free ones entries of ``p``), ``mx_ops`` the MX math; ``coef`` and
+    ``pool`` as for :func:`_horizon_outputs`. Returns ``{scenario index: output matrix}``."""
     import casadi as ca
 
-    T = _mapaccum(F, "trial", N, opts)
+    T = _rolled(pool, (id(F), "trial", N, bool(opts)), lambda: _mapaccum(F, "trial", N, opts))
+    extra = () if coef is None else (coef,)
     g_num = ilc_gains(mx_ops, ps, ps.law.derive(mx_ops, ps, gains))
     update = _update_function(mx_ops, ps, g_num, N)
     ndata = sds[idx[0]].data.shape[0]
@@ -416,7 +506,7 @@ def _trial_outputs(F, idx, sds, z0, p, opts, N, ps, gains, mx_ops) -> dict:
             dtr = sd.data[:, s0:s0 + L]
             if L < N:  # a last partial trial: pad, run, keep the first L samples
                 dtr = np.hstack([dtr, np.zeros((ndata, N - L))])
-            Zs, OUT = T(z, ca.DM(dtr), cseq, p)
+            Zs, OUT = T(z, ca.DM(dtr), cseq, p, *extra)
             z = Zs[:, -1]
             cols.append(OUT[:, :L])
             if L == N:

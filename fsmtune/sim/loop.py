@@ -198,7 +198,7 @@ def init_state(law, ps, disc, delay_frames, hysteresis=None) -> np.ndarray:
 
 
 def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames: int,
-         z, dk, c=0.0, arch=None, hysteresis=None):
+         z, dk, c=0.0, arch=None, hysteresis=None, coef=None):
     """One controller period of the closed loop (see the module docstring for the convention).
 
     Parameters
@@ -231,6 +231,10 @@ def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames
         Model in front of the plant with ``init_state()`` and
         ``step(ops, state, u_new) -> (state, v)`` (docs/model.md#hysteresis-in-the-loop);
         ``None``: ``v = u``.
+    coef : object, optional
+        The plant's coefficients ``Ad, G0, G1, Phi, feedthrough`` to use instead of ``disc``'s
+        numbers (CasADi symbols: one step function then serves plants that differ only in
+        them); which terms act still follows ``disc``.
 
     Returns
     -------
@@ -244,7 +248,7 @@ def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames
     M = disc.substeps
     d = [dk[3 + j] for j in range(M)]
 
-    x_out = _plant_output(disc, xp, vbuf)
+    x_out = _plant_output(disc, xp, vbuf, coef)
     y_true = x_out + w if topology == "ccd" else x_out
     y_meas = y_true + noise
     if D > 0:
@@ -264,7 +268,7 @@ def step(ops, law, ps, g, disc: PlantDiscretisation, topology: str, delay_frames
         xh_next = list(xh_next)
     else:
         xh_next, v = [], u
-    xp_next, vbuf_next = _plant_step(disc, xp, v, vbuf, d)
+    xp_next, vbuf_next = _plant_step(disc, xp, v, vbuf, d, coef)
     z_next = xp_next + list(xc_next) + xh_next + ybuf_next + vbuf_next
     out = [r - y_true, r - y_seen, u, y_seen, v] + list(xc_next)
     return z_next, out
@@ -285,22 +289,23 @@ def _split_state(z, nx, nc, nh, D, nvb):
     return xp, xc, xh, ybuf, vbuf
 
 
-def _plant_output(disc: PlantDiscretisation, xp, vbuf):
+def _plant_output(disc: PlantDiscretisation, xp, vbuf, coef=None):
     """The plant's output at ``t_k``: ``C·x`` (the modes' positions) plus the feed-through of
     the input held just before ``t_k − τ`` (``v_{k−m−1}``, in the buffer)."""
     y = xp[0]
     for j in range(2, disc.nx, 2):
         y = y + xp[j]
     if disc.feedthrough:
-        y = y + float(disc.feedthrough) * vbuf[disc.m]
+        y = y + (float(disc.feedthrough) if coef is None else coef.feedthrough) * vbuf[disc.m]
     return y
 
 
-def _plant_step(disc: PlantDiscretisation, xp, v, vbuf, d):
+def _plant_step(disc: PlantDiscretisation, xp, v, vbuf, d, coef=None):
     """One period of the exact ZOH plant: ``(x_next, v buffer next)`` from the plant state
     ``xp``, this sample's plant input ``v``, the buffer of past inputs ``vbuf`` (``v_{k−1}``
-    first) and the disturbance sub-step values ``d``. Terms with a zero coefficient are left
-    out, so the CasADi graph holds only what acts."""
+    first) and the disturbance sub-step values ``d``; only the terms of
+    :attr:`PlantDiscretisation.terms`, with ``coef``'s coefficients (see :func:`step`) when
+    given."""
     nvb = disc.n_vbuf
     M = disc.substeps
     # plant input after the plant's own delay: v_{k-m} and v_{k-m-1}
@@ -312,20 +317,29 @@ def _plant_step(disc: PlantDiscretisation, xp, v, vbuf, d):
         v0, v1 = v, 0.0
         vbuf_next = []
     Ad, G0, G1, Phi = disc.Ad, disc.G0, disc.G1, disc.Phi
+    if coef is None:
+        def num(a):  # a Python float: a constant of a CasADi graph
+            return float(a)
+    else:
+        Ad, G0, G1, Phi = coef.Ad, coef.G0, coef.G1, coef.Phi
+
+        def num(a):
+            return a
+    on = disc.term_sets
+    on_ad, on_g1, on_phi = on["Ad"], on["G1"], on["Phi"]
     xp_next = []
     nx = disc.nx
     for row in range(nx):
         acc = None
         for col in range(nx):
-            # a single mode keeps all four terms; a modal plant's zero blocks are left out
-            if nx == 2 or Ad[row, col] != 0.0:
-                t = float(Ad[row, col]) * xp[col]
+            if (row, col) in on_ad:
+                t = num(Ad[row, col]) * xp[col]
                 acc = t if acc is None else acc + t
-        acc = float(G0[row]) * v0 if acc is None else acc + float(G0[row]) * v0
-        if nvb and G1[row] != 0.0:
-            acc = acc + float(G1[row]) * v1
+        acc = num(G0[row]) * v0 if acc is None else acc + num(G0[row]) * v0
+        if row in on_g1:
+            acc = acc + num(G1[row]) * v1
         for j in range(M):
-            if Phi[row, j] != 0.0:
-                acc = acc + float(Phi[row, j]) * d[j]
+            if (row, j) in on_phi:
+                acc = acc + num(Phi[row, j]) * d[j]
         xp_next.append(acc)
     return xp_next, vbuf_next

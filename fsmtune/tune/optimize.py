@@ -192,34 +192,36 @@ class Problem:
         """The values of the cost's data inputs, in the order of :meth:`_cost_graph`'s."""
         import casadi as ca
 
-        from ..sim.graph import loop_data
+        from ..sim.graph import GraphPool, loop_data
 
-        pool = {}
+        pool = GraphPool()
         for pl, scs in self._loops():
             loop_data(pl, self.ps, scs, self._graph_args[4], pool)
-        return tuple(ca.DM(v) for _, v in pool.values())
+        return tuple(ca.DM(v) for _, v in pool.data.values())
 
     def _cost_graph(self):
         """Build the closed loops of the cost (nominal and robustness variants) and return
         ``(p, eps and data inputs, J, f, nominal mean squares)`` as CasADi expressions."""
         import casadi as ca
 
-        from ..sim.graph import build_closed_loop
+        from ..sim.graph import GraphPool, build_closed_loop
 
         plant, hysteresis, cost_variants, eps_arg, seed, rate_weight, ratio_max, jit = self._graph_args
         space = self.space
         jit_parts = jit and self.ilc
-        pool = {} if self._whole else None
+        # one pool: the nominal loop and a gain variant share their step functions, and,
+        # generated as C, the data are inputs
+        pool = GraphPool(data_inputs=self._whole)
         cl, *loops_v = [build_closed_loop(pl, self.ps, scs, hysteresis, free=space.names,
                                           eps=eps_arg, jit=jit_parts, seed=seed,
-                                          parallel=self._whole, data_pool=pool)
+                                          parallel=self._whole, pool=pool)
                         for pl, scs in self._loops()]
         self.closed_loop = cl
         self._variant_loops = loops_v
         p = ca.MX.sym("p", space.dim)
         width = [] if eps_arg is None else [ca.MX.sym("eps")]
         pe = ca.vertcat(p, *width)
-        ein = width + [sym for sym, _ in (pool or {}).values()]  # the inputs after p
+        ein = width + [sym for sym, _ in pool.data.values()]  # the inputs after p
         e, u = cl(pe, [sym for sym, _ in cl.data])
         terms = []
         for w, ei, ui, m in zip(cl.weights, e, u, cl.masks):
