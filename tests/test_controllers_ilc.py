@@ -31,6 +31,32 @@ def test_q_taps_are_a_zero_phase_unit_dc_low_pass():
     assert np.max(np.abs(eig.imag)) < 1e-12 and abs(eig[8]) < 0.2  # real (zero phase), low pass
 
 
+def test_windowed_sinc_q_passes_the_band_below_its_cutoff_and_closes_above():
+    # the residual 1 - Q at a disturbance bounds what the learning can remove: the windowed sinc
+    # keeps it small where the Hann window of the same stopband droops
+    def one_minus_q(t, f, ts=1e-3):
+        k = np.arange(1, len(t))
+        return 1.0 - (t[0] + 2.0 * np.sum(t[1:] * np.cos(2 * np.pi * f * ts * k)))
+
+    s, h = q_taps(27, 45.0, 1e-3), q_taps(10)
+    assert s[0] + 2 * s[1:].sum() == pytest.approx(1.0)
+    assert abs(one_minus_q(s, 15.0)) < 0.005 and abs(one_minus_q(s, 20.0)) < 0.03
+    assert one_minus_q(h, 20.0) > 0.1
+    for f in (100.0, 200.0, 400.0):
+        assert abs(1.0 - one_minus_q(s, f)) < 0.005  # closed: Q(f) ~ 0
+    assert np.array_equal(q_taps(5, 0.0, 1e-3), q_taps(5))  # no cutoff: the Hann window
+    with pytest.raises(ValueError, match="Nyquist"):
+        q_taps(5, 500.0, 1e-3)
+    with pytest.raises(ValueError, match="Nyquist"):
+        q_taps(5, 40.0)  # a cutoff needs the period
+    # the taps a set derives, and those its lifted Q applies
+    g = _derived(ParamSet("integrator", ts_s=1e-3, options={"ilc": True, "ilc_forget": "none"},
+                          gains={"ilc_q_halfwidth": 27.0, "ilc_q_cutoff_hz": 45.0}))
+    assert [g[f"ilc_q_{i}"] for i in range(28)] == list(s)
+    Q = q_matrix(g, 200)
+    assert np.allclose(Q.sum(axis=1), 1.0) and np.allclose(Q, Q.T)
+
+
 def test_lead_defaults_to_delay_frames_plus_one():
     ps = ParamSet("improved-adrc-ilc", delay_frames=3)
     assert ps.law.derive(NUMPY, ps, {})["ilc_lead"] == 4.0

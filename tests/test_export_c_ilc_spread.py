@@ -158,22 +158,24 @@ def test_the_trial_end_finishes_only_the_samples_that_need_its_error(built, cid)
 _HAND = dict(r=50.0, h=0.01, w0=20.0, b0=100.0, c=2.0, lambda1=7.0, mu1=0.5, q1=5.0, p1=7.0,
              gamma1=0.01, d_max=1.0)
 _OPTS = {"eso_model": "none", "eso_disc": "euler", "adaptive": "bounded", "ilc": True}
-#: id -> (N, lead, Q half-width, arch, forgetting); ILC gains small enough for a stable loop, and
+#: id -> (N, lead, Q half-width, arch, forgetting[, Q cutoff Hz]); ILC gains small enough for a stable loop, and
 #: large enough that the learned signal moves u by 3-5 % of max|u| (300x the tolerance)
 LOOP_CASES = {
     "N7-l3-m3-parallel-const": (7, 3, 3, "parallel", "const"),
     "N12-l4-m1-serial-paper": (12, 4, 1, "serial", "paper"),
     "N12-l9-m2-parallel-none": (12, 9, 2, "parallel", "none"),
     "N100-l2-m10-parallel-paper": (100, 2, 10, "parallel", "paper"),
+    # a windowed-sinc Q filter (the taps are all the C sees)
+    "N200-l1-m27s45-parallel-none": (200, 1, 27, "parallel", "none", 45.0),
 }
 
 
 @pytest.mark.parametrize("cid", list(LOOP_CASES))
 def test_c_matches_python_in_the_simulator_loop_at_short_trials(tmp_path, cid):
-    n, lead, m, arch, forget = LOOP_CASES[cid]
+    n, lead, m, arch, forget, *fc = LOOP_CASES[cid]
     ps = ParamSet("improved-adrc-ilc", 1e-3, 1, math.inf,
                   {**_HAND, "ilc_p": 0.05, "ilc_gamma": 1e-5, "ilc_lead": lead, "ilc_q_halfwidth": m,
-                   "ilc_forget_phi": 0.05, "ilc_trial_len": n},
+                   "ilc_forget_phi": 0.05, "ilc_trial_len": n, "ilc_q_cutoff_hz": (fc or [0.0])[0]},
                   {**_OPTS, "ilc_arch": arch, "ilc_forget": forget})
     sc = replace({s.name: s for s in sim.paper_table1()}["ccd-10hz"], ilc_trial_len=n, duration_s=2.0,
                  metric_start_s=1.0)  # the set's trial and the scenario's agree

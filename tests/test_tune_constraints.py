@@ -100,6 +100,22 @@ def test_ilc_spaces_enumerate_architectures():
     assert all(s.options["ilc"] for s in sps)
 
 
+def test_sinc_q_filters_follow_the_top_frequency_and_fit_the_trial():
+    from fsmtune.tune.space import sinc_q_filters
+
+    scs = paper_table1()
+    assert sinc_q_filters(scs, 1e-3, 200) == ((27, 45.0), (20, 60.0))
+    assert sinc_q_filters(scs, 1e-3, 0) == ()  # a 50-sample trial at 20 Hz: too short
+    assert sinc_q_filters(scs[:1], 1e-3, 1000) == ((107, 11.25), (80, 15.0))  # 5 Hz alone
+    assert sinc_q_filters(scs[:1], 1e-3, 0) == ()  # 215 taps on its own 200-sample trial
+    sps = ilc_spaces("improved-adrc-ilc", {"w0": 2.0}, {"eso_model": "none"}, delay_frames=1,
+                     trial_len=200, q_filters=sinc_q_filters(scs, 1e-3, 200))
+    sinc = [s for s in sps if s.fixed["ilc_q_cutoff_hz"] > 0]
+    assert len(sps) == 84 and len(sinc) == 24
+    assert {(s.fixed["ilc_q_halfwidth"], s.fixed["ilc_q_cutoff_hz"]) for s in sinc} == {(27.0, 45.0), (20.0, 60.0)}
+    assert all("s45" in s.label or "s60" in s.label for s in sinc)
+
+
 def test_variant_ilc_norms_match_analysis_on_the_variant_plant():
     ps = _integ("serial", p=0.3, q=2)
     scs = paper_table1()

@@ -9,8 +9,10 @@ Trial ``j = 1, 2, …`` has ``N = ilc_trial_len`` samples, indexed ``t = 0..N−
 all indices modulo ``N`` (periodic signals); ``l = ilc_lead``; ``e = r − y`` with ``r`` the
 *original* reference (before any serial correction). Forgetting (option ``ilc_forget``):
 ``'paper'`` ``φ(j) = 1/j³`` (eq. 29), ``'const'`` ``φ = ilc_forget_phi``, ``'none'`` ``φ = 0``.
-``Q`` is an optional zero-phase FIR (symmetric Hann taps, half-width ``ilc_q_halfwidth``
-samples, unit DC gain) applied to the whole trial circularly; half-width 0 means no filter.
+``Q`` is an optional zero-phase FIR (symmetric taps, half-width ``ilc_q_halfwidth`` samples,
+unit DC gain) applied to the whole trial circularly; half-width 0 means no filter. The taps
+are a Hann window, or, with a cutoff ``ilc_q_cutoff_hz > 0``, a Hann-windowed sinc low-pass
+(flat below the cutoff: docs/controllers.md#q-filter).
 
 Timing convention (docs/controllers.md#ilc-timing; the simulator, the tuner's graph and the C
 port all follow it): the controller call at trial sample ``t`` applies the learned value
@@ -42,7 +44,8 @@ __all__ = ["ILC_GAINS", "ILC_DEFAULTS", "ILC_ARCHS", "ILC_FORGETS", "ilc_enabled
            "q_matrix", "impulse_matrix", "iteration_matrix", "ilc_convergence_spectrum",
            "ilc_convergence_norm"]
 
-ILC_GAINS = ("ilc_p", "ilc_gamma", "ilc_lead", "ilc_trial_len", "ilc_forget_phi", "ilc_q_halfwidth")
+ILC_GAINS = ("ilc_p", "ilc_gamma", "ilc_lead", "ilc_trial_len", "ilc_forget_phi", "ilc_q_halfwidth",
+             "ilc_q_cutoff_hz")
 #: The paper's P = 1, Γ = 0.5. ``ilc_lead`` defaults to ``delay_frames + 1`` (see ilc_derive);
 #: ``ilc_trial_len = 0`` means "the scenario's trial" (the simulator sets it per scenario).
 ILC_DEFAULTS = {n: GAINS[n].default for n in ILC_GAINS if n != "ilc_lead"}
@@ -86,15 +89,27 @@ def _int_gain(x, name):
     return int(v)
 
 
-def q_taps(halfwidth) -> np.ndarray:
+def q_taps(halfwidth, cutoff_hz=0.0, ts_s=None) -> np.ndarray:
     """Zero-phase Q-filter taps ``q_0..q_m`` (symmetric: ``q_{-k} = q_k``), unit DC gain.
 
     Hann window ``w_k = cos²(π·k/(2(m+1)))`` with ``m`` = ``halfwidth`` (samples, a
-    non-negative integer, else ``ValueError``); ``m = 0`` gives ``[1]`` (no filter).
+    non-negative integer, else ``ValueError``); ``m = 0`` gives ``[1]`` (no filter). With
+    ``cutoff_hz`` above 0 the window tapers the ideal low-pass ``sinc(2·f_c·Ts·k)`` instead: a
+    passband near 1 to about half the cutoff, where the window alone already droops
+    (docs/controllers.md#q-filter); ``ts_s`` (the period, s) is then needed and ``f_c`` must
+    lie below the Nyquist frequency.
     """
     m = _int_gain(halfwidth, "ilc_q_halfwidth")
     k = np.arange(m + 1)
     w = np.cos(np.pi * k / (2.0 * (m + 1))) ** 2
+    fc = float(cutoff_hz)
+    if not (math.isfinite(fc) and fc >= 0.0):
+        raise ValueError(f"ilc_q_cutoff_hz must be a finite number >= 0, got {cutoff_hz!r}")
+    if fc > 0.0 and m > 0:
+        if ts_s is None or not 0.0 < fc < 0.5 / float(ts_s):
+            raise ValueError(f"ilc_q_cutoff_hz {fc:g} must lie below the Nyquist frequency "
+                             f"{0.5 / float(ts_s) if ts_s else math.nan:g} Hz")
+        w = w * np.sinc(2.0 * fc * float(ts_s) * k)
     return w / (w[0] + 2.0 * w[1:].sum())
 
 
@@ -104,7 +119,8 @@ def ilc_derive(ops, ps, g) -> dict:
     The ILC gains of ``g`` (defaults from :data:`ILC_DEFAULTS`), ``ilc_lead`` (default
     ``delay_frames + 1``), the integer checks of ``ilc_lead``, ``ilc_trial_len`` and
     ``ilc_q_halfwidth`` (numbers, not symbols), the options ``ilc_forget`` and ``ilc_arch``
-    validated, and the Q taps as scalars ``ilc_q_0..ilc_q_m``. ``ops`` (the math namespace of
+    validated, and the Q taps (:func:`q_taps` of ``ilc_q_halfwidth``, ``ilc_q_cutoff_hz``) as
+    scalars ``ilc_q_0..ilc_q_m``. ``ops`` (the math namespace of
     the caller) is not needed by these constants.
     """
     _choice(ps, "ilc_forget", ILC_FORGETS, "paper")
@@ -114,7 +130,8 @@ def ilc_derive(ops, ps, g) -> dict:
         out["ilc_lead"] = float(ps.delay_frames + 1)
     out["ilc_lead"] = float(_int_gain(out["ilc_lead"], "ilc_lead"))
     out["ilc_trial_len"] = float(_int_gain(out["ilc_trial_len"], "ilc_trial_len"))
-    for i, q in enumerate(q_taps(out["ilc_q_halfwidth"])):
+    out["ilc_q_cutoff_hz"] = float(out["ilc_q_cutoff_hz"])
+    for i, q in enumerate(q_taps(out["ilc_q_halfwidth"], out["ilc_q_cutoff_hz"], ps.ts_s)):
         out[f"ilc_q_{i}"] = float(q)
     return out
 

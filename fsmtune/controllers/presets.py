@@ -39,7 +39,7 @@ PRESETS = {
     "paper:improved-adrc-ilc": ParamSet(
         "improved-adrc-ilc", 1e-3, 1, math.inf,
         {**_PAPER_GAINS, "ilc_p": 1.0, "ilc_gamma": 0.5, "ilc_lead": 2.0, "ilc_trial_len": 0.0,
-         "ilc_forget_phi": 0.0, "ilc_q_halfwidth": 0.0},
+         "ilc_forget_phi": 0.0, "ilc_q_halfwidth": 0.0, "ilc_q_cutoff_hz": 0.0},
         {**_PAPER_OPTIONS, "ilc": True, "ilc_arch": "parallel", "ilc_forget": "paper"}),
 }
 

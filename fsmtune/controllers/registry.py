@@ -130,6 +130,8 @@ GAINS = _g(
     GainSpec("ilc_forget_phi", 0.0, lo=0.0, hi=1.0, doc="constant forgetting (ilc_forget='const')"),
     GainSpec("ilc_q_halfwidth", 0.0, lo=0.0, hi=1000.0, unit="samples", integer=True,
              doc="Q-filter half-width (0: none)"),
+    GainSpec("ilc_q_cutoff_hz", 0.0, lo=0.0, hi=1e6, unit="Hz",
+             doc="Q-filter cutoff: a Hann-windowed sinc (0: the Hann window alone)"),
 )
 
 #: every option any kind understands
@@ -148,7 +150,8 @@ _TD = ("r", "h")
 _ESO = ("w0", "b0", "a0", "a1")
 _SMC = ("c", "lambda1", "mu1", "q1", "p1", "gamma1", "d_max")
 _NLSEF = ("beta1", "beta2", "alpha1", "alpha2", "delta")
-_ILC = ("ilc_p", "ilc_gamma", "ilc_lead", "ilc_trial_len", "ilc_forget_phi", "ilc_q_halfwidth")
+_ILC = ("ilc_p", "ilc_gamma", "ilc_lead", "ilc_trial_len", "ilc_forget_phi", "ilc_q_halfwidth",
+        "ilc_q_cutoff_hz")
 _ESO_OPTS = ("eso_model", "eso_disc", "eso_form", "eso_delay_comp")
 _ILC_OPTS = ("ilc", "ilc_arch", "ilc_forget")
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from ..controllers.registry import KIND_NAMES, PAPER_GAINS
 
-__all__ = ["Var", "Space", "quasi_random", "feedback_spaces", "ilc_spaces", "bandwidth_start",
+__all__ = ["Var", "Space", "quasi_random", "feedback_spaces", "ilc_spaces", "sinc_q_filters", "bandwidth_start",
            "paper_start", "FEEDBACK_KIND", "KIND_NAMES", "BUDGET_LIMITS", "check_budget"]
 
 #: admissible values of the tuner's budget keys (``fsmtune.tune.BUDGETS``; docs/limits.md):
@@ -279,10 +279,49 @@ def feedback_spaces(kind: str, plant, ts_s: float = 1e-3, delay_frames: int = 1)
 #: and 11.9 % for 2, 5, 7 and 10; the list stops at 10 because a half-width of 20 would leave
 #: 38 % (docs/controllers.md#q-filter).
 ILC_Q_HALFWIDTHS = (0, 2, 5, 7, 10)
+#: the windowed-sinc Q filters tried beside them (:func:`sinc_q_filters`): cutoffs at these
+#: multiples of the highest frequency of the scenarios' periodic signals. Near 1 to half the
+#: cutoff, they leave a small residual 1 − Q at the disturbance, and with a half-width of
+#: ``1.2/(f_c·Ts)`` samples they are closed from 100 Hz up as the Hann filters of 10 samples are
+#: (on paper-table1, 27 and 20 samples for 45 and 60 Hz; docs/controllers.md#q-filter)
+ILC_Q_SINC_CUTOFFS = (2.25, 3.0)
+_SINC_SPAN = 1.2
+
+
+def sinc_q_filters(scenarios, ts_s: float, trial_len: int = 0) -> tuple:
+    """``((halfwidth, cutoff_hz), …)`` of the windowed-sinc Q filters for ``scenarios`` at the
+    period ``ts_s`` (:data:`ILC_Q_SINC_CUTOFFS`); empty when no scenario carries a periodic
+    signal. A filter whose cutoff reaches 0.45/Ts, or whose taps would span half the trial
+    (``trial_len``, else the shortest scenario trial), is left out.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        Their beam (``ccd``) or reference (``tracking``) sines set the top frequency.
+    ts_s : float
+        Controller period (s).
+    trial_len : int
+        The learning's trial length (samples; 0: the scenarios' own).
+    """
+    f_top, trials = 0.0, []
+    for sc in scenarios:
+        sines = sc.beam if sc.topology == "ccd" else sc.reference
+        f_top = max([f_top] + [abs(float(s.freq_hz)) for s in sines if s.amplitude != 0])
+        trials.append(int(trial_len) or sc.trial_len)
+    n = min((t for t in trials if t > 0), default=0)
+    out = []
+    for mult in ILC_Q_SINC_CUTOFFS:
+        fc = mult * f_top
+        if not 0.0 < fc < 0.45 / ts_s:
+            continue
+        m = max(1, int(round(_SINC_SPAN / (fc * ts_s))))
+        if m <= 1000 and (n == 0 or 2 * m + 1 <= n // 2):
+            out.append((m, float(fc)))
+    return tuple(out)
 
 
 def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, delay_frames: int = 1,
-               trial_len: int = 0) -> list:
+               trial_len: int = 0, q_filters=()) -> list:
     """ILC sub-problems on top of tuned feedback gains: one per architecture, lead, Q-filter and
     forgetting choice (docs/tuning.md#ilc-stage). Free: ``ilc_p``, ``ilc_gamma`` (and
     ``ilc_forget_phi`` with constant forgetting); the feedback gains and the trial length are
@@ -303,29 +342,33 @@ def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, de
     trial_len : int
         The trial length (samples) written as the gain ``ilc_trial_len``; 0: each scenario's
         own.
+    q_filters : sequence of (int, float)
+        Windowed-sinc Q filters ``(halfwidth, cutoff_hz)`` to try besides the Hann ones
+        (:func:`sinc_q_filters`).
 
     Returns
     -------
     list of Space
-        60 spaces: ``serial``/``parallel`` × 3 leads × :data:`ILC_Q_HALFWIDTHS` ×
-        ``none``/``const`` forgetting.
+        ``serial``/``parallel`` × 3 leads × (:data:`ILC_Q_HALFWIDTHS` and ``q_filters``) ×
+        ``none``/``const`` forgetting: 60 spaces without sinc filters.
     """
     out = []
     base_opts = {**dict(feedback_options), "ilc": True}
     for arch in ("serial", "parallel"):
         for lead in (delay_frames, delay_frames + 1, delay_frames + 2):
-            for q in ILC_Q_HALFWIDTHS:
+            for q, fc in [(q, 0.0) for q in ILC_Q_HALFWIDTHS] + [tuple(f) for f in q_filters]:
                 for forget in ("none", "const"):
                     vs = [Var("ilc_p", 1e-3, 2.0), Var("ilc_gamma", 1e-8, 1e-2)]
                     if forget == "const":
                         vs.append(Var("ilc_forget_phi", 1e-4, 0.2))
                     fixed = {**dict(feedback_gains), "ilc_lead": float(max(lead, 0)),
-                             "ilc_q_halfwidth": float(q), "ilc_trial_len": float(trial_len)}
+                             "ilc_q_halfwidth": float(q), "ilc_q_cutoff_hz": float(fc),
+                             "ilc_trial_len": float(trial_len)}
                     if forget == "none":
                         fixed["ilc_forget_phi"] = 0.0
                     opts = {**base_opts, "ilc_arch": arch, "ilc_forget": forget}
                     out.append(Space(kind, tuple(vs), fixed, opts,
-                                     f"ilc={arch}/lead{lead}/q{q}/{forget}"))
+                                     f"ilc={arch}/lead{lead}/q{q}{f's{fc:g}' if fc else ''}/{forget}"))
     return out
 
 

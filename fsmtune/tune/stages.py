@@ -16,7 +16,7 @@ from .acceptance import _COST_VARIANTS, _VARIANTS, acceptance, robustness_varian
 from .analytic import is_linear_loop
 from .optimize import BAD
 from .space import (FEEDBACK_KIND, Space, bandwidth_start, feedback_spaces, ilc_spaces, paper_start,
-                    quasi_random)
+                    quasi_random, sinc_q_filters)
 
 __all__ = []
 
@@ -386,7 +386,8 @@ def _pick(plant, cands, scs, hysteresis, *, ts, D, u_max, seed, max_sensitivity,
 
 def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep, variants=(), runner=None):
     """Rank ILC spaces by the best lifted norm over a grid of ``P`` (``Γ``, ``φ`` at their lower
-    bounds); returns the ``keep`` best spaces with a norm < 1 and their grid starts. On a
+    bounds); returns the ``keep`` best spaces with a norm < 1 and their grid starts, the best
+    of each Q-filter family (Hann, windowed sinc) first. On a
     tune's own pool (a ``Runner`` with an executor) the spaces are screened in two halves on
     it, whose workers are idle then; on a pool shared with other tunes (a unit's lanes) a
     half could wait behind a baseline's long polish, so the screen stays here. Where a space
@@ -408,10 +409,19 @@ def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep, variant
     out, seen = [], set()
     for t in ranked:
         o = t[1].options
-        key = (o["ilc_arch"], t[1].fixed["ilc_lead"], t[1].fixed["ilc_q_halfwidth"])
+        key = (o["ilc_arch"], t[1].fixed["ilc_lead"], t[1].fixed["ilc_q_halfwidth"],
+               t[1].fixed.get("ilc_q_cutoff_hz", 0.0))
         if key not in seen:
             seen.add(key)
             out.append(t)
+    # the best choice of each Q-filter family first: the norm ranks convergence, where the Hann
+    # filters' stronger low-pass wins, but not what the windowed sinc gains by passing the
+    # disturbance (its residual 1 - Q), which only the simulation of the learning measures
+    firsts = {}
+    for t in out:
+        firsts.setdefault(t[1].fixed.get("ilc_q_cutoff_hz", 0.0) > 0, t)
+    lead = sorted(firsts.values(), key=out.index)
+    out = lead + [t for t in out if not any(t is u for u in lead)]
     return out[:keep], n_ok
 
 
@@ -508,7 +518,8 @@ def _learning_stage(run: _Run, ps):
     best = None
     for fb_ps in [ps]:
         fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
-        lspaces = ilc_spaces(run.controller, dict(fb_ps.gains), fb_opts, D, trial_len=run.n_trial)
+        lspaces = ilc_spaces(run.controller, dict(fb_ps.gains), fb_opts, D, trial_len=run.n_trial,
+                             q_filters=sinc_q_filters(run.scs, run.ts, run.n_trial))
         rk, n_ok = _ilc_screen(run.plant, lspaces, run.ts, D, [run.n_trial], run.max_sensitivity,
                                bud["ilc_spaces"], _lin_variants(run.plant, D) if run.robust else (),
                                runner=run.runner)
