@@ -158,6 +158,23 @@ def test_a_pool_shares_data_inputs_and_steps_with_the_same_bits():
         np.testing.assert_array_equal(va, vb)
 
 
+def test_compiled_learning_loop_is_the_virtual_machines_bit_for_bit(tmp_path, monkeypatch):
+    # the tuner compiles a learning loop's trial function and its update (a windowed-sinc Q of
+    # 27 taps here); what runs must be the arithmetic of CasADi's own evaluation, to the bit
+    monkeypatch.setenv("FSMTUNE_CACHE_DIR", str(tmp_path))
+    gains = {"g": 0.34, "g2": 0.05, "k": K, "ilc_p": 0.3, "ilc_lead": 2, "ilc_gamma": 1e-4,
+             "ilc_q_halfwidth": 27, "ilc_q_cutoff_hz": 45.0, "ilc_trial_len": 200}
+    ps = ParamSet("integrator", gains=gains,
+                  options={"ilc": True, "ilc_arch": "serial", "ilc_forget": "none"})
+    scs = tuple(dataclasses.replace(s, duration_s=1.0, metric_start_s=0.6) for s in paper_table1()[1:3])
+    p = np.array([0.34, 0.3])
+    vm = build_closed_loop(PAPER_PLANT, ps, scs, free=("g", "ilc_p"), jit=False).function(p)
+    cc = build_closed_loop(PAPER_PLANT, ps, scs, free=("g", "ilc_p"), jit=True).function(p)
+    assert any(f.name.startswith("fsmtune_ilc_update") for f in (tmp_path / "compiled").glob("*.so"))
+    for a, b in zip(cc, vm):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 @pytest.mark.parametrize("arch,p", [("serial", 0.3), ("parallel", 0.3 / K)])
 def test_ilc_on_integrator_numpy_equals_casadi(arch, p):
     ps = integrator(0.34, arch=arch, p=p)

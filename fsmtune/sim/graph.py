@@ -253,6 +253,29 @@ def _mapaccum(F, name, n, opts):
     return fn
 
 
+#: compiled small functions by the digest of their serialisation (see :func:`_compiled_function`)
+_FUNCTION_CACHE: dict = {}
+
+
+def _compiled_function(fn, name):
+    """``fn`` with its first reverse derivative as an external function of a cached library
+    (keyed by the serialised function), or ``fn`` itself when it cannot be compiled. In this
+    process at most 32 are kept."""
+    import hashlib
+
+    from .compile import cached_or_compiled, recipe_key
+
+    digest = hashlib.sha256(fn.serialize().encode()).hexdigest()
+    out = _FUNCTION_CACHE.get(digest)
+    if out is None:
+        if len(_FUNCTION_CACHE) >= 32:
+            _FUNCTION_CACHE.pop(next(iter(_FUNCTION_CACHE)))
+        fns, _ = cached_or_compiled(recipe_key("function-adj1", digest, name), (name,),
+                                    lambda: [fn, fn.reverse(1)], f"fsmtune_{name}")
+        out = _FUNCTION_CACHE[digest] = fns[0]
+    return out
+
+
 def _compiled_mapaccum(F, name, n, digest):
     """The rolled ``F`` as an external function of a cached library, or ``None``."""
     from .compile import cached_or_compiled, recipe_key
@@ -492,7 +515,7 @@ def _trial_outputs(F, idx, sds, z0, p, opts, N, ps, gains, mx_ops, coef=None, po
     T = _rolled(pool, (id(F), "trial", N, bool(opts)), lambda: _mapaccum(F, "trial", N, opts))
     extra = () if coef is None else (coef,)
     g_num = ilc_gains(mx_ops, ps, ps.law.derive(mx_ops, ps, gains))
-    update = _update_function(mx_ops, ps, g_num, N)
+    update = _update_function(mx_ops, ps, g_num, N, compile_=bool(opts))
     ndata = sds[idx[0]].data.shape[0]
     out = {}
     for i in idx:
@@ -516,12 +539,15 @@ def _trial_outputs(F, idx, sds, z0, p, opts, N, ps, gains, mx_ops, coef=None, po
     return out
 
 
-def _update_function(mx_ops, ps, g_num, N):
+def _update_function(mx_ops, ps, g_num, N, compile_=False):
     """``update(c_j, c_1, e_j, j)``: the kind's ``ilc_update`` as one call of a CasADi
     ``Function`` made once, its learning gains and forgetting weight inputs. The unrolled graph
     makes one update per trial and scenario (over a thousand per problem), and each update
     built inline is some forty vector nodes, most of the build's time; the call computes the
-    same operations. Inline where a gain the update needs as a number is a symbol."""
+    same operations. Inline where a gain the update needs as a number is a symbol. With
+    ``compile_`` the function (and its reverse derivative) is compiled like the trial function
+    (:func:`_compiled_function`): a Q filter of ``m`` taps is ``3m`` vector nodes, which
+    CasADi's virtual machine runs one by one at every trial of every evaluation."""
     import casadi as ca
 
     from ..controllers.ilc import ilc_phi
@@ -538,6 +564,8 @@ def _update_function(mx_ops, ps, g_num, N):
     phi, *gs = (ca.MX.sym(n) for n in ("phi", *names))
     out = ilc_update(mx_ops, ps, {**fixed, **dict(zip(names, gs))}, cj, c1, e, 1, phi=phi)
     fn = ca.Function("ilc_update", [cj, c1, e, phi, *gs], [out])
+    if compile_:
+        fn = _compiled_function(fn, "ilc_update")
 
     def call(c, c_1, e_j, j):
         return fn(c, c_1, e_j, ilc_phi(ps, g_num, j), *(g_num[n] for n in names))
