@@ -33,6 +33,7 @@ docs/controllers.md#convergence-norm).
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -294,8 +295,18 @@ def ilc_norm_from_response(ps, g, G_k) -> float:
     phi = float(g["ilc_forget_phi"]) if mode == "const" else 0.0
     wk = 2.0 * np.pi * np.arange(n) / n
     L_k = (P + gam) * np.exp(1j * wk * (1 + lead)) - gam * np.exp(1j * wk * lead)
+    return float(np.max(np.abs(_q_response(tuple(taps), n) * ((1.0 - phi) - L_k * G_k)))) if n else math.nan
+
+
+@functools.lru_cache(maxsize=64)
+def _q_response(taps: tuple, n: int) -> np.ndarray:
+    """``Q_k = q_0 + 2·Σ q_m·cos(m·ω_k)`` at the ``n`` DFT bins (read-only; a screen asks for the
+    same filter at every gain of its grid)."""
+    wk = 2.0 * np.pi * np.arange(n) / n
     Q_k = taps[0] + 2.0 * sum(taps[m] * np.cos(m * wk) for m in range(1, len(taps)))
-    return float(np.max(np.abs(Q_k * ((1.0 - phi) - L_k * G_k)))) if n else math.nan
+    Q_k = np.asarray(Q_k, dtype=float)
+    Q_k.setflags(write=False)
+    return Q_k
 
 
 def ilc_convergence_norm(ps, g, g_impulse) -> float:

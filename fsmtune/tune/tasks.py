@@ -268,13 +268,21 @@ def ilc_screen_task(plant, spaces, ts, D, trial_lens, variants) -> list:
     from .constraints import LinearChecks
 
     out = []
+    checks = {}
     for sp in spaces:
-        ps = ParamSet(sp.kind, ts, D, math.inf, dict(sp.fixed), dict(sp.options))
-        lc = LinearChecks(plant, ps, (), D, ts, trial_lens, variants)
-        A, B, C, Dm = lc.closed_loop(np.zeros(0))
+        # the loop is that of the feedback gains and the architecture: one set of checks per
+        # feedback part and options, the space's learning constants given with each norm
+        fixed_fb = {k: v for k, v in sp.fixed.items() if not k.startswith("ilc_")}
+        key = (sp.kind, tuple(sorted(sp.options.items())), tuple(sorted(fixed_fb.items())))
+        if key not in checks:
+            ps = ParamSet(sp.kind, ts, D, math.inf, dict(sp.fixed), dict(sp.options))
+            lc = LinearChecks(plant, ps, (), D, ts, trial_lens, variants)
+            checks[key] = (lc, lc.closed_loop(np.zeros(0)))
+        lc, (A, B, C, Dm) = checks[key]
+        learning = {k: v for k, v in sp.fixed.items() if k.startswith("ilc_")}
         best = (math.inf, None)
         for pval in np.logspace(-3, math.log10(2.0), 12):
-            g = {"ilc_p": pval, "ilc_gamma": 1e-8,
+            g = {**learning, "ilc_p": pval, "ilc_gamma": 1e-8,
                  "ilc_forget_phi": sp.fixed.get("ilc_forget_phi", 1e-4) or 1e-4}
             nrm = max(lc.ilc_norm(np.zeros(0), n, A, B, C, Dm, g) for n in trial_lens)
             if nrm < 0.98 and variants:
