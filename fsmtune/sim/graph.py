@@ -149,6 +149,13 @@ def _jit_opts(flags=("-O1",)) -> dict:
                             "cleanup": False, "directory": _jit_dir() + "/"}}
 
 
+#: a step shares its function with other plants only up to this many coefficients: the rolled
+#: step repeats its inputs at every sample, and the some 200 coefficients of the 17-mode
+#: CubeSpec model repeated over 4000 samples made its costs twice as slow; the 8 of a single
+#: mode cost some 5 % of a gradient, which a cold tune's shorter compile pays for
+SHARED_STEP_COEFS_MAX = 32
+
+
 class GraphPool:
     """What closed loops built together share (:func:`build_closed_loop`'s ``pool``).
 
@@ -156,7 +163,7 @@ class GraphPool:
     hysteresis model (a cost's nominal loop and its robustness variants); they may differ in the
     plant and the scenarios. Groups of scenarios whose steps differ only in the plant's
     coefficients (a gain variant) share one step function, rolled once, with the coefficients
-    as its input. With ``data_inputs`` the data of the groups without learning are inputs of
+    as its input (up to :data:`SHARED_STEP_COEFS_MAX` of them). With ``data_inputs`` the data of the groups without learning are inputs of
     the loops' functions too, identical data under one symbol (:attr:`data`).
     """
 
@@ -376,7 +383,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
                                   ops, free, len(z0), sd0.data.shape[0], eps_input=eps_input,
                                   coef_input=coef_input)
 
-        if pool is None:
+        if pool is None or sum(map(len, sd0.disc.terms.values())) > SHARED_STEP_COEFS_MAX:
             F, coef = make(False), None
         else:
             # everything the step depends on but the plant's coefficients (the loops of a pool
