@@ -47,8 +47,10 @@ def test_windowed_sinc_q_passes_the_band_below_its_cutoff_and_closes_above():
     assert np.array_equal(q_taps(5, 0.0, 1e-3), q_taps(5))  # no cutoff: the Hann window
     with pytest.raises(ValueError, match="Nyquist"):
         q_taps(5, 500.0, 1e-3)
+    with pytest.raises(ValueError, match="needs the period"):
+        q_taps(5, 40.0)
     with pytest.raises(ValueError, match="Nyquist"):
-        q_taps(5, 40.0)  # a cutoff needs the period
+        q_taps(0, 800.0, 1e-3)  # checked without a filter too
     # the taps a set derives, and those its lifted Q applies
     g = _derived(ParamSet("integrator", ts_s=1e-3, options={"ilc": True, "ilc_forget": "none"},
                           gains={"ilc_q_halfwidth": 27.0, "ilc_q_cutoff_hz": 45.0}))

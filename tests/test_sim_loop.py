@@ -150,6 +150,21 @@ def test_a_pool_shares_data_inputs_and_steps_with_the_same_bits():
     for a, b in zip(shared, alone):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert not np.array_equal(np.asarray(shared[0]), np.asarray(got[0]))
+    # a plant of many coefficients keeps them as constants: each loop its own step, even where
+    # a freed step's id comes again
+    modal = PlantModel.modal([(0.9, 3000.0, 0.6), (0.5, 9000.0, 0.05), (0.3, 14000.0, 0.03),
+                              (-0.2, 20000.0, 0.02), (0.1, 26000.0, 0.02)])
+    plants = (modal.scaled(k=1.3), modal.scaled(k=0.7))
+    want_m = [np.asarray(build_closed_loop(pl, ps, scs, free=("g",)).function(np.array([0.5]))[0])
+              for pl in plants]
+    mpool = GraphPool()
+    for i in range(16):
+        got_m = build_closed_loop(plants[i % 2], ps, scs, free=("g",), pool=mpool)
+        e = got_m.function(np.array([0.5]), got_m.data[0][1])[0]
+        np.testing.assert_array_equal(np.asarray(e), want_m[i % 2])
+        del got_m, e
+    # and nothing rolled is kept under the id of a step the pool does not keep
+    assert not mpool._steps and not mpool._rolled
     again = GraphPool()
     for pl, seed in ((PAPER_PLANT, 0), (PAPER_PLANT.scaled(k=1.3), 0), (PAPER_PLANT, 4)):
         loop_data(pl, ps, scs, seed, again)

@@ -97,6 +97,28 @@ def _compiled_setup(tmp_path, monkeypatch):
     return sp, sp.to_unit(EDGE)
 
 
+def test_compiled_cost_with_data_inputs_is_the_constant_graphs_to_the_bit(tmp_path, monkeypatch):
+    # generated as C the cost takes the scenario data (and a variant's plant coefficients) as
+    # inputs, computed apart from the graph; a data matrix out of order, or another variant's,
+    # would change these numbers. The reference: the same cost in CasADi's virtual machine,
+    # everything a constant. A cost loaded by recipe (no graph) too.
+    from fsmtune.tune.acceptance import _COST_VARIANTS, robustness_variants
+
+    sp, _ = _compiled_setup(tmp_path, monkeypatch)
+    a, b = _short()
+    scs = (a, replace(b, duration_s=0.35, metric_start_s=0.25))  # two groups: two data inputs
+    cv = tuple(v for v in robustness_variants(PAPER_PLANT, scs) if v[0] in _COST_VARIANTS)
+    kw = dict(ts_s=1e-3, delay_frames=1, eps=1.0, cost_variants=cv, seed=3)
+    vm = Problem(PAPER_PLANT, sp, scs, jit=False, **kw)
+    cc = Problem(PAPER_PLANT, sp, scs, jit=True, **kw)
+    loaded = Problem(PAPER_PLANT, sp, scs, jit=True, **kw)
+    assert len(cc._eps_in) == 3 and vm._eps_in == (1.0,) and loaded.closed_loop is None
+    for x in np.random.default_rng(2).random((4, sp.dim)):
+        ref = vm._cost2(x)
+        assert cc._cost2(x) == ref and loaded._cost2(x) == ref
+        np.testing.assert_array_equal(cc.mean_squares(x), vm.mean_squares(x))
+
+
 def test_recipe_cache_loads_the_same_cost_without_building(tmp_path, monkeypatch):
     # a compiled cost is recorded under its recipe; the same recipe in a fresh problem loads
     # the library without building a graph, and another recipe (another scenario) does not

@@ -106,10 +106,12 @@ def q_taps(halfwidth, cutoff_hz=0.0, ts_s=None) -> np.ndarray:
     fc = float(cutoff_hz)
     if not (math.isfinite(fc) and fc >= 0.0):
         raise ValueError(f"ilc_q_cutoff_hz must be a finite number >= 0, got {cutoff_hz!r}")
-    if fc > 0.0 and m > 0:
-        if ts_s is None or not 0.0 < fc < 0.5 / float(ts_s):
+    if fc > 0.0:
+        if ts_s is None:
+            raise ValueError("a Q-filter cutoff (ilc_q_cutoff_hz) needs the period ts_s")
+        if not fc < 0.5 / float(ts_s):
             raise ValueError(f"ilc_q_cutoff_hz {fc:g} must lie below the Nyquist frequency "
-                             f"{0.5 / float(ts_s) if ts_s else math.nan:g} Hz")
+                             f"{0.5 / float(ts_s):g} Hz")
         w = w * np.sinc(2.0 * fc * float(ts_s) * k)
     return w / (w[0] + 2.0 * w[1:].sum())
 

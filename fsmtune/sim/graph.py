@@ -383,6 +383,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
                                   ops, free, len(z0), sd0.data.shape[0], eps_input=eps_input,
                                   coef_input=coef_input)
 
+        shared = None  # the pool, where this group's rolled functions are shared
         if pool is None or sum(map(len, sd0.disc.terms.values())) > SHARED_STEP_COEFS_MAX:
             F, coef = make(False), None
         else:
@@ -393,15 +394,16 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
                     sd0.data.shape[0], sd0.disc.m, sd0.disc.C.tobytes(),
                     tuple((k, tuple(v)) for k, v in sd0.disc.terms.items()))
             if skey not in pool._steps:
-                pool._steps[skey] = make(True)
-            F, coef = pool._steps[skey], ca.DM(_coef_values(sd0.disc))
+                # the objects named by id stay referenced while the pool is: no id is reused
+                pool._steps[skey] = (make(True), (ps, hysteresis, ops))
+            F, coef, shared = pool._steps[skey][0], ca.DM(_coef_values(sd0.disc)), pool
         if not ilc:
             results.update(_horizon_outputs(F, idx, sds, z0, p, opts, parallel,
-                                            data[key][0] if key in data else None, coef, pool))
+                                            data[key][0] if key in data else None, coef, shared))
         else:
             gains = {**const_g, **{nm: p[j] for j, nm in enumerate(free)}}
             results.update(_trial_outputs(F, idx, sds, z0, p, opts, key[5], ps, gains, mx_ops,
-                                          coef, pool))
+                                          coef, shared))
     inputs = list(dict((id(v[0]), v) for v in data.values()).values())  # in order, once each
     fun = _loop_function(p, [results[i] for i in range(len(scs))], outputs,
                          [sym for sym, _ in inputs])
@@ -468,7 +470,9 @@ def _group_scenarios(ps, scs, sds, ilc) -> dict:
 
 
 def _rolled(pool, key, build):
-    """``build()`` once per ``key`` in ``pool`` (without a pool, every time)."""
+    """``build()`` once per ``key`` in ``pool`` (without a pool, every time). The keys name
+    functions by ``id``: only those the pool keeps (its shared steps and what it rolled) may be
+    keys, so that no id is reused while the pool lives."""
     if pool is None:
         return build()
     if key not in pool._rolled:

@@ -151,8 +151,9 @@ class Problem:
     def _build_cost(self, plant, hysteresis, cost_variants, eps_arg, seed, rate_weight, ratio_max,
                     jit):
         """The cost ``J`` with the objective ``f = log J + ρ_r·R``, and the nominal mean squares,
-        as CasADi functions of the free gains (and the smoothing width, when smooth), compiled
-        to C once (:func:`fsmtune.sim.compile.compiled`, cached on disk). Their gradient
+        as CasADi functions of the free gains (then the smoothing width, when smooth, and the
+        scenario data when generated as C: :attr:`_eps_in`), compiled to C once
+        (:func:`fsmtune.sim.compile.compiled`, cached on disk). Their gradient
         (:attr:`_JG`) is built when first needed: a space that the race stops, or whose
         polish is skipped, does not build it (docs/tuning.md#compiled-cost-and-the-cache)."""
         from ..sim.compile import cached_or_compiled, compiled, recipe_key
@@ -256,8 +257,9 @@ class Problem:
 
     @property
     def _JG(self):
-        """``(J, f, ∂f/∂p)`` as a function of the gains (and width): compiled into a library of
-        its own under the cost's recipe, loaded from the cache or built on first use."""
+        """``(J, f, ∂f/∂p)`` as a function of the gains (and the inputs after them): compiled
+        into a library of its own under the cost's recipe, loaded from the cache or built on
+        first use."""
         if self._shared is not None:
             return self._shared._JG
         if self._jg is None:
