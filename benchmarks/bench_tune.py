@@ -57,7 +57,7 @@ class CompiledCost:
         t0 = time.perf_counter()
         ps = ParamSet(sp.kind, 1e-3, 1, math.inf, dict(sp.fixed), dict(sp.options))
         # the tuner caches compiled horizons by structure; a benchmark times every compile
-        _loop._MAPACCUM_CACHE.clear()
+        _loop._COMPILED.clear()
         cl = build_closed_loop(PAPER_PLANT, ps, scs, free=sp.names, jit=jit, seed=SEED)
         p = ca.MX.sym("p", sp.dim)
         J = sum(cl.mean_squares(p)) / len(scs)

@@ -130,7 +130,7 @@ def _tune_once(kind, scs, cache: Path, cold: bool):
 
     os.environ["FSMTUNE_CACHE_DIR"] = str(cache)
     if cold:
-        graph._MAPACCUM_CACHE.clear()
+        graph._COMPILED.clear()
     t0 = time.perf_counter()
     try:
         res = tune(PAPER_PLANT, kind, scs, seed=1, budget="default", robust=True, on_reject="return")

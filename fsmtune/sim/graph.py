@@ -231,10 +231,21 @@ def _step_function(law, ps, plant_g, disc, topology, D, arch, hysteresis, ops, f
     return ca.Function(name, ins, [ca.vertcat(*zn), ca.vertcat(*out)], names, ["z_next", "out"])
 
 
-#: compiled horizon/trial functions by (step function, length, options): a JIT compile is
-#: the dominant cost of building a problem, and structurally identical loops recur (the ILC
-#: learning choices differ only in the trial update, not in the step; smoothing stages)
-_MAPACCUM_CACHE: dict = {}
+#: compiled functions of this process (rolled horizons and trials by step function and length;
+#: the learning update by its serialisation), at most 32: a JIT compile is the dominant cost of
+#: building a problem, and structurally identical loops recur (the ILC learning choices differ
+#: only in the trial update, not in the step; smoothing stages)
+_COMPILED: dict = {}
+
+
+def _kept(key, make):
+    """``make()`` once per ``key`` in this process (:data:`_COMPILED`, the oldest out first)."""
+    fn = _COMPILED.get(key)
+    if fn is None:
+        if len(_COMPILED) >= 32:
+            _COMPILED.pop(next(iter(_COMPILED)))
+        fn = _COMPILED[key] = make()
+    return fn
 
 
 def _mapaccum(F, name, n, opts):
@@ -250,18 +261,9 @@ def _mapaccum(F, name, n, opts):
         return F.mapaccum(name, n, [0], [0], opts)
     import hashlib
 
-    key = (hashlib.sha256(F.serialize().encode()).hexdigest(), name, int(n))
-    fn = _MAPACCUM_CACHE.get(key)
-    if fn is None:
-        if len(_MAPACCUM_CACHE) >= 32:
-            _MAPACCUM_CACHE.pop(next(iter(_MAPACCUM_CACHE)))
-        fn = _MAPACCUM_CACHE[key] = _compiled_mapaccum(F, name, n, key[0]) or F.mapaccum(
-            name, n, [0], [0], opts)
-    return fn
-
-
-#: compiled small functions by the digest of their serialisation (see :func:`_compiled_function`)
-_FUNCTION_CACHE: dict = {}
+    digest = hashlib.sha256(F.serialize().encode()).hexdigest()
+    return _kept(("mapaccum", digest, name, int(n)), lambda: _compiled_mapaccum(
+        F, name, n, digest) or F.mapaccum(name, n, [0], [0], opts))
 
 
 def _compiled_function(fn, name):
@@ -273,14 +275,9 @@ def _compiled_function(fn, name):
     from .compile import cached_or_compiled, recipe_key
 
     digest = hashlib.sha256(fn.serialize().encode()).hexdigest()
-    out = _FUNCTION_CACHE.get(digest)
-    if out is None:
-        if len(_FUNCTION_CACHE) >= 32:
-            _FUNCTION_CACHE.pop(next(iter(_FUNCTION_CACHE)))
-        fns, _ = cached_or_compiled(recipe_key("function-adj1", digest, name), (name,),
-                                    lambda: [fn, fn.reverse(1)], f"fsmtune_{name}")
-        out = _FUNCTION_CACHE[digest] = fns[0]
-    return out
+    return _kept(("function", digest, name), lambda: cached_or_compiled(
+        recipe_key("function-adj1", digest, name), (name,), lambda: [fn, fn.reverse(1)],
+        f"fsmtune_{name}")[0][0])
 
 
 def _compiled_mapaccum(F, name, n, digest):
@@ -404,7 +401,7 @@ def build_closed_loop(plant, ps, scenarios, hysteresis=None, free=(), ops=None, 
             gains = {**const_g, **{nm: p[j] for j, nm in enumerate(free)}}
             results.update(_trial_outputs(F, idx, sds, z0, p, opts, key[5], ps, gains, mx_ops,
                                           coef, shared))
-    inputs = list(dict((id(v[0]), v) for v in data.values()).values())  # in order, once each
+    inputs = _distinct(data)
     fun = _loop_function(p, [results[i] for i in range(len(scs))], outputs,
                          [sym for sym, _ in inputs])
     return ClosedLoop(fun, free, p0, scs, [sd.mask for sd in sds], [sd.scale for sd in sds],
@@ -428,8 +425,12 @@ def loop_data(plant, ps, scenarios, seed, pool) -> list:
     scs = get_scenarios(scenarios)
     ilc = learning_arch(ps) is not None
     sds = [scenario_data(plant, sc, seed) for sc in scs]
-    data = _register_data(pool, _group_scenarios(ps, scs, sds, ilc), sds)
-    return list(dict((id(v[0]), v) for v in data.values()).values())
+    return _distinct(_register_data(pool, _group_scenarios(ps, scs, sds, ilc), sds))
+
+
+def _distinct(data) -> list:
+    """The ``(symbol, value)`` inputs of ``data`` (:func:`_register_data`) in order, once each."""
+    return list({id(v[0]): v for v in data.values()}.values())
 
 
 def _register_data(pool, groups, sds) -> dict:

@@ -417,11 +417,13 @@ def _ilc_screen(plant, spaces, ts, D, trial_lens, max_sensitivity, keep, variant
     # the best choice of each Q-filter family first: the norm ranks convergence, where the Hann
     # filters' stronger low-pass wins, but not what the windowed sinc gains by passing the
     # disturbance (its residual 1 - Q), which only the simulation of the learning measures
-    firsts = {}
+    families, lead = set(), []
     for t in out:
-        firsts.setdefault(t[1].fixed.get("ilc_q_cutoff_hz", 0.0) > 0, t)
-    lead = sorted(firsts.values(), key=out.index)
-    out = lead + [t for t in out if not any(t is u for u in lead)]
+        sinc = t[1].fixed.get("ilc_q_cutoff_hz", 0.0) > 0
+        if sinc not in families:
+            families.add(sinc)
+            lead.append(t)
+    out = lead + [t for t in out if all(t is not u for u in lead)]
     return out[:keep], n_ok
 
 
