@@ -784,11 +784,26 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
         fit = _scan(fit, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at_noise,
                     history, record, vf_start)
     if len(fit.modes) > 1 or fit.prob.feedthrough:
-        fit = _solve(fit.prob, fit.x, delay_max_s, _ITER_FINAL,
-                     stop=lambda x: _cancelling(fit.prob, x, w))
-        fit = _prune(fit, w, n_res, delay_max_s, dropped)
-        if auto:
-            fit = _eliminate(fit, n_res, delay_max_s, dropped)
+        scanned = fit
+
+        def checked(f, refine):
+            out = []
+            if refine:
+                f = _solve(f.prob, f.x, delay_max_s, _ITER_FINAL,
+                           stop=lambda x: _cancelling(f.prob, x, w))
+            f = _prune(f, w, n_res, delay_max_s, out)
+            if auto:
+                f = _eliminate(f, n_res, delay_max_s, out)
+            return f, out
+
+        fit, out = checked(scanned, True)
+        if fit.bic(n_res) > scanned.bic(n_res):
+            # the long refinement walked into degenerate modes (a cancelling pair, a bound)
+            # and dropping them lost more than it had gained: the checks on the scan's fit
+            alt, alt_out = checked(scanned, False)
+            if alt.bic(n_res) < fit.bic(n_res):
+                fit, out = alt, alt_out
+        dropped += out
         if dropped:
             history.append(record(fit, "flagged modes dropped"))
     if fit.prob.feedthrough:
@@ -824,6 +839,7 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
         tau_vf = delay(w, H, q, min(target, _VF_DELAY_ORDER),
                        min(delay_max_s, max(2.0 * fit1.tau, 20.0 / w[-1])))
     prev, best = fit1, fit1
+    lowest = None  # the clean fit of the lowest RSS so far, of any order
     for n in range(2, target + 1):
         cands = []
         # the vector fit with the delay of its own search and, once the refinement has moved
@@ -835,6 +851,13 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
                 cands.append(probd.pack(t, st[0], st[1]))
         for _wi, seed in _seeds(prev, w, H, sigma, 1, []):
             cands.append(probd.pack(prev.tau, prev.modes + [seed], prev.d))
+        if lowest is not None and lowest is not prev and len(lowest.modes) < n - 1:
+            # the last order's fit is worse than an earlier one (its starts all ended in
+            # poorer basins): grow the better one by the missing modes as well, so that one
+            # bad order does not seed the next ones
+            extra = [m for _, m in _seeds(lowest, w, H, sigma, n - len(lowest.modes), [])]
+            if len(extra) == n - len(lowest.modes):
+                cands.append(probd.pack(lowest.tau, lowest.modes + extra, lowest.d))
         # the starts race: after a few steps one far behind the leader is given up
         runs = [_LM(probd, x0, *probd.bounds(x0, delay_max_s)).run(_RACE_STEPS, _FTOL_SCAN)
                 for x0 in cands]
@@ -850,6 +873,8 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
         # (the hard flags, a bound or a cancelling pair, do not depend on the covariance)
         clean = [f for f in fits if not any(map(_hard, _flags(f, None, w).values()))]
         prev = min(clean or fits, key=lambda f: f.rss)
+        if clean and (lowest is None or prev.rss < lowest.rss):
+            lowest = prev
         history.append(record(prev, "order scanned" if clean else "order scanned (flagged)"))
         if not auto:
             best = prev
