@@ -80,7 +80,8 @@ class CheckValues:
     rho_cl : float
         Spectral radius of the linear closed loop over its excitable modes (stable when < 1).
     eso_rho : float
-        Spectral radius of the observer's own error matrix (NaN for kinds without ESO).
+        Spectral radius of the observer's own error matrix (NaN for kinds without ESO; ``inf``,
+        not computed, when the closed loop is unstable).
     ilc_norms : tuple of float
         ``‖Q·((1 − φ∞)·I − L·G)‖₂`` per ILC trial length (empty without ILC).
     """
@@ -332,8 +333,11 @@ class LinearChecks:
             rho, ms = hit
             if rho < 1.0:
                 norms = tuple(self.ilc_norm(pvec, n, A, B, C, D, ilc_gains) for n in self.trial_lens)
+                eso = self.eso_radius(pvec)
             else:
+                # an unstable loop fails whatever the rest is: most of a DE's points are, and
+                # the observer's radius would be a third of their checks' time
                 ms = math.inf
                 norms = tuple(math.inf for _ in self.trial_lens)
-            eso = self.eso_radius(pvec)
+                eso = math.inf if self._has_eso else math.nan
         return CheckValues(ms if math.isfinite(ms) else math.inf, rho, eso, norms)
