@@ -169,6 +169,17 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
             reasons.append(f"diverges on {s.name}")
         if s.ilc_convergence_norm is not None and not s.ilc_convergence_norm < 1.0:
             reasons.append(f"ILC norm {s.ilc_convergence_norm:.3g} >= 1 on {s.name}")
+    runner = Runner(executor)
+    vs, groups, first = [], [], None
+    if robust and not nominal.diverged and not (early_exit and reasons):
+        vs = robustness_variants(plant, scenarios)
+        # with early_exit, the variants that break loops first (those the tuner's cost
+        # simulates) go first, and a failure there skips the others
+        groups = ([[v for v in vs if v[0] in _COST_VARIANTS],
+                   [v for v in vs if v[0] not in _COST_VARIANTS]] if early_exit else [vs])
+        # the first group runs on the executor while the nominal loop is checked here
+        first = [runner.submit(simulate_task, pv, ps, scs, hysteresis, seed)
+                 for _, pv, scs in groups[0]]
     ms = sensitivity_peak(plant, ps, scenarios[0].delay_frames, scenarios[0].ts_s)
     if not ms <= max_sensitivity:
         reasons.append(f"sensitivity peak Ms = {ms:.3g} > {max_sensitivity:g}")
@@ -188,19 +199,13 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
                 if frac > _SAT_FRACTION_MAX:
                     reasons.append(f"saturated in {100 * frac:.1f} % of the metric window on {s.name}")
     variants = []
-    if robust and not nominal.diverged and not (early_exit and reasons):
-        runner = Runner(executor)
-        vs = robustness_variants(plant, scenarios)
-        # with early_exit, the variants that break loops first (those the tuner's cost
-        # simulates) go first, and a failure there skips the others
-        groups = ([[v for v in vs if v[0] in _COST_VARIANTS],
-                   [v for v in vs if v[0] not in _COST_VARIANTS]] if early_exit else [vs])
+    if vs and not (early_exit and reasons):
         found = {}
-        for group in groups:
+        for i, group in enumerate(groups):
             if any(why for _, why in found.values()):
                 break
-            futs = [runner.submit(simulate_task, pv, ps, scs, hysteresis, seed)
-                    for _, pv, scs in group]
+            futs = first if i == 0 else [runner.submit(simulate_task, pv, ps, scs, hysteresis, seed)
+                                         for _, pv, scs in group]
             for (name, _, _), fut in zip(group, futs):
                 sim = fut.result()
                 found[name] = (sim, _variant_reasons(name, sim, nominal))
