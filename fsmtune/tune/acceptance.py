@@ -149,7 +149,9 @@ def acceptance(plant, ps: ParamSet, scenarios, hysteresis=None, *, seed=0, max_s
     early_exit : bool
         Skip the variants' simulations when a check of the nominal loop already rejects the set,
         and the other variants when one of ``k x1.3`` and ``delay +1 frame`` (simulated first)
-        does (the reasons then name only the checks made).
+        does (the reasons then name only the checks made). On an executor those first ones
+        start before the nominal loop's ``Ms`` and observer checks, and their results are
+        then left unused.
 
     Returns
     -------

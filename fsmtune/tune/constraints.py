@@ -336,7 +336,7 @@ class LinearChecks:
                 eso = self.eso_radius(pvec)
             else:
                 # an unstable loop fails whatever the rest is: most of a DE's points are, and
-                # the observer's radius would be a third of their checks' time
+                # the observer's radius would be a quarter of their checks' time
                 ms = math.inf
                 norms = tuple(math.inf for _ in self.trial_lens)
                 eso = math.inf if self._has_eso else math.nan
