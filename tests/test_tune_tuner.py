@@ -207,3 +207,27 @@ def test_early_exit_acceptance_stops_after_the_variants_that_break_loops_first(
                                               if n in ("k x1.3", "delay +1 frame")]
     assert not early.accepted and not full.accepted
     assert set(early.reasons) < set(full.reasons)
+
+
+def test_a_limit_cycling_analytic_end_falls_back_to_the_next_one():
+    """With hysteresis, a linear kind's search runs on the analytic cost and only its best end
+    is polished on the simulated one (docs/tuning.md#analytic-stage). On the demo's loop a DE
+    of 8 generations and one population start makes that best end one that limit-cycles with
+    the hysteresis (simulated objective BAD): the next end is polished instead, and the set
+    is accepted (with the best end alone: no candidate could be simulated)."""
+    from pathlib import Path
+
+    from fsmtune.identify.hysteresis import load_hysteresis
+    from fsmtune.plant import load_plant
+    from fsmtune.tune.optimize import BAD
+
+    data = Path(__file__).parent / "data"
+    res = tune(load_plant(data / "demo_plant_loop.json"), "pid", paper_table1(),
+               load_hysteresis(data / "demo_hysteresis.json"), seed=0,
+               budget={"analytic_maxiter": 8, "analytic_pop_starts": 1}, on_reject="return")
+    starts = {s["name"]: s for s in res.to_dict()["solver"]["starts"]}
+    assert starts["analytic global"]["objective_after"] >= BAD
+    assert "analytic population 1" in starts
+    assert res.accepted
+    rmse = [s["rmse"] for s in res.to_dict()["predicted"]["scenarios"]]
+    assert max(rmse) < 8.0  # the paper's gains: 13.8 µrad at 20 Hz

@@ -120,6 +120,11 @@ def _solve_spaces(plant, spaces, scs, *, ts, D, u_max, hysteresis, seed, max_sen
     return cands, starts_rec, glob_rec, skipped + skipped_b, iters + iters_b
 
 
+#: analytic ends of a space kept for the simulated polish of a loop with hysteresis: the best,
+#: then the next ones in turn while none gives a simulable candidate
+_ANALYTIC_ENDS = 3
+
+
 def _analytic_budget(budget) -> dict:
     # the analytic cost takes a millisecond: a larger global stage, and the polish of a few
     # more of its points, find the better of the PID's narrow basins
@@ -142,20 +147,29 @@ def _with_analytic_stage(ctx, spaces, runner, *, budget, say, starts_fn):
     lspaces = [dc_replace(sp, label=sp.label + tag) for sp in spaces]
     # only the best analytic end goes on to the simulated polish: the hysteresis moves the
     # objective by ~0.5 % (the demo's PID: 3.07 -> 3.054, its second end 3.093 -> 3.064), far
-    # less than the gap between distinct ends, and each simulated polish costs 3-6 s of a worker
-    lbud = {**_analytic_budget(budget), "per_space": 1}
+    # less than the gap between distinct ends, and each simulated polish costs 3-6 s of a worker.
+    # The next ends are fallbacks, polished in turn only while none gives a simulable
+    # candidate: an end on the edge of the loop without the hysteresis can limit-cycle with it
+    # (the demo's PID with 8 DE generations: analytic 2.89, simulated 40 = unusable)
+    lbud = {**_analytic_budget(budget), "per_space": _ANALYTIC_ENDS}
     stage_a, glob_rec, skipped, iters = _global_phase(lin, lspaces, runner, budget=lbud, say=say,
                                                       starts_fn=starts_fn)
     lcands, starts_rec, skipped_b, iters_b = _polish_phase(lin, stage_a, runner, budget=lbud,
                                                            say=say)
     by_label = {sp.label + tag: sp for sp in spaces}
-    stage_b = {}
+    ends = {}  # space label -> its analytic ends, best first
     for lsp, r in lcands:
-        sp = by_label[lsp.label]
-        f, _, starts, _ = stage_b.get(sp.label, (r.f_end, sp, [], {}))
-        stage_b[sp.label] = (min(f, r.f_end), sp, starts + [(f"analytic {r.name}", r.x)], {})
-    cands, srec, skipped_c, iters_c = _polish_phase(ctx, list(stage_b.values()), runner,
-                                                    budget=budget, say=say)
+        ends.setdefault(by_label[lsp.label].label, (by_label[lsp.label], []))[1].append(r)
+    cands, srec, skipped_c, iters_c = [], [], [], 0
+    for turn in range(_ANALYTIC_ENDS):
+        stage_b = [(rs[turn].f_end, sp, [(f"analytic {rs[turn].name}", rs[turn].x)], {})
+                   for sp, rs in ends.values() if len(rs) > turn]
+        if not stage_b:
+            break
+        c, r, sk, it = _polish_phase(ctx, stage_b, runner, budget=budget, say=say)
+        cands, srec, skipped_c, iters_c = cands + c, srec + r, skipped_c + sk, iters_c + it
+        if cands:
+            break
     return (cands, starts_rec + srec, glob_rec, skipped + skipped_b + skipped_c,
             iters + iters_b + iters_c)
 

@@ -56,7 +56,7 @@ BUDGETS = {
                     keep=1, polish_spaces=2, polish_spaces_ilc=2, ilc_spaces=2, ilc_popsize=5, ilc_maxiter=6,
                     jit=True, variant_radius_ilc=0.98, variant_radius=0.999, screen_start=True,
                     polish_gap=5.0, race_generations=3, race_gap=10.0,
-                    analytic_popsize=6, analytic_maxiter=8, analytic_pop_starts=1,
+                    analytic_popsize=6, analytic_maxiter=15, analytic_pop_starts=2,
                     pop_starts=0, rule_starts=1, **{"global": True}),
     "fast": dict(popsize=4, maxiter_global=4, maxiter_polish=(15,), eps=(1.0,), per_space=1, keep=1,
                  polish_spaces=1, ilc_spaces=1, ilc_popsize=4, ilc_maxiter=3, jit=False,
