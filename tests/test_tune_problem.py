@@ -112,7 +112,7 @@ def test_compiled_cost_with_data_inputs_is_the_constant_graphs_to_the_bit(tmp_pa
     vm = Problem(PAPER_PLANT, sp, scs, jit=False, **kw)
     cc = Problem(PAPER_PLANT, sp, scs, jit=True, **kw)
     loaded = Problem(PAPER_PLANT, sp, scs, jit=True, **kw)
-    assert len(cc._eps_in) == 3 and vm._eps_in == (1.0,) and loaded.closed_loop is None
+    assert len(cc._inputs) == 3 and vm._inputs == (1.0,) and loaded.closed_loop is None
     for x in np.random.default_rng(2).random((4, sp.dim)):
         ref = vm._cost2(x)
         assert cc._cost2(x) == ref and loaded._cost2(x) == ref
@@ -168,7 +168,7 @@ def test_gradient_is_built_on_first_use_into_a_library_of_its_own(tmp_path, monk
                     ca.Function("JG", [p, *ein], [J, f, ca.gradient(f, p)]),
                     ca.Function("ms", [p, *ein], [ca.vertcat(*ms)])], "together")
     pv = sp.from_unit(x)
-    inputs = again._eps_in  # the width, then the scenario data
+    inputs = again._inputs  # the width, then the scenario data
     assert inputs[0] == 1.0 and len(inputs) == len(ein) > 1
     together = [np.asarray(v, dtype=float) for v in one[1](pv, *inputs)]
     lazy = [np.asarray(v, dtype=float) for v in again._JG(pv, *inputs)]

@@ -137,10 +137,10 @@ class Problem:
             self._build_cost(plant, hysteresis, cost_variants, eps_arg, seed, rate_weight,
                              ratio_max, jit)
         # the inputs after the gains: the smoothing width, the scenario data
-        self._eps_in = (() if eps is None else (float(eps),)) + self._data_in
+        self._inputs = (() if eps is None else (float(eps),)) + self._data_in
         # a first call (loads the compiled library)
         with np.errstate(all="ignore"):
-            self._J(self._p0(), *self._eps_in)
+            self._J(self._p0(), *self._inputs)
         self.build_s = time.perf_counter() - t0
         trial_lens = sorted({trial_length(self.ps, sc) for sc in self.scenarios}) if self.ilc else ()
         D = self.scenarios[0].delay_frames if self.scenarios else delay_frames
@@ -152,7 +152,7 @@ class Problem:
                     jit):
         """The cost ``J`` with the objective ``f = log J + ρ_r·R``, and the nominal mean squares,
         as CasADi functions of the free gains (then the smoothing width, when smooth, and the
-        scenario data when generated as C: :attr:`_eps_in`), compiled to C once
+        scenario data when generated as C: :attr:`_inputs`), compiled to C once
         (:func:`fsmtune.sim.compile.compiled`, cached on disk). Their gradient
         (:attr:`_JG`) is built when first needed: a space that the race stops, or whose
         polish is skipped, does not build it (docs/tuning.md#compiled-cost-and-the-cache)."""
@@ -336,7 +336,7 @@ class Problem:
     def _cost2(self, x):
         """``(J, log J + robust penalty)``, ``inf`` where not finite."""
         with np.errstate(all="ignore"):
-            J, f = (float(v) for v in self._J(self.space.from_unit(x), *self._eps_in))
+            J, f = (float(v) for v in self._J(self.space.from_unit(x), *self._inputs))
         self.n_eval += 1
         ok = math.isfinite(J) and J > 0 and math.isfinite(f)
         return (J, f) if ok else (math.inf, math.inf)
@@ -344,7 +344,7 @@ class Problem:
     def mean_squares(self, x) -> np.ndarray:
         """Per-scenario window mean squares of ``e`` (surrogate model) at ``x``."""
         with np.errstate(all="ignore"):
-            return np.asarray(self._ms(self.space.from_unit(x), *self._eps_in), dtype=float).ravel()
+            return np.asarray(self._ms(self.space.from_unit(x), *self._inputs), dtype=float).ravel()
 
     def objective(self, x) -> float:
         """``log J + ρ·violation`` (the global stage's function; :data:`BAD` when unusable)."""
@@ -365,7 +365,7 @@ class Problem:
             return BAD + 1.0, np.zeros_like(x)
         pv = self.space.from_unit(x)
         with np.errstate(all="ignore"):
-            J, f0, g = self._JG(pv, *self._eps_in)
+            J, f0, g = self._JG(pv, *self._inputs)
         self.n_grad += 1
         J, f0 = float(J), float(f0)
         g = np.asarray(g, dtype=float).ravel()
