@@ -11,9 +11,10 @@ scikit-rf is an optional extra (``pip install scikit-rf`` or ``pip install .[ben
 it only fsmtune's rows are printed. Usage: ``python benchmarks/bench_modal_fit.py``.
 
 ``--perturb N`` fits N copies of the channel whose response is multiplied by
-``1 + 1e-9·n`` (``n`` standard normal, seeds 1..N) and prints the spread of the whole-band
-result: the order scan's many short refinements make the chosen order and error depend on
-rounding, so one fit of the bundled file is one draw (docs/model.md#plant-identification).
+``1 + eps·n`` (``n`` standard normal, seeds 1..N; ``--eps``, default 1e-9; ``--first-seed``)
+and prints the spread of the whole-band result: the order scan's many short refinements make
+the chosen order and error depend on rounding, so one fit of the bundled file is one draw
+(docs/model.md#plant-identification).
 """
 from __future__ import annotations
 
@@ -54,13 +55,14 @@ def vector_fit(frf, n_pairs, tau):
     return time.perf_counter() - t, G
 
 
-def perturbed(frf_all, n):
-    """Whole-band fits of ``n`` rounding-level perturbations of the channel."""
+def perturbed(frf_all, n, eps=1e-9, first=1):
+    """Whole-band fits of ``n`` perturbations ``1 + eps·n`` of the channel (seeds from
+    ``first``)."""
     fit_plant(frf_all, n_modes=1)  # imports out of the timing
     rows = []
-    for seed in range(1, n + 1):
+    for seed in range(first, first + n):
         rng = np.random.default_rng(seed)
-        noise = 1 + 1e-9 * rng.standard_normal(frf_all.n)
+        noise = 1 + eps * rng.standard_normal(frf_all.n)
         frf = dataclasses.replace(frf_all, H=frf_all.H * noise)
         t = time.perf_counter()
         fit = fit_plant(frf, n_modes="auto")
@@ -77,10 +79,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--perturb", type=int, default=0, metavar="N",
                     help="spread of the whole-band fit over N rounding-level perturbations")
+    ap.add_argument("--eps", type=float, default=1e-9, help="relative size of the perturbation")
+    ap.add_argument("--first-seed", type=int, default=1, help="seed of the first copy")
     args = ap.parse_args()
     frf_all = read_frf(example_frf_path("cubespec"))
     if args.perturb > 0:
-        perturbed(frf_all, args.perturb)
+        perturbed(frf_all, args.perturb, args.eps, args.first_seed)
         return
     try:
         import skrf  # noqa: F401

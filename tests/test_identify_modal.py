@@ -99,16 +99,18 @@ def test_cubespec_whole_band_meets_the_target():
     assert low.metrics["rms_log_error"] < 0.15 and 3 <= low.metrics["n_modes"] <= 8
 
 
-@pytest.mark.parametrize("seed", [5, 11])
-def test_cubespec_fit_holds_on_a_rounding_level_perturbation(seed):
-    """The channel times ``1 + 1e-9·n``: the same target. Seed 5 once ended at 7 modes and
+@pytest.mark.parametrize("seed,eps", [(5, 1e-9), (11, 1e-9), (118, 1e-7)])
+def test_cubespec_fit_holds_on_a_rounding_level_perturbation(seed, eps):
+    """The channel times ``1 + eps·n``: the same target. Seed 5 once ended at 7 modes and
     0.486 (the final refinement walked into cancelling pairs and dropping them cascaded),
     seed 11 at 11 modes and 0.162 (one order's starts all ended worse than the order before,
-    and the scan grew the worse fit until its patience ran out)."""
+    and the scan grew the worse fit until its patience ran out), seed 118 at 11 modes and
+    0.183 (the scan stalled near 0.19, and its best fit, of a flagged order, was no
+    candidate)."""
     import dataclasses
 
     frf = read_frf(example_frf_path("cubespec"))
-    noise = 1 + 1e-9 * np.random.default_rng(seed).standard_normal(frf.n)
+    noise = 1 + eps * np.random.default_rng(seed).standard_normal(frf.n)
     fit = fit_plant(dataclasses.replace(frf, H=frf.H * noise))
     assert fit.metrics["rms_log_error"] <= 0.15, fit.metrics["order"]["history"]
     assert fit.metrics["n_modes"] >= 12

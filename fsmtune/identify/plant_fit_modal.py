@@ -8,9 +8,11 @@ parameter vector ``x = [tau?, (k, ln wn, ln zeta) per mode, d?]``. From the sing
   at once, with the delay of its own search and with the previous order's), and the previous
   order's fit with a mode seeded at the residual's largest peak (``|r_i|²/sigma_i²``
   smoothed over 7 points; a Sanathanan–Koerner fit of one mode to what the model misses on
-  the points within ±2 % of the peak). The starts race: after 3 steps, one whose cost is
-  above 10× the lowest is given up. The lower cost is the order's fit; one with a mode on
-  a bound or cancelling another is no candidate.
+  the points within ±2 % of the peak), and at its second-largest too when the previous
+  order lowered the RSS by less than 3 %. The starts race (in threads): after 3 steps, one
+  whose cost is above 10× the lowest is given up. The lower cost is the order's fit; one
+  with a mode on a bound or cancelling another is no candidate, but when it beats every
+  clean fit so far, its refit with that mode dropped (the pair merged) is.
 * **Refine.** Levenberg–Marquardt on the weighted complex log residual. It works on the
   normal equations (a p×p solve per step), formed in blocks of rows: one product of a tall
   matrix, or a tall SVD or QR, is what multi-threaded BLAS makes 10–100× slower on a loaded
@@ -24,7 +26,9 @@ parameter vector ``x = [tau?, (k, ln wn, ln zeta) per mode, d?]``. From the sing
   orders without a lower BIC, or at 18 modes. The feed-through ``d`` (modes above the band)
   comes with the second mode and is dropped at the end when the BIC without it is as low.
   The chosen fit is polished (up to 300 steps, again after the checks); the first polish
-  ends early when two modes cancel, which the checks then merge.
+  ends early when two modes cancel, which the checks then merge. The last polish has
+  converged when a step lowers the cost by less than 1e-9 of itself or, at its step limit,
+  when the fit is within 0.1 standard errors of the local optimum (:func:`_settled`).
 * **Checks.** A mode on a bound of the search box is dropped, two modes that cancel (their
   summed response below a quarter of either's while each exceeds the whole model's peak) are
   merged into one, and the rest refitted. A mode whose parameters the data do not determine on their own
@@ -39,6 +43,7 @@ parameter vector ``x = [tau?, (k, ln wn, ln zeta) per mode, d?]``. From the sing
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -67,6 +72,11 @@ _RACE_STEPS, _RACE_RATIO = 3, 10.0
 _STOP_EVERY = 20
 #: modes backward elimination tries to remove (the weakest first)
 _ELIMINATE_TRIES = 2
+#: an order "stalls" when its RSS is above this fraction of the order before's; the next order
+#: then also starts from a mode at the residual's second-largest peak
+_STALL_RATIO = 0.97
+#: threads that refine an order's starts at once (at most the CPUs)
+_SCAN_THREADS = 2
 #: order of the vector fits that choose the delay of the vector-fitting starts
 _VF_DELAY_ORDER = 8
 
@@ -102,7 +112,7 @@ class ModalProblem:
         self.wt = wt
         self.fit_delay = bool(fit_delay)
         self.feedthrough = bool(feedthrough)
-        self._buf = None
+        self._local = threading.local()  # the Jacobian's buffer, one per thread (see _scan)
         self._row_cache = {}
 
     def n_modes(self, x) -> int:
@@ -148,18 +158,23 @@ class ModalProblem:
     def point(self, x) -> "_Point":
         """The weighted complex residual at ``x`` and the terms its Jacobian reuses.
 
-        Arrays run over (mode, frequency), so a mode's terms are contiguous rows. ``D`` is
-        built from its parts (``s = jw``) and the modes enter as ``Q = wn²/D``; sums over the
+        Arrays run over (mode, frequency), so a mode's terms are contiguous rows. The modes
+        enter as ``Q = wn²/D = wn²·conj(D)/|D|²`` from the real and imaginary parts of ``D``
+        (numpy's complex division is a scalar loop, ~1.5x slower here); sums over the
         modes are ``einsum`` loops (a product with ``k`` would be a BLAS call, threaded and
         slow on a busy machine), and ``log G`` comes from ``|G|²`` and ``arctan2`` (the
         complex log is ~5x slower near ``|G| = 1``)."""
         tau, k, wn, z, d = self.unpack(x)
         wn2 = wn * wn
-        D = np.empty((k.size, self.w.size), dtype=complex)
-        Dv = D.view(float)
-        np.subtract(wn2[:, None], self.w2, out=Dv[:, 0::2])
-        np.multiply((2.0 * z * wn)[:, None], self.w, out=Dv[:, 1::2])
-        Q = np.divide(wn2[:, None], D, out=D)
+        a = np.subtract.outer(wn2, self.w2)
+        b = np.multiply.outer(2.0 * z * wn, self.w)
+        f = a * a
+        f += b * b
+        np.divide(wn2[:, None], f, out=f)
+        Q = np.empty((k.size, self.w.size), dtype=complex)
+        np.multiply(a, f, out=Q.real)
+        np.multiply(b, f, out=Q.imag)
+        np.negative(Q.imag, out=Q.imag)
         G = np.einsum("i,ij->j", k, Q.view(float)).view(complex)
         G += d
         Gr, Gi = G.real, G.imag
@@ -193,13 +208,14 @@ class ModalProblem:
         grouped by kind (delay, the modes' ``k``, ``ln wn``, ``ln zeta``, feed-through; then
         ``pt.r`` if ``with_r``) so that each kind is one contiguous block; and the index in
         ``x`` of each row. Its float view's rows are real-stacked Jacobian columns. The array
-        is a buffer of the problem, overwritten by the next call."""
+        is a buffer of the problem (of the calling thread), overwritten by the next call."""
         k, Q = pt.k, pt.Q
         m, n = k.size, self.w.size
         p = len(pt.x)
-        if self._buf is None or self._buf.shape[0] < p + 1:
-            self._buf = np.empty((p + 1, n), dtype=complex)
-        Jt = self._buf[:p + bool(with_r)]
+        buf = getattr(self._local, "buf", None)
+        if buf is None or buf.shape[0] < p + 1:
+            buf = self._local.buf = np.empty((p + 1, n), dtype=complex)
+        Jt = buf[:p + bool(with_r)]
         o = 1 if self.fit_delay else 0
         iG = self.wt / pt.G
         if with_r:
@@ -656,20 +672,21 @@ def _merged(fit, pair):
     return _Fit(fit.prob, fit.prob.pack(fit.tau, modes, fit.d), fit.rss, fit.converged, fit.nit)
 
 
-def _prune(fit, w, n_res, delay_max_s, dropped, max_rounds=12):
+def _prune(fit, w, n_res, delay_max_s, dropped, max_rounds=12, hard_only=False):
     """Drop flagged modes and refit (records them in ``dropped``).
 
     A mode on a bound of the box or cancelling another goes whatever the fit loses. A mode
     only *weakly determined* (its own interval, or outside the band) goes when the refit
     without it has a BIC at least as low: its marginal interval is wide when it is correlated
     with others (a real pole just above the band and the feed-through), and then the data may
-    still need it. Such a mode, kept, is not tested again.
+    still need it. Such a mode, kept, is not tested again. ``hard_only``: the first kind only.
     """
     kept = []  # wn of soft-flagged modes the BIC kept
     for _ in range(max_rounds):
-        flags = _flags(fit, covariance(fit, n_res), w)
+        flags = _flags(fit, None if hard_only else covariance(fit, n_res), w)
         flags = {i: why for i, why in flags.items()
-                 if _hard(why) or not any(abs(fit.modes[i][1] / u - 1) < 0.01 for u in kept)}
+                 if _hard(why) or not (hard_only
+                                       or any(abs(fit.modes[i][1] / u - 1) < 0.01 for u in kept))}
         if len(flags) >= len(fit.modes):  # keep one mode, the largest: the plant
             flags.pop(int(np.argmax([abs(m[0]) for m in fit.modes])), None)
         if not flags:
@@ -743,15 +760,22 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
     (_Fit, dict)
         The fit, and the order selection's record (``history``, ``dropped``, ``noise``).
     """
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
     from threadpoolctl import threadpool_limits
 
     # one BLAS thread: the products are small (tens × a few thousand), and OpenBLAS threads
-    # from ~10⁴ elements, where on a loaded 2-core machine its threads wait for each other
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes)
+    # from ~10⁴ elements, where on a loaded 2-core machine its threads wait for each other.
+    # The scan's starts run in threads instead: numpy's loops over (mode, frequency) arrays
+    # release the GIL, and each start's refinement is independent of the others'.
+    with threadpool_limits(limits=1, user_api="blas"), \
+            ThreadPoolExecutor(max_workers=min(_SCAN_THREADS, os.cpu_count() or 1)) as pool:
+        return _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes,
+                     pool)
 
 
-def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes):
+def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes, pool):
     from .plant_fit_vf import start as vf_start
 
     auto = n_modes == "auto"
@@ -782,7 +806,7 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
         history[-1]["stop"] = "residual at the noise level"
     else:
         fit = _scan(fit, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at_noise,
-                    history, record, vf_start)
+                    history, record, vf_start, pool)
     if len(fit.modes) > 1 or fit.prob.feedthrough:
         scanned = fit
 
@@ -790,7 +814,8 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
             out = []
             if refine:
                 f = _solve(f.prob, f.x, delay_max_s, _ITER_FINAL,
-                           stop=lambda x: _cancelling(f.prob, x, w))
+                           stop=lambda x: _cancelling(f.prob, x, w)
+                           or _settled(f.prob, x, n_res))
             f = _prune(f, w, n_res, delay_max_s, out)
             if auto:
                 f = _eliminate(f, n_res, delay_max_s, out)
@@ -809,7 +834,11 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
     if fit.prob.feedthrough:
         fit = _settle_feedthrough(fit, n_res, delay_max_s)
     if len(fit.modes) > 1 or fit.prob.feedthrough:
-        fit = _solve(fit.prob, fit.x, delay_max_s, _ITER_FINAL, ftol=1e-9)  # after any refit
+        prob = fit.prob
+        fit = _solve(prob, fit.x, delay_max_s, _ITER_FINAL, ftol=1e-9,  # after any refit
+                     stop=lambda x: _settled(prob, x, n_res))
+        if not fit.converged:
+            fit.converged = _settled(prob, fit.x, n_res)
         history.append(record(fit, "final"))
         if auto and history[-1]["rms_log_error"] > MODAL_GAIN_MIN * history[0]["rms_log_error"]:
             # the modes fit what is left of the one mode only marginally: bias of the
@@ -823,7 +852,7 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
 
 
 def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at_noise, history,
-          record, vf_start):
+          record, vf_start, pool):
     """The orders 2, 3, … ``target`` (see :func:`grow`): at each, the better after a short
     refinement of the vector-fitting start and of the previous order's fit with a mode added
     at its largest residual peak. Returns the chosen fit (the lowest BIC, or order ``target``),
@@ -838,7 +867,11 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
 
         tau_vf = delay(w, H, q, min(target, _VF_DELAY_ORDER),
                        min(delay_max_s, max(2.0 * fit1.tau, 20.0 / w[-1])))
-    prev, best = fit1, fit1
+    def is_clean(f):  # the hard flags (a bound, a cancelling pair) need no covariance
+        return not any(map(_hard, _flags(f, None, w).values()))
+
+    prev = best = fit1
+    before, best_n = None, 1  # the order before ``prev``'s; the order that gave ``best``
     lowest = None  # the clean fit of the lowest RSS so far, of any order
     for n in range(2, target + 1):
         cands = []
@@ -849,7 +882,8 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
             st = vf_start(w, H, q, t, n, wn_lo, wn_hi)
             if st is not None:
                 cands.append(probd.pack(t, st[0], st[1]))
-        for _wi, seed in _seeds(prev, w, H, sigma, 1, []):
+        stalled = before is not None and prev.rss > _STALL_RATIO * before.rss
+        for _wi, seed in _seeds(prev, w, H, sigma, 2 if stalled else 1, []):
             cands.append(probd.pack(prev.tau, prev.modes + [seed], prev.d))
         if lowest is not None and lowest is not prev and len(lowest.modes) < n - 1:
             # the last order's fit is worse than an earlier one (its starts all ended in
@@ -859,10 +893,11 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
             if len(extra) == n - len(lowest.modes):
                 cands.append(probd.pack(lowest.tau, lowest.modes + extra, lowest.d))
         # the starts race: after a few steps one far behind the leader is given up
-        runs = [_LM(probd, x0, *probd.bounds(x0, delay_max_s)).run(_RACE_STEPS, _FTOL_SCAN)
-                for x0 in cands]
+        runs = list(pool.map(lambda x0: _LM(probd, x0, *probd.bounds(x0, delay_max_s)).run(
+            _RACE_STEPS, _FTOL_SCAN), cands))
         lead = min((r.cost for r in runs), default=math.inf)
-        runs = [r.run(_ITER_SCAN, _FTOL_SCAN) for r in runs if r.cost <= _RACE_RATIO * lead]
+        runs = list(pool.map(lambda r: r.run(_ITER_SCAN, _FTOL_SCAN),
+                             [r for r in runs if r.cost <= _RACE_RATIO * lead]))
         fits = [_Fit(probd, r.x, r.cost, r.converged, r.it) for r in runs
                 if math.isfinite(r.cost)]
         if not fits:
@@ -870,27 +905,50 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
             break
         # a fit with a mode on a bound or cancelling is no candidate order; it
         # still seeds the next order when no candidate of this one is clean
-        # (the hard flags, a bound or a cancelling pair, do not depend on the covariance)
-        clean = [f for f in fits if not any(map(_hard, _flags(f, None, w).values()))]
-        prev = min(clean or fits, key=lambda f: f.rss)
-        if clean and (lowest is None or prev.rss < lowest.rss):
-            lowest = prev
+        clean = [f for f in fits if is_clean(f)]
+        before, prev = prev if n > 2 else None, min(clean or fits, key=lambda f: f.rss)
+        usable = [prev] if clean else []
+        low = min(fits, key=lambda f: f.rss)
+        if low not in clean and (lowest is None or low.rss < lowest.rss):
+            # the order's best fit has a degenerate mode but beats every clean fit so far:
+            # with that mode merged or dropped it is a clean fit of a lower order, which
+            # competes for the order and seeds the next ones
+            fixed = _prune(low, w, n_res, delay_max_s, [], hard_only=True)
+            if is_clean(fixed):
+                usable.append(fixed)
+        if usable and (lowest is None or min(f.rss for f in usable) < lowest.rss):
+            lowest = min(usable, key=lambda f: f.rss)
         history.append(record(prev, "order scanned" if clean else "order scanned (flagged)"))
         if not auto:
             best = prev
             continue
-        if clean and prev.bic(n_res) < best.bic(n_res):
-            best = prev
+        for f in usable:
+            if f.bic(n_res) < best.bic(n_res):
+                best, best_n = f, n
         if at_noise(prev):
             history[-1]["stop"] = "residual at the noise level"
             break
-        if n - len(best.modes) >= _BIC_PATIENCE:
+        if n - best_n >= _BIC_PATIENCE:
             history[-1]["stop"] = f"no lower BIC in {_BIC_PATIENCE} more orders"
             break
     else:
         if auto:
             history[-1]["stop"] = f"order limit {target}"
     return best
+
+
+def _settled(prob, x, n_res, shift=0.1):
+    """Whether the fit is within ``shift`` standard errors of the local optimum: the
+    Gauss–Newton step from it, in the metric of its covariance, ``gᵀ(JᵀJ)⁻¹g / s²`` (the
+    cost decrease it predicts over ``s² = RSS/(2N − p)``), is at most ``shift²``. A pair of
+    modes at one frequency with opposite gains lowers the cost along a curved valley by
+    ~10⁻⁸ of itself per step for hundreds of steps, long after the parameters have settled
+    to a small part of their intervals."""
+    pt = prob.point(x)
+    A, g = prob.normal(pt)
+    step = np.linalg.lstsq(A, -g, rcond=None)[0]
+    s2 = pt.cost / max(n_res - x.size, 1)
+    return bool(np.isfinite(step).all() and -float(g @ step) <= shift * shift * s2)
 
 
 def _settle_feedthrough(fit, n_res, delay_max_s):
