@@ -209,6 +209,26 @@ def test_vector_fit_finds_the_poles_of_an_exact_rational_response():
     assert abs(d) < 1e-8
 
 
+def test_threaded_scan_gives_the_serial_result_and_a_cancelled_problem_stops(monkeypatch):
+    """The scan's starts and the second checks run in threads: the fit is the same bits as
+    with one thread; a problem copy has its own cancel flag."""
+    import fsmtune.identify.plant_fit_modal as pm
+
+    truth = modal([(1.0, 300, 0.05), (-0.3, 900, 0.02), (0.2, 1800, 0.03)], 0.1e-3)
+    frf = synthetic_frf(truth, np.geomspace(20, 3000, 300), 0.01, 3)
+    two = fit_plant(frf)
+    monkeypatch.setattr(pm, "_SCAN_THREADS", 1)
+    one = fit_plant(frf)
+    assert len(two.plant.all_modes) >= 3
+    assert two.plant.all_modes == one.plant.all_modes and two.plant == one.plant
+    prob, x = _problem(True, True)
+    other = prob.copy()
+    other.cancelled = True
+    assert prob.point(x).cost > 0
+    with pytest.raises(pm._Cancelled):
+        other.point(x)
+
+
 def test_levenberg_marquardt_stop_callback_ends_the_iteration():
     from fsmtune.identify.plant_fit_modal import _STOP_EVERY, levenberg_marquardt
 

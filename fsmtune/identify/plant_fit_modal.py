@@ -75,6 +75,8 @@ _ELIMINATE_TRIES = 2
 #: an order "stalls" when its RSS is above this fraction of the order before's; the next order
 #: then also starts from a mode at the residual's second-largest peak
 _STALL_RATIO = 0.97
+#: the scan's fits that the checks may be run on, the lowest BIC first (see :func:`grow`)
+_CHECKED_FITS = 3
 #: threads that refine an order's starts at once (at most the CPUs)
 _SCAN_THREADS = 2
 #: order of the vector fits that choose the delay of the vector-fitting starts
@@ -82,6 +84,10 @@ _VF_DELAY_ORDER = 8
 
 
 # ---------------------------------------------------------------------- the model
+
+class _Cancelled(Exception):
+    """A computation on a :class:`ModalProblem` whose result is no longer wanted."""
+
 
 class _Point:
     """The model at one parameter vector: weighted complex residual ``r``, its cost
@@ -114,6 +120,14 @@ class ModalProblem:
         self.feedthrough = bool(feedthrough)
         self._local = threading.local()  # the Jacobian's buffer, one per thread (see _scan)
         self._row_cache = {}
+        self.cancelled = False  # set from another thread: the next :meth:`point` raises
+
+    def copy(self) -> "ModalProblem":
+        """The same problem with its own buffers and cancel flag."""
+        new = object.__new__(ModalProblem)
+        new.__dict__.update(self.__dict__)
+        new._local, new.cancelled = threading.local(), False
+        return new
 
     def n_modes(self, x) -> int:
         return (len(x) - self.fit_delay - self.feedthrough) // 3
@@ -164,6 +178,8 @@ class ModalProblem:
         modes are ``einsum`` loops (a product with ``k`` would be a BLAS call, threaded and
         slow on a busy machine), and ``log G`` comes from ``|G|²`` and ``arctan2`` (the
         complex log is ~5x slower near ``|G| = 1``)."""
+        if self.cancelled:
+            raise _Cancelled
         tau, k, wn, z, d = self.unpack(x)
         wn2 = wn * wn
         a = np.subtract.outer(wn2, self.w2)
@@ -801,14 +817,14 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
 
     history = [record(fit, "start")]
     fit1 = fit
-    dropped = []
+    dropped, ranked = [], [fit]
     if auto and at_noise(fit):
         history[-1]["stop"] = "residual at the noise level"
     else:
-        fit = _scan(fit, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at_noise,
-                    history, record, vf_start, pool)
+        ranked = _scan(fit, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res,
+                       at_noise, history, record, vf_start, pool)
+        fit = ranked[0]
     if len(fit.modes) > 1 or fit.prob.feedthrough:
-        scanned = fit
 
         def checked(f, refine):
             out = []
@@ -821,13 +837,32 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
                 f = _eliminate(f, n_res, delay_max_s, out)
             return f, out
 
-        fit, out = checked(scanned, True)
-        if fit.bic(n_res) > scanned.bic(n_res):
-            # the long refinement walked into degenerate modes (a cancelling pair, a bound)
-            # and dropping them lost more than it had gained: the checks on the scan's fit
-            alt, alt_out = checked(scanned, False)
-            if alt.bic(n_res) < fit.bic(n_res):
-                fit, out = alt, alt_out
+        def checked_both(scanned):
+            # the checks on the scan's fit itself run beside those on its refinement, on a
+            # copy of the problem that can be cancelled: they are needed only when the
+            # refinement walked into degenerate modes (a cancelling pair, a bound) and
+            # dropping them lost more than it had gained
+            alt_prob = scanned.prob.copy()
+            alt_job = pool.submit(checked, _Fit(alt_prob, scanned.x, scanned.rss,
+                                                scanned.converged, scanned.nit), False)
+            f, out = checked(scanned, True)
+            if f.bic(n_res) > scanned.bic(n_res):
+                alt, alt_out = alt_job.result()
+                if alt.bic(n_res) < f.bic(n_res):
+                    f, out = alt, alt_out
+            else:
+                alt_prob.cancelled = True
+            return f, out
+
+        fit, out = checked_both(fit)
+        for other in ranked[1:_CHECKED_FITS] if auto else []:
+            # the checks cost the best fit more than the BIC it had over the next one (a
+            # cancelling pair merged, its refit cascading into more drops): the next one's
+            if fit.bic(n_res) <= other.bic(n_res):
+                break
+            f, o = checked_both(other)
+            if f.bic(n_res) < fit.bic(n_res):
+                fit, out = f, o
         dropped += out
         if dropped:
             history.append(record(fit, "flagged modes dropped"))
@@ -855,8 +890,9 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
           record, vf_start, pool):
     """The orders 2, 3, … ``target`` (see :func:`grow`): at each, the better after a short
     refinement of the vector-fitting start and of the previous order's fit with a mode added
-    at its largest residual peak. Returns the chosen fit (the lowest BIC, or order ``target``),
-    ``fit1`` when no order beats it."""
+    at its largest residual peak. Returns the chosen fit (the lowest BIC, or order ``target``;
+    ``fit1`` when no order beats it), then the other clean fits of the scan, the lowest BIC
+    first."""
     probd = ModalProblem(w, H, wt, fit_delay, True)
     lo, hi = probd.bounds(probd.pack(0.0, [(1.0, w[0], 0.1)]), delay_max_s)
     wn_lo, wn_hi = math.exp(lo[-3]), math.exp(hi[-3])
@@ -867,21 +903,31 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
 
         tau_vf = delay(w, H, q, min(target, _VF_DELAY_ORDER),
                        min(delay_max_s, max(2.0 * fit1.tau, 20.0 / w[-1])))
+
     def is_clean(f):  # the hard flags (a bound, a cancelling pair) need no covariance
         return not any(map(_hard, _flags(f, None, w).values()))
 
     prev = best = fit1
     before, best_n = None, 1  # the order before ``prev``'s; the order that gave ``best``
     lowest = None  # the clean fit of the lowest RSS so far, of any order
+    kept = []  # every clean fit that competed for the lowest BIC
+
+    def vf_cand(t, n):
+        st = vf_start(w, H, q, t, n, wn_lo, wn_hi)
+        return None if st is None else probd.pack(t, st[0], st[1])
+
+    def race(cand):  # a start's first steps; a vector fit is built in the thread too
+        x0 = cand() if callable(cand) else cand
+        if x0 is None:
+            return None
+        return _LM(probd, x0, *probd.bounds(x0, delay_max_s)).run(_RACE_STEPS, _FTOL_SCAN)
+
     for n in range(2, target + 1):
-        cands = []
         # the vector fit with the delay of its own search and, once the refinement has moved
         # it, with the previous order's
-        for t in ([tau_vf] if abs(prev.tau - tau_vf) * w[-1] < 0.05 or n == 2
-                  else [tau_vf, prev.tau]):
-            st = vf_start(w, H, q, t, n, wn_lo, wn_hi)
-            if st is not None:
-                cands.append(probd.pack(t, st[0], st[1]))
+        cands = [lambda t=t, n=n: vf_cand(t, n)
+                 for t in ([tau_vf] if abs(prev.tau - tau_vf) * w[-1] < 0.05 or n == 2
+                           else [tau_vf, prev.tau])]
         stalled = before is not None and prev.rss > _STALL_RATIO * before.rss
         for _wi, seed in _seeds(prev, w, H, sigma, 2 if stalled else 1, []):
             cands.append(probd.pack(prev.tau, prev.modes + [seed], prev.d))
@@ -893,8 +939,7 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
             if len(extra) == n - len(lowest.modes):
                 cands.append(probd.pack(lowest.tau, lowest.modes + extra, lowest.d))
         # the starts race: after a few steps one far behind the leader is given up
-        runs = list(pool.map(lambda x0: _LM(probd, x0, *probd.bounds(x0, delay_max_s)).run(
-            _RACE_STEPS, _FTOL_SCAN), cands))
+        runs = [r for r in pool.map(race, cands) if r is not None]
         lead = min((r.cost for r in runs), default=math.inf)
         runs = list(pool.map(lambda r: r.run(_ITER_SCAN, _FTOL_SCAN),
                              [r for r in runs if r.cost <= _RACE_RATIO * lead]))
@@ -923,6 +968,7 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
             best = prev
             continue
         for f in usable:
+            kept.append(f)
             if f.bic(n_res) < best.bic(n_res):
                 best, best_n = f, n
         if at_noise(prev):
@@ -934,7 +980,7 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
     else:
         if auto:
             history[-1]["stop"] = f"order limit {target}"
-    return best
+    return [best] + sorted((f for f in kept if f is not best), key=lambda f: f.bic(n_res))
 
 
 def _settled(prob, x, n_res, shift=0.1):
