@@ -70,6 +70,9 @@ _ITER_SCAN, _FTOL_SCAN = 25, 1e-7
 _RACE_STEPS, _RACE_RATIO = 3, 10.0
 #: steps between the polish's looks for a cancelling pair (see :func:`_cancelling`)
 _STOP_EVERY = 20
+#: the refinement before the checks stops when its last 20 steps lowered the cost by less
+#: than this many ``s²`` (see :func:`_refine_stop`)
+_CREEP = 0.5
 #: modes backward elimination tries to remove (the weakest first)
 _ELIMINATE_TRIES = 2
 #: an order "stalls" when its RSS is above this fraction of the order before's; the next order
@@ -830,8 +833,7 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
             out = []
             if refine:
                 f = _solve(f.prob, f.x, delay_max_s, _ITER_FINAL,
-                           stop=lambda x: _cancelling(f.prob, x, w)
-                           or _settled(f.prob, x, n_res))
+                           stop=_refine_stop(f.prob, w, n_res, f.rss))
             f = _prune(f, w, n_res, delay_max_s, out)
             if auto:
                 f = _eliminate(f, n_res, delay_max_s, out)
@@ -995,6 +997,25 @@ def _settled(prob, x, n_res, shift=0.1):
     step = np.linalg.lstsq(A, -g, rcond=None)[0]
     s2 = pt.cost / max(n_res - x.size, 1)
     return bool(np.isfinite(step).all() and -float(g @ step) <= shift * shift * s2)
+
+
+def _refine_stop(prob, w, n_res, cost0, creep=_CREEP):
+    """The stop test of the refinement before the checks: two modes cancel (the checks merge
+    them), the fit is :func:`_settled`, or the last :data:`_STOP_EVERY` steps lowered the cost
+    by less than ``creep·s²`` (``s² = RSS/(2N − p)``): along the curved valley of a pair of
+    modes at one frequency the cost falls by ~10⁻⁴ of itself over hundreds of steps, a few
+    ``s²``, which the final polish after the checks takes up where it matters."""
+    last = [cost0]
+
+    def stop(x):
+        if _cancelling(prob, x, w):
+            return True
+        cost = prob.point(x).cost
+        crept = last[0] - cost < creep * cost / max(n_res - x.size, 1)
+        last[0] = cost
+        return crept or _settled(prob, x, n_res)
+
+    return stop
 
 
 def _settle_feedthrough(fit, n_res, delay_max_s):
