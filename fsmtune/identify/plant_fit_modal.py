@@ -788,13 +788,15 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
     # from ~10⁴ elements, where on a loaded 2-core machine its threads wait for each other.
     # The scan's starts run in threads instead: numpy's loops over (mode, frequency) arrays
     # release the GIL, and each start's refinement is independent of the others'.
+    workers = min(_SCAN_THREADS, os.cpu_count() or 1)
     with threadpool_limits(limits=1, user_api="blas"), \
-            ThreadPoolExecutor(max_workers=min(_SCAN_THREADS, os.cpu_count() or 1)) as pool:
+            ThreadPoolExecutor(max_workers=workers) as pool:
         return _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes,
-                     pool)
+                     pool, workers > 1)
 
 
-def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes, pool):
+def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes, pool,
+          speculate):
     from .plant_fit_vf import start as vf_start
 
     auto = n_modes == "auto"
@@ -845,11 +847,11 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
             # refinement walked into degenerate modes (a cancelling pair, a bound) and
             # dropping them lost more than it had gained
             alt_prob = scanned.prob.copy()
-            alt_job = pool.submit(checked, _Fit(alt_prob, scanned.x, scanned.rss,
-                                                scanned.converged, scanned.nit), False)
+            alt_fit = _Fit(alt_prob, scanned.x, scanned.rss, scanned.converged, scanned.nit)
+            alt_job = pool.submit(checked, alt_fit, False) if speculate else None
             f, out = checked(scanned, True)
             if f.bic(n_res) > scanned.bic(n_res):
-                alt, alt_out = alt_job.result()
+                alt, alt_out = alt_job.result() if alt_job else checked(alt_fit, False)
                 if alt.bic(n_res) < f.bic(n_res):
                     f, out = alt, alt_out
             else:
