@@ -26,9 +26,10 @@ parameter vector ``x = [tau?, (k, ln wn, ln zeta) per mode, d?]``. From the sing
   orders without a lower BIC, or at 18 modes. The feed-through ``d`` (modes above the band)
   comes with the second mode and is dropped at the end when the BIC without it is as low.
   The chosen fit is polished (up to 300 steps, again after the checks); the first polish
-  ends early when two modes cancel, which the checks then merge. The last polish has
-  converged when a step lowers the cost by less than 1e-9 of itself or, at its step limit,
-  when the fit is within 0.1 standard errors of the local optimum (:func:`_settled`).
+  ends early when two modes cancel, which the checks then merge, or once 20 steps lower the
+  cost by less than ``0.5·s²`` (``s² = RSS/(2N − p)``). The last polish has converged when a
+  step lowers the cost by less than 1e-9 of itself or 20 steps by less than ``0.25·s²``
+  (:func:`_creep_stop`).
 * **Checks.** A mode on a bound of the search box is dropped, two modes that cancel (their
   summed response below a quarter of either's while each exceeds the whole model's peak) are
   merged into one, and the rest refitted. A mode whose parameters the data do not determine on their own
@@ -70,13 +71,13 @@ _ITER_SCAN, _FTOL_SCAN = 25, 1e-7
 _RACE_STEPS, _RACE_RATIO = 3, 10.0
 #: steps between the polish's looks for a cancelling pair (see :func:`_cancelling`)
 _STOP_EVERY = 20
-#: the refinement before the checks stops when its last 20 steps lowered the cost by less
-#: than this many ``s²`` (see :func:`_refine_stop`)
-_CREEP = 0.5
+#: the refinement before the checks stops, and the last polish has converged, when 20 steps
+#: lower the cost by less than this many ``s²`` (see :func:`_creep_stop`)
+_CREEP_CHECKS, _CREEP_FINAL = 0.5, 0.25
 #: modes backward elimination tries to remove (the weakest first)
 _ELIMINATE_TRIES = 2
-#: an order "stalls" when its RSS is above this fraction of the order before's; the next order
-#: then also starts from a mode at the residual's second-largest peak
+#: an order "stalls" when its RSS is above this fraction of the order before's (tested from
+#: order 3 on); the next order then also starts from a mode at the residual's second peak
 _STALL_RATIO = 0.97
 #: the scan's fits that the checks may be run on, the lowest BIC first (see :func:`grow`)
 _CHECKED_FITS = 3
@@ -788,7 +789,8 @@ def grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes
     # from ~10⁴ elements, where on a loaded 2-core machine its threads wait for each other.
     # The scan's starts run in threads instead: numpy's loops over (mode, frequency) arrays
     # release the GIL, and each start's refinement is independent of the others'.
-    workers = min(_SCAN_THREADS, os.cpu_count() or 1)
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    workers = min(_SCAN_THREADS, cpus or 1)
     with threadpool_limits(limits=1, user_api="blas"), \
             ThreadPoolExecutor(max_workers=workers) as pool:
         return _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_modes,
@@ -835,7 +837,7 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
             out = []
             if refine:
                 f = _solve(f.prob, f.x, delay_max_s, _ITER_FINAL,
-                           stop=_refine_stop(f.prob, w, n_res, f.rss))
+                           stop=_creep_stop(f.prob, n_res, f.rss, _CREEP_CHECKS, w))
             f = _prune(f, w, n_res, delay_max_s, out)
             if auto:
                 f = _eliminate(f, n_res, delay_max_s, out)
@@ -849,13 +851,16 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
             alt_prob = scanned.prob.copy()
             alt_fit = _Fit(alt_prob, scanned.x, scanned.rss, scanned.converged, scanned.nit)
             alt_job = pool.submit(checked, alt_fit, False) if speculate else None
-            f, out = checked(scanned, True)
-            if f.bic(n_res) > scanned.bic(n_res):
-                alt, alt_out = alt_job.result() if alt_job else checked(alt_fit, False)
-                if alt.bic(n_res) < f.bic(n_res):
-                    f, out = alt, alt_out
-            else:
-                alt_prob.cancelled = True
+            taken = False
+            try:
+                f, out = checked(scanned, True)
+                if f.bic(n_res) > scanned.bic(n_res):
+                    taken = True
+                    alt, alt_out = alt_job.result() if alt_job else checked(alt_fit, False)
+                    if alt.bic(n_res) < f.bic(n_res):
+                        f, out = alt, alt_out
+            finally:
+                alt_prob.cancelled = not taken  # also when the refinement's checks raise
             return f, out
 
         fit, out = checked_both(fit)
@@ -874,10 +879,9 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
         fit = _settle_feedthrough(fit, n_res, delay_max_s)
     if len(fit.modes) > 1 or fit.prob.feedthrough:
         prob = fit.prob
-        fit = _solve(prob, fit.x, delay_max_s, _ITER_FINAL, ftol=1e-9,  # after any refit
-                     stop=lambda x: _settled(prob, x, n_res))
-        if not fit.converged:
-            fit.converged = _settled(prob, fit.x, n_res)
+        stop = _creep_stop(prob, n_res, fit.rss, _CREEP_FINAL)
+        fit = _solve(prob, fit.x, delay_max_s, _ITER_FINAL, ftol=1e-9, stop=stop)  # after refits
+        fit.converged = fit.converged or stop.crept
         history.append(record(fit, "final"))
         if auto and history[-1]["rms_log_error"] > MODAL_GAIN_MIN * history[0]["rms_log_error"]:
             # the modes fit what is left of the one mode only marginally: bias of the
@@ -892,9 +896,11 @@ def _grow(w, H, wt, sigma, fit_delay, tau, modes, n_modes, delay_max_s, max_mode
 
 def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at_noise, history,
           record, vf_start, pool):
-    """The orders 2, 3, … ``target`` (see :func:`grow`): at each, the better after a short
-    refinement of the vector-fitting start and of the previous order's fit with a mode added
-    at its largest residual peak. Returns the chosen fit (the lowest BIC, or order ``target``;
+    """The orders 2, 3, … ``target`` (see :func:`grow`): at each, the best after a short
+    refinement of the vector-fitting starts, of the previous order's fit with a mode added at
+    its largest residual peak (and at its second-largest after a stalled order), and of the
+    lowest-RSS clean fit so far grown by the missing modes; an order whose best fit is flagged
+    also offers that fit repaired (``auto`` only). Returns the chosen fit (the lowest BIC, or order ``target``;
     ``fit1`` when no order beats it), then the other clean fits of the scan, the lowest BIC
     first."""
     probd = ModalProblem(w, H, wt, fit_delay, True)
@@ -958,13 +964,14 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
         before, prev = prev if n > 2 else None, min(clean or fits, key=lambda f: f.rss)
         usable = [prev] if clean else []
         low = min(fits, key=lambda f: f.rss)
-        if low not in clean and (lowest is None or low.rss < lowest.rss):
+        if auto and low not in clean and (lowest is None or low.rss < lowest.rss):
             # the order's best fit has a degenerate mode but beats every clean fit so far:
             # with that mode merged or dropped it is a clean fit of a lower order, which
             # competes for the order and seeds the next ones
             fixed = _prune(low, w, n_res, delay_max_s, [], hard_only=True)
             if is_clean(fixed):
                 usable.append(fixed)
+                history.append(record(fixed, "flagged order repaired"))
         if usable and (lowest is None or min(f.rss for f in usable) < lowest.rss):
             lowest = min(usable, key=lambda f: f.rss)
         history.append(record(prev, "order scanned" if clean else "order scanned (flagged)"))
@@ -987,36 +994,23 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
     return [best] + sorted((f for f in kept if f is not best), key=lambda f: f.bic(n_res))
 
 
-def _settled(prob, x, n_res, shift=0.1):
-    """Whether the fit is within ``shift`` standard errors of the local optimum: the
-    Gauss–Newton step from it, in the metric of its covariance, ``gᵀ(JᵀJ)⁻¹g / s²`` (the
-    cost decrease it predicts over ``s² = RSS/(2N − p)``), is at most ``shift²``. A pair of
-    modes at one frequency with opposite gains lowers the cost along a curved valley by
-    ~10⁻⁸ of itself per step for hundreds of steps, long after the parameters have settled
-    to a small part of their intervals."""
-    pt = prob.point(x)
-    A, g = prob.normal(pt)
-    step = np.linalg.lstsq(A, -g, rcond=None)[0]
-    s2 = pt.cost / max(n_res - x.size, 1)
-    return bool(np.isfinite(step).all() and -float(g @ step) <= shift * shift * s2)
-
-
-def _refine_stop(prob, w, n_res, cost0, creep=_CREEP):
-    """The stop test of the refinement before the checks: two modes cancel (the checks merge
-    them), the fit is :func:`_settled`, or the last :data:`_STOP_EVERY` steps lowered the cost
-    by less than ``creep·s²`` (``s² = RSS/(2N − p)``): along the curved valley of a pair of
-    modes at one frequency the cost falls by ~10⁻⁴ of itself over hundreds of steps, a few
-    ``s²``, which the final polish after the checks takes up where it matters."""
-    last = [cost0]
+def _creep_stop(prob, n_res, cost0, creep, w=None):
+    """A stop test for :func:`levenberg_marquardt` from ``cost0``: the last
+    :data:`_STOP_EVERY` steps lowered the cost by less than ``creep·s²`` (``s² = RSS/(2N −
+    p)``; its attribute ``crept`` then turns true), or, given ``w``, two modes cancel (the
+    checks merge them). Along the curved valley of two modes at one frequency with opposite
+    gains the cost falls by ~10⁻⁸ of itself per step for hundreds of steps: a few ``s²`` in
+    all, statistically nothing, where the relative-decrease test would go on."""
 
     def stop(x):
-        if _cancelling(prob, x, w):
+        if w is not None and _cancelling(prob, x, w):
             return True
         cost = prob.point(x).cost
-        crept = last[0] - cost < creep * cost / max(n_res - x.size, 1)
-        last[0] = cost
-        return crept or _settled(prob, x, n_res)
+        stop.crept = stop.last - cost < creep * cost / max(n_res - x.size, 1)
+        stop.last = cost
+        return stop.crept
 
+    stop.last, stop.crept = cost0, False
     return stop
 
 
