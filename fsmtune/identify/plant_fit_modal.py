@@ -704,9 +704,8 @@ def _prune(fit, w, n_res, delay_max_s, dropped, max_rounds=12, hard_only=False):
     kept = []  # wn of soft-flagged modes the BIC kept
     for _ in range(max_rounds):
         flags = _flags(fit, None if hard_only else covariance(fit, n_res), w)
-        flags = {i: why for i, why in flags.items()
-                 if _hard(why) or not (hard_only
-                                       or any(abs(fit.modes[i][1] / u - 1) < 0.01 for u in kept))}
+        flags = {i: why for i, why in flags.items() if _hard(why) or not hard_only
+                 and not any(abs(fit.modes[i][1] / u - 1) < 0.01 for u in kept)}
         if len(flags) >= len(fit.modes):  # keep one mode, the largest: the plant
             flags.pop(int(np.argmax([abs(m[0]) for m in fit.modes])), None)
         if not flags:
@@ -900,9 +899,9 @@ def _scan(fit1, w, H, wt, sigma, fit_delay, auto, target, delay_max_s, n_res, at
     refinement of the vector-fitting starts, of the previous order's fit with a mode added at
     its largest residual peak (and at its second-largest after a stalled order), and of the
     lowest-RSS clean fit so far grown by the missing modes; an order whose best fit is flagged
-    also offers that fit repaired (``auto`` only). Returns the chosen fit (the lowest BIC, or order ``target``;
-    ``fit1`` when no order beats it), then the other clean fits of the scan, the lowest BIC
-    first."""
+    also offers that fit repaired (``auto`` only). Returns the chosen fit (the lowest BIC, or
+    order ``target``; ``fit1`` when no order beats it), then the other clean fits of the scan,
+    the lowest BIC first."""
     probd = ModalProblem(w, H, wt, fit_delay, True)
     lo, hi = probd.bounds(probd.pack(0.0, [(1.0, w[0], 0.1)]), delay_max_s)
     wn_lo, wn_hi = math.exp(lo[-3]), math.exp(hi[-3])
