@@ -76,6 +76,30 @@ def test_bouc_wen_n1_matches_exponential_closed_form():
     np.testing.assert_allclose(z2, exact, atol=1e-9)
 
 
+@pytest.mark.parametrize("eps", [None, 0.05])
+def test_bouc_wen_step_at_n1_is_the_general_form(eps):
+    # at n = 1 the integrator drops sgn(z)·|z|^n for z (no power, no sign in the graph); an
+    # array n takes the general form: both give the same function, exact and smoothed
+    import casadi as ca
+
+    from fsmtune.identify.hysteresis_models import bw_rk4
+
+    z, du, sB = ca.SX.sym("z"), ca.SX.sym("du"), ca.SX.sym("sB")
+    ops = casadi_ops(eps=eps)
+    fast = ca.Function("f", [z, du, sB], [bw_rk4(ops, z, du, 0.4, sB, 0.3, 1.0, 2)])
+    general = ca.Function("g", [z, du, sB], [bw_rk4(ops, z, du, 0.4, sB, 0.3,
+                                                     np.array([1.0]), 2)])
+    assert fast.n_instructions() < general.n_instructions()
+    for zv, duv in [(0.0, 0.7), (0.8, -0.3), (-1.3, 0.4), (2.5, 1.2), (-0.01, -0.02)]:
+        sBv = math.copysign(0.5, duv)
+        assert float(fast(zv, duv, sBv)) == pytest.approx(float(general(zv, duv, sBv)),
+                                                          rel=1e-13, abs=1e-15)
+    zs = np.linspace(-2, 2, 41)
+    np.testing.assert_allclose(bw_rk4(NUMPY, zs, 0.3, 0.4, 0.5, 0.3, 1.0, 2),
+                               bw_rk4(NUMPY, zs, 0.3, 0.4, 0.5, 0.3, np.ones(41), 2),
+                               rtol=1e-13, atol=1e-15)
+
+
 def _bw():
     return BoucWen(d_p=12.0, alpha=0.35, beta=0.05, gamma=-0.02, n=2.5, substeps=4)
 

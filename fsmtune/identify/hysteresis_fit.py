@@ -251,6 +251,8 @@ def _bw_model(th, uf, yf, R) -> BoucWen:
     Z = _bw_sims(th, uf, R)
     d_p, _, _ = _bw_project(uf, yf, Z)
     alpha, B, G, n = (float(x[0]) for x in _bw_shape(th, R))
+    if n - _BW_LB[3] < 1e-9:
+        n = float(_BW_LB[3])  # on its bound (the solver stays an ulp inside): exactly 1
     s = abs(float(d_p[0])) ** (1.0 - n)
     return BoucWen(float(d_p[0]), alpha, B * s, G * s, n)
 

@@ -80,8 +80,13 @@ def bw_rk4(ops, z, du, alpha, sB, G, n, steps: int):
     The internal variable after the increment (same type as ``z``).
     """
     h = du / steps
+    linear = np.ndim(n) == 0 and float(n) == 1.0
 
     def f(z):
+        if linear:
+            # n = 1, where fitted loops often end: sgn(z)·|z| = z (also for the smooth
+            # surrogates), and a graph without the power and the sign is ~20 % cheaper
+            return alpha - sB * z - G * ops.fabs(z)
         a = ops.fabs(z) ** n
         return alpha - sB * ops.sgn(z) * a - G * a
 
