@@ -227,7 +227,10 @@ def test_a_limit_cycling_analytic_end_falls_back_to_the_next_one():
                budget={"analytic_maxiter": 8, "analytic_pop_starts": 1}, on_reject="return")
     starts = {s["name"]: s for s in res.to_dict()["solver"]["starts"]}
     assert starts["analytic global"]["objective_after"] >= BAD
-    assert "analytic population 1" in starts
+    # which end is next (a population start or the bandwidth start) hangs on the DE's stream
+    fallback = [s for n, s in starts.items()
+                if n.startswith("analytic ") and n != "analytic global"]
+    assert len(fallback) == 1 and fallback[0]["objective_after"] < BAD
     assert res.accepted
     rmse = [s["rmse"] for s in res.to_dict()["predicted"]["scenarios"]]
     assert max(rmse) < 8.0  # the paper's gains: 13.8 µrad at 20 Hz
