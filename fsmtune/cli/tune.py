@@ -40,8 +40,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-robust", action="store_true", help="skip the robustness variants")
     parser.add_argument("--budget", default="default", choices=("default", "fast"),
                         help="solver effort (default: the full tune). 'fast' is a test-size budget for "
-                             "tiny scenario sets: on paper-table1 it is slower than default for the "
-                             "ADRC kinds and worse for every kind (docs/tuning.md#budgets)")
+                             "tiny scenario sets: on paper-table1 it is 3-4x slower than default for "
+                             "the ADRC kinds, the ILC kind's result far worse (docs/tuning.md#budgets)")
     parser.add_argument("--ilc-trial-len", type=integer(lo=1, hi=LIMITS["ilc_trial_len"][1]), default=None, metavar="N",
                         help="ILC kinds: trial length in samples (default: the least common multiple of "
                              "the scenarios' periods in samples, when at most 2000)")
