@@ -203,6 +203,24 @@ def test_split_delay():
     assert D == 1 and q.delay_s == pytest.approx(0.4e-6)
 
 
+def test_plant_loop_file_keeps_the_whole_modal_plant(tmp_path):
+    # the reproduce commands tune and simulate on plant-loop.json: reloaded, it must be the loop's
+    # plant, every mode and the feed-through, not the dominant mode alone
+    from fsmtune.pipeline.results import LoopSetup
+    from fsmtune.plant import PlantModel, load_plant
+
+    p = PlantModel.modal([(-1.2, 2 * math.pi * 640, 0.02), (-1.4, 2 * math.pi * 1000, 0.03)],
+                         delay_s=1.14e-3, feedthrough=-0.1)
+    q, D = split_delay(p, 1e-3)
+    assert D == 1 and q.modes == p.modes and q.feedthrough == p.feedthrough
+    setup = LoopSetup(plant=q, delay_frames=D, note="test", scenarios=())
+    (tmp_path / "plant-loop.json").write_bytes(setup.files()["plant-loop.json"])
+    back = load_plant(tmp_path / "plant-loop.json")
+    assert back == q
+    w = np.array([10.0, 2 * math.pi * 640, 2 * math.pi * 1000])
+    assert np.allclose(back.freqresp(w), q.freqresp(w), rtol=1e-12, atol=0)
+
+
 def test_task_and_options_are_picklable():
     """What a process pool or Dask sends to a worker: the function and its arguments."""
     opts = RunOptions(kind="pid", baselines=(), budget=TINY_BUDGET, scenarios="paper-table1")

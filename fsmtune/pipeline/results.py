@@ -17,10 +17,15 @@ __all__ = ["PlantResult", "HysteresisResult", "LoopSetup", "KindResult", "Firmwa
 def _plant_doc(plant, note: str, source=None) -> dict:
     from .._io import header
 
-    return {**header("fsmtune.plant/1"), "k": plant.k, "wn_rad_s": plant.wn_rad_s,
-            "zeta": plant.zeta, "delay_s": plant.delay_s, "a0": plant.a0, "a1": plant.a1,
-            "b": plant.b, "units": {"input": plant.input_unit, "output": plant.output_unit},
-            "source": source, "note": note}
+    doc = {**header("fsmtune.plant/1"), "k": plant.k, "wn_rad_s": plant.wn_rad_s,
+           "zeta": plant.zeta, "delay_s": plant.delay_s, "a0": plant.a0, "a1": plant.a1,
+           "b": plant.b, "units": {"input": plant.input_unit, "output": plant.output_unit},
+           "source": source, "note": note}
+    if plant.is_modal:
+        # the loop's plant is the whole modal model; without these a reload is mode 1 alone
+        pd = plant.to_dict()
+        doc["modes"], doc["feedthrough"] = pd["modes"], pd["feedthrough"]
+    return doc
 
 
 def _json_bytes(obj) -> bytes:
