@@ -320,8 +320,43 @@ def sinc_q_filters(scenarios, ts_s: float, trial_len: int = 0) -> tuple:
     return tuple(out)
 
 
+#: the serial learner's TD keeps this multiple of the periodic signal's size in its linear zone
+SERIAL_TD_MARGIN = 10.0
+
+
+def serial_td_speed(scenarios, h_s: float, r_td: float) -> float:
+    """The TD speed factor ``r`` of a serial learner: at least ``r_td`` and large enough that
+    the TD's linear zone ``|v1 − r + h·v2| ≤ r·h²`` holds :data:`SERIAL_TD_MARGIN` times the
+    largest periodic signal of ``scenarios`` (the sum of its sines' amplitudes, with the
+    reference offset for ``tracking``). A serial correction goes through the TD, which outside
+    that zone limits its acceleration to ``r``: with the paper's ``r = 50`` a 1 µrad correction
+    at 5 Hz is throttled to nothing while the linear norm says the learning converges
+    (docs/tuning.md#ilc-stage).
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+        Their beam (``ccd``) or reference (``tracking``) sines.
+    h_s : float
+        The TD's filter factor ``h`` (s); ``r_td`` is kept when it is not positive.
+    r_td : float
+        The feedback set's speed factor (reference unit/s²).
+    """
+    if not h_s > 0:
+        return float(r_td)
+    size = 0.0
+    for sc in scenarios:
+        sines = sc.beam if sc.topology == "ccd" else sc.reference
+        a = sum(abs(float(x.amplitude)) for x in sines)
+        if sc.topology != "ccd":
+            a += abs(float(sc.reference_offset))
+        size = max(size, a)
+    return float(max(r_td, SERIAL_TD_MARGIN * size / (h_s * h_s)))
+
+
 def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, delay_frames: int = 1,
-               trial_len: int = 0, q_filters=()) -> list:
+               trial_len: int = 0, q_filters=(), plant_sign: float = 1.0,
+               serial_r: float | None = None) -> list:
     """ILC sub-problems on top of tuned feedback gains: one per architecture, lead, Q-filter and
     forgetting choice (docs/tuning.md#ilc-stage). Free: ``ilc_p``, ``ilc_gamma`` (and
     ``ilc_forget_phi`` with constant forgetting); the feedback gains and the trial length are
@@ -345,6 +380,13 @@ def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, de
     q_filters : sequence of (int, float)
         Windowed-sinc Q filters ``(halfwidth, cutoff_hz)`` to try besides the Hann ones
         (:func:`sinc_q_filters`).
+    plant_sign : float
+        The sign (±1) of the plant's gain: the parallel architecture's ``ilc_p`` and
+        ``ilc_gamma`` (input per output unit, acting through the plant) take it; the serial
+        ones (a correction of the reference, dimensionless) do not.
+    serial_r : float, optional
+        The TD speed factor ``r`` held in the serial spaces (:func:`serial_td_speed`); default:
+        the feedback set's.
 
     Returns
     -------
@@ -358,7 +400,8 @@ def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, de
         for lead in (delay_frames, delay_frames + 1, delay_frames + 2):
             for q, fc in [(q, 0.0) for q in ILC_Q_HALFWIDTHS] + [tuple(f) for f in q_filters]:
                 for forget in ("none", "const"):
-                    vs = [Var("ilc_p", 1e-3, 2.0), Var("ilc_gamma", 1e-8, 1e-2)]
+                    sg = float(math.copysign(1.0, plant_sign)) if arch == "parallel" else 1.0
+                    vs = [Var("ilc_p", 1e-3, 2.0, sg), Var("ilc_gamma", 1e-8, 1e-2, sg)]
                     if forget == "const":
                         vs.append(Var("ilc_forget_phi", 1e-4, 0.2))
                     fixed = {**dict(feedback_gains), "ilc_lead": float(max(lead, 0)),
@@ -366,6 +409,8 @@ def ilc_spaces(kind: str, feedback_gains: Mapping, feedback_options: Mapping, de
                              "ilc_trial_len": float(trial_len)}
                     if forget == "none":
                         fixed["ilc_forget_phi"] = 0.0
+                    if arch == "serial" and serial_r is not None:
+                        fixed["r"] = float(serial_r)
                     opts = {**base_opts, "ilc_arch": arch, "ilc_forget": forget}
                     out.append(Space(kind, tuple(vs), fixed, opts,
                                      f"ilc={arch}/lead{lead}/q{q}{f's{fc:g}' if fc else ''}/{forget}"))

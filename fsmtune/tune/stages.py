@@ -16,7 +16,7 @@ from .acceptance import _COST_VARIANTS, _VARIANTS, acceptance, robustness_varian
 from .analytic import is_linear_loop
 from .optimize import BAD
 from .space import (FEEDBACK_KIND, Space, bandwidth_start, feedback_spaces, ilc_spaces, paper_start,
-                    quasi_random, sinc_q_filters)
+                    quasi_random, serial_td_speed, sinc_q_filters)
 
 __all__ = []
 
@@ -535,7 +535,10 @@ def _learning_stage(run: _Run, ps):
     for fb_ps in [ps]:
         fb_opts = {k: v for k, v in fb_ps.options.items() if k != "ilc"}
         lspaces = ilc_spaces(run.controller, dict(fb_ps.gains), fb_opts, D, trial_len=run.n_trial,
-                             q_filters=sinc_q_filters(run.scs, run.ts, run.n_trial))
+                             q_filters=sinc_q_filters(run.scs, run.ts, run.n_trial),
+                             plant_sign=math.copysign(1.0, run.plant.k),
+                             serial_r=serial_td_speed(run.scs, fb_ps.gains.get("h", 0.0),
+                                                      fb_ps.gains.get("r", 0.0)))
         rk, n_ok = _ilc_screen(run.plant, lspaces, run.ts, D, [run.n_trial], run.max_sensitivity,
                                bud["ilc_spaces"], _lin_variants(run.plant, D) if run.robust else (),
                                runner=run.runner)
