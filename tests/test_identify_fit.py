@@ -126,6 +126,21 @@ def test_well_damped_delayed_plants_sampled(tmp_path):
     assert not failures, failures
 
 
+@pytest.mark.parametrize("case,i", [
+    ((0.3, 2000.0, 0.0005, 4.0, "1Hz", 0.03, "log"), 2),
+    ((0.05, 2000.0, 0.0005, 4.0, "1Hz", 0.03, "log"), 0),
+    ((0.05, 2000.0, 0.002, 4.0, "1Hz", 0.03, "log"), 2),
+    ((0.85, 2000.0, 0.0005, 4.0, "1Hz", 0.03, "log"), 10),
+])
+def test_a_mode_far_above_the_centre_of_a_wide_log_band(case, i, tmp_path):
+    """A 2 kHz mode in a 1 Hz - 8 kHz log at 3 % noise: the basin scan's linear fits start from
+    a mode at the band's geometric mean (~90 Hz) and need about six iterations to reach it; with
+    four the right delay's basin was missed and the fit ended at rms ~0.85 (these four noise
+    seeds of the grid failed)."""
+    ok, errs = damped_case(*case, damped_seed(case, i), tmp_path)
+    assert ok, errs
+
+
 @pytest.mark.long
 @pytest.mark.skipif(not FULL, reason="the whole grid (34560 fits) runs with FSMTUNE_FULL=1")
 def test_well_damped_delayed_plants_full_grid(tmp_path):

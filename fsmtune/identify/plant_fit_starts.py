@@ -28,6 +28,10 @@ _N_SCAN_MINIMA = 8
 _N_STARTS = 3
 #: points of the basin scan (:func:`_basin_starts`): a subsample keeps it a few ms.
 _N_BASIN_POINTS = 64
+#: Sanathanan–Koerner iterations of the basin scan and of its starts' fits: the first weights
+#: assume a mode at the band's geometric mean, and a mode far from it (2 kHz in a 1 Hz – 8 kHz
+#: log) needs about six iterations to be found
+_BASIN_SK_ITER = 8
 
 
 def _starts(w, H, wt, fit_delay, delay_max_s):
@@ -56,13 +60,16 @@ def _basin_starts(w, H, wt, taus, below_cost, exclude=()):
     step = max(1, int(math.ceil(w.size / _N_BASIN_POINTS)))
     sub = slice(0, None, step)
     pw = np.ones(w.size) if wt is None else np.asarray(wt, dtype=float)
-    cost_sub = _levy_sk_batch(w[sub], H[sub], taus, pw[sub])[3]
+    a0s, a1s, _, cost_sub = _levy_sk_batch(w[sub], H[sub], taus, pw[sub], sk_iter=_BASIN_SK_ITER)
     dt = float(taus[1] - taus[0])
     cand = [j for j in _local_minima(cost_sub, 4)
             if all(abs(taus[j] - t) > 2.5 * dt for t in exclude)]
     if not cand:
         return []
-    a0, a1, b, cost = _levy_sk_batch(w, H, taus[cand], pw)
+    # all points from the subsample's denominators: from the generic weight a delay off the
+    # grid's point by a step's fraction can send the iterations to an unstable fit
+    a0, a1, b, cost = _levy_sk_batch(w, H, taus[cand], pw, sk_iter=_BASIN_SK_ITER,
+                                     den0=(a0s[cand], a1s[cand]))
     out = []
     for i, j in enumerate(cand):
         if cost[i] < below_cost:
@@ -109,19 +116,27 @@ def _linear_starts(w, H, taus_b, wt):
     return starts
 
 
-def _levy_sk_batch(w, H, taus, point_wt=None, sk_iter=4):
+def _levy_sk_batch(w, H, taus, point_wt=None, sk_iter=4, den0=None):
     """Levy + Sanathanan–Koerner fit of ``b/(s² + a1 s + a0)`` to ``H·e^(s·tau)`` for each tau.
 
-    Returns ``(a0, a1, b, cost)`` arrays over ``taus`` (unscaled units); ``cost`` is the sum of
-    squared complex log residuals, ``inf`` where the fit is not a stable second-order system.
+    ``den0``: ``(a0, a1)`` arrays over ``taus`` (unscaled units) of a denominator to start the
+    iterations from (a fit of the same delays on fewer points); default the generic weight of
+    a mode at the band's geometric mean. Returns ``(a0, a1, b, cost)`` arrays over ``taus``
+    (unscaled units); ``cost`` is the sum of squared complex log residuals, ``inf`` where the
+    fit is not a stable second-order system.
     """
     ws = math.exp(np.mean(np.log(w)))            # frequency scale for conditioning
     sn = 1j * w / ws                             # normalised s
     Hc = H[None, :] * np.exp(1j * w[None, :] * taus[:, None])   # (M, N)
     absH = np.abs(H)[None, :]
     pw = np.ones(w.size) if point_wt is None else np.asarray(point_wt, dtype=float)
-    # initial weight: 1/(|H|·|s²+ws²|) is Levy's equation error turned relative for a mode at ws
-    Dprev = np.broadcast_to(np.abs(sn * sn - 1.0 - 1j * sn) + 1e-12, Hc.shape)
+    if den0 is None:
+        # initial weight: 1/(|H|·|s²+ws²|) is Levy's equation error turned relative for a mode
+        # at ws
+        Dprev = np.broadcast_to(np.abs(sn * sn - 1.0 - 1j * sn) + 1e-12, Hc.shape)
+    else:
+        a0n, a1n = np.asarray(den0[0]) / (ws * ws), np.asarray(den0[1]) / ws
+        Dprev = np.abs(sn[None, :] ** 2 + a1n[:, None] * sn[None, :] + a0n[:, None]) + 1e-12
     a0 = a1 = b = None
     for _ in range(sk_iter):
         wt = pw[None, :] / (absH * Dprev)
