@@ -130,13 +130,16 @@ def _levy_sk_batch(w, H, taus, point_wt=None, sk_iter=4, den0=None):
     Hc = H[None, :] * np.exp(1j * w[None, :] * taus[:, None])   # (M, N)
     absH = np.abs(H)[None, :]
     pw = np.ones(w.size) if point_wt is None else np.asarray(point_wt, dtype=float)
+
+    def den(a0n, a1n):  # |s² + a1·s + a0| per trial (rows) and point, normalised units
+        return np.abs(sn[None, :] ** 2 + a1n[:, None] * sn[None, :] + a0n[:, None]) + 1e-12
+
     if den0 is None:
         # initial weight: 1/(|H|·|s²+ws²|) is Levy's equation error turned relative for a mode
         # at ws
         Dprev = np.broadcast_to(np.abs(sn * sn - 1.0 - 1j * sn) + 1e-12, Hc.shape)
     else:
-        a0n, a1n = np.asarray(den0[0]) / (ws * ws), np.asarray(den0[1]) / ws
-        Dprev = np.abs(sn[None, :] ** 2 + a1n[:, None] * sn[None, :] + a0n[:, None]) + 1e-12
+        Dprev = den(np.asarray(den0[0]) / (ws * ws), np.asarray(den0[1]) / ws)
     a0 = a1 = b = None
     for _ in range(sk_iter):
         wt = pw[None, :] / (absH * Dprev)
@@ -157,7 +160,7 @@ def _levy_sk_batch(w, H, taus, point_wt=None, sk_iter=4, den0=None):
         except np.linalg.LinAlgError:
             sol = np.stack([np.linalg.lstsq(Mi, vi, rcond=None)[0] for Mi, vi in zip(M, v)])
         a0, a1, b = sol[:, 0], sol[:, 1], sol[:, 2]
-        Dprev = np.abs(sn[None, :] ** 2 + a1[:, None] * sn[None, :] + a0[:, None]) + 1e-12
+        Dprev = den(a0, a1)
     ok = (a0 > 0) & (a1 > 0) & (b != 0) & np.isfinite(a0 + a1 + b)
     with np.errstate(all="ignore"):
         G = b[:, None] / (sn[None, :] ** 2 + a1[:, None] * sn[None, :] + a0[:, None])

@@ -281,9 +281,10 @@ def ilc_screen_task(plant, spaces, ts, D, trial_lens, variants) -> list:
         lc, (A, B, C, Dm) = checks[key]
         learning = {k: v for k, v in sp.fixed.items() if k.startswith("ilc_")}
         best = (math.inf, None)
-        sg = next(v.sign for v in sp.variables if v.name == "ilc_p")
-        for pval in np.logspace(-3, math.log10(2.0), 12):
-            g = {**learning, "ilc_p": sg * pval, "ilc_gamma": sg * 1e-8,
+        # the grid spans the space's own ilc_p (bounds and sign), Γ at its smallest value
+        vp, vg = (next(v for v in sp.variables if v.name == n) for n in ("ilc_p", "ilc_gamma"))
+        for pval in vp.sign * np.logspace(math.log10(vp.lo), math.log10(vp.hi), 12):
+            g = {**learning, "ilc_p": pval, "ilc_gamma": vg.sign * vg.lo,
                  "ilc_forget_phi": sp.fixed.get("ilc_forget_phi", 1e-4) or 1e-4}
             nrm = max(lc.ilc_norm(np.zeros(0), n, A, B, C, Dm, g) for n in trial_lens)
             if nrm < 0.98 and variants:
